@@ -1,0 +1,55 @@
+# dolfmb developer entry points.
+#
+#   make demo    set everything up, run the two-link flexible arm demo
+#   make test    set everything up, run the test suite
+#   make bench   set everything up, run the step-cost benchmark
+#   make clean   remove build products and results/ (keeps .venv)
+#   make distclean   also remove .venv
+#
+# .venv is created with the first Python >= 3.12 that .ci/find-python finds
+# (set PYTHON=/path/to/python3 to choose one). Extra pytest arguments:
+#   make test PYTEST_ARGS='-m slow'
+
+VENV    := .venv
+VPY     := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+EXTRAS  ?= wheel,viz,test
+PYTEST_ARGS ?=
+
+# Off-screen rendering without X: VTK through EGL, matplotlib through Agg.
+export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
+export PYVISTA_OFF_SCREEN ?= true
+export MPLBACKEND ?= Agg
+
+# The venv's bin/ first, so that e.g. the mpirun of the mpich wheel is found.
+RUN := PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VPY)
+
+.PHONY: demo test bench clean distclean venv
+
+demo: $(STAMP)
+	$(RUN) demos/two_link_arm.py
+
+test: $(STAMP)
+	$(RUN) -m pytest -q $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	@mkdir -p results
+	$(RUN) benchmarks/step_cost.py
+
+venv: $(STAMP)
+
+$(VPY):
+	@py="$$(PYTHON='$(PYTHON)' sh .ci/find-python)" || exit 1; \
+	echo "creating $(VENV) with $$py"; \
+	"$$py" -m venv $(VENV)
+
+$(STAMP): pyproject.toml | $(VPY)
+	$(VPY) -m pip install -e '.[$(EXTRAS)]'
+	@touch $@
+
+clean:
+	rm -rf results build .pytest_cache *.egg-info
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV)

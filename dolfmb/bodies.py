@@ -1,0 +1,125 @@
+"""The finite-element side of the bodies: one 1-D mesh of disjoint intervals.
+
+Flexible body ``b`` occupies ``[offset_b, offset_b + l_b]`` of a single
+interval mesh (one interval per body, separated by gaps), so that all bodies
+assemble into one blocked system that shares the real space of the global
+unknowns. Cells carry the tag ``b + 1``; the root and tip vertices of body
+``b`` carry the facet tags ``ROOT + b`` and ``TIP + b``. Rigid bodies have no
+cells.
+
+Each flexible body carries five elastic fields in body axes, in the order
+``(u_y, u_z, psi_x, psi_y, psi_z)`` (2b, 4), and their rates. A field is split
+into an interior part, which vanishes at both ends, and the tip basis
+function times the tip value: ``u = u0 + phi_tip * u(l)``. The tip values are
+global unknowns, so outboard bodies can use them in their kinematics (3, 7,
+10, 13); the change of basis is exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import basix.ufl
+import numpy as np
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+
+from .scene import FlexibleBody, Scene
+
+ROOT = 1000
+TIP = 2000
+N_FIELDS = 5
+FIELD_NAMES = ("u_y", "u_z", "psi_x", "psi_y", "psi_z")
+
+
+@dataclass
+class BodyMesh:
+    """Mesh, tags and spaces of all flexible bodies of a scene."""
+
+    mesh: mesh.Mesh
+    cell_tags: mesh.MeshTags
+    facet_tags: mesh.MeshTags
+    offsets: dict[int, float]  # body index -> mesh coordinate of its root
+    degree: int
+    field_space: fem.FunctionSpace  # 5-component Lagrange space of the fields
+    rate_space: fem.FunctionSpace  # a clone, for the rates (separate block)
+    tip_basis: fem.Function  # 1 at every tip vertex, 0 at every other node
+    cells: dict[int, np.ndarray]  # body index -> local cells
+
+
+def build_body_mesh(scene: Scene, comm: MPI.Intracomm = MPI.COMM_WORLD) -> BodyMesh:
+    """Create the disjoint-interval mesh, its tags and the field spaces."""
+    flexible = [(b, body) for b, body in enumerate(scene.bodies) if isinstance(body, FlexibleBody)]
+    degrees = {body.degree for _, body in flexible}
+    if len(degrees) > 1:
+        b0, first = flexible[0]
+        for b, body in flexible:
+            if body.degree != first.degree:
+                raise ValueError(
+                    f"bodies[{b}].degree = {body.degree}: all flexible bodies must share one "
+                    f"element degree for now (bodies[{b0}].degree = {first.degree})"
+                )
+    degree = degrees.pop()
+
+    offsets: dict[int, float] = {}
+    points, cells, tags = [], [], []
+    start = 0.0
+    for b, body in flexible:
+        offsets[b] = start
+        n0 = len(points)
+        points.extend(start + np.linspace(0.0, body.length, body.cells + 1))
+        cells.extend([n0 + k, n0 + k + 1] for k in range(body.cells))
+        tags.extend([b + 1] * body.cells)
+        start += body.length * 1.5 + 1.0
+    points_arr = np.asarray(points, dtype=np.float64).reshape(-1, 1)
+    cells_arr = np.asarray(cells, dtype=np.int64)
+    if comm.rank != 0:
+        points_arr = np.empty((0, 1), dtype=np.float64)
+        cells_arr = np.empty((0, 2), dtype=np.int64)
+    coord_el = basix.ufl.element("Lagrange", "interval", 1, shape=(1,))
+    msh = mesh.create_mesh(comm, cells_arr, coord_el, points_arr)
+
+    # cell tags by the midpoint coordinate (robust against re-ordering)
+    tdim = msh.topology.dim
+    n_local = msh.topology.index_map(tdim).size_local
+    midpoints = mesh.compute_midpoints(msh, tdim, np.arange(n_local, dtype=np.int32))[:, 0]
+    cell_values = np.zeros(n_local, dtype=np.int32)
+    body_cells: dict[int, np.ndarray] = {}
+    for b, body in flexible:
+        inside = (midpoints > offsets[b]) & (midpoints < offsets[b] + body.length)
+        cell_values[inside] = b + 1
+        body_cells[b] = np.flatnonzero(inside).astype(np.int32)
+    cell_tags = mesh.meshtags(msh, tdim, np.arange(n_local, dtype=np.int32), cell_values)
+
+    msh.topology.create_connectivity(0, tdim)
+    facet_ids, facet_values = [], []
+    for b, body in flexible:
+        for value, x0 in ((ROOT + b, offsets[b]), (TIP + b, offsets[b] + body.length)):
+            found = mesh.locate_entities_boundary(msh, 0, lambda x, x0=x0: np.isclose(x[0], x0, atol=1e-12))
+            facet_ids.extend(found)
+            facet_values.extend([value] * len(found))
+    order = np.argsort(facet_ids)
+    facet_tags = mesh.meshtags(
+        msh, 0, np.asarray(facet_ids, dtype=np.int32)[order], np.asarray(facet_values, dtype=np.int32)[order]
+    )
+
+    element = basix.ufl.element("Lagrange", "interval", degree, shape=(N_FIELDS,))
+    field_space = fem.functionspace(msh, element)
+    rate_space = field_space.clone()
+    scalar = fem.functionspace(msh, ("Lagrange", degree))
+    tip_basis = fem.Function(scalar, name="tip_basis")
+    tips = np.concatenate([offsets[b] + body.length for b, body in flexible], axis=None)
+    tip_dofs = fem.locate_dofs_geometrical(scalar, lambda x: np.isin(np.round(x[0], 12), np.round(tips, 12)))
+    tip_basis.x.array[tip_dofs] = 1.0
+    tip_basis.x.scatter_forward()
+    return BodyMesh(msh, cell_tags, facet_tags, offsets, degree, field_space, rate_space, tip_basis, body_cells)
+
+
+def end_dofs(space: fem.FunctionSpace, body_mesh: BodyMesh, scene: Scene) -> np.ndarray:
+    """Dofs (all components) at the roots and tips of all flexible bodies."""
+    ends = []
+    for b, x0 in body_mesh.offsets.items():
+        ends += [x0, x0 + scene.bodies[b].length]
+    ends = np.round(np.asarray(ends), 12)
+    return fem.locate_dofs_geometrical(space, lambda x: np.isin(np.round(x[0], 12), ends))

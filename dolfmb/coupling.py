@@ -1,0 +1,223 @@
+"""Global unknowns and the chain kinematics (paper Sec. II, Eqs. 1-13, 62).
+
+The global unknowns live in two real-space functions: the coordinates
+``gq`` (base position R_o1 and Euler parameters, hinge angles or Euler
+parameters, tip displacements and rotations of the flexible bodies) and the
+speeds ``gw`` (the quasi-velocities w = (V_o1, omega_1, ..., omega_N) of (38),
+hinge angle rates for 1- and 2-axis hinges, tip rates). A third real
+function ``gp`` holds the prescribed base motion (V_o1, omega_1, C_1, R_o1)
+when the base is driven, and ``pert`` holds virtual rotations, always zero,
+that define the derivative of the Lagrangian with respect to a 3-axis
+rotation at fixed quasi-velocities: ``C -> (I - skew(pi)) C`` gives
+``dL/dpi = D^{-T} dL/dtheta`` of (53, 55) without any angle parameters.
+
+:func:`chain_frames` runs the forward recursion (3, 7, 10, 13): for each body
+the direction cosines relative to inertial axes, the position of its origin,
+the velocity V_oi and the angular velocity Omega_ri in its own axes, all as
+UFL expressions of the globals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import ufl
+
+from . import rotations as rot
+from .bodies import N_FIELDS
+from .scene import FlexibleBody, Joint, RigidBody, Scene
+
+
+@dataclass
+class Slot:
+    """A named range of components in ``gq`` and ``gw`` (and ``pert``)."""
+
+    name: str
+    kind: str  # "base-free", "hinge", "spherical", "tip"
+    q: slice
+    w: slice
+    pert: slice | None = None
+    body: int = -1
+    components: tuple[int, ...] = ()  # tip: which of the 5 fields are active
+
+
+@dataclass
+class Layout:
+    """The layout of the global unknowns of a scene."""
+
+    slots: list[Slot] = field(default_factory=list)
+    nq: int = 0
+    nw: int = 0
+    npert: int = 0
+
+    def add(self, name: str, kind: str, nq: int, nw: int, npert: int = 0, **kw) -> Slot:
+        slot = Slot(
+            name,
+            kind,
+            slice(self.nq, self.nq + nq),
+            slice(self.nw, self.nw + nw),
+            slice(self.npert, self.npert + npert) if npert else None,
+            **kw,
+        )
+        self.nq += nq
+        self.nw += nw
+        self.npert += npert
+        self.slots.append(slot)
+        return slot
+
+    def get(self, name: str) -> Slot:
+        for slot in self.slots:
+            if slot.name == name:
+                return slot
+        raise KeyError(name)
+
+    def has(self, name: str) -> bool:
+        return any(s.name == name for s in self.slots)
+
+
+def active_fields(scene: Scene) -> tuple[int, ...]:
+    """Field components present in the model (torsion off drops psi_x)."""
+    return tuple(k for k in range(N_FIELDS) if scene.model.torsion or k != 2)
+
+
+def build_layout(scene: Scene) -> Layout:
+    """Lay out the global unknowns: base, hinges 2..N, then the tips."""
+    layout = Layout()
+    base = scene.base
+    if base.kind == "free":
+        layout.add("base", "base-free", 3 + 4, 3 + 3, 3)
+    elif base.kind in ("revolute", "universal"):
+        layout.add("joint1", "hinge", base.joint.dof, base.joint.dof)
+    elif base.kind == "spherical":
+        layout.add("joint1", "spherical", 4, 3, 3)
+    for k, joint in enumerate(scene.hinges):
+        name = f"joint{k + 2}"
+        if joint.kind == "spherical":
+            layout.add(name, "spherical", 4, 3, 3)
+        else:
+            layout.add(name, "hinge", joint.dof, joint.dof)
+    comps = active_fields(scene)
+    for b, body in enumerate(scene.bodies):
+        if isinstance(body, FlexibleBody):
+            layout.add(f"tip{b + 1}", "tip", len(comps), len(comps), body=b, components=comps)
+    return layout
+
+
+def vec(f, s: slice):
+    """Components ``s`` of the real function ``f`` as a UFL vector."""
+    return ufl.as_vector([f[k] for k in range(s.start, s.stop)])
+
+
+@dataclass
+class Globals:
+    """The UFL handles of the global unknowns (functions on the real space)."""
+
+    layout: Layout
+    gq: ufl.core.expr.Expr
+    gw: ufl.core.expr.Expr
+    pert: ufl.core.expr.Expr | None
+    gp: ufl.core.expr.Expr | None  # prescribed base: V(3), omega(3), C(9), R(3)
+
+    def tip_fields(self, b: int, f):
+        """5 tip values of body ``b`` from ``f`` (= gq or gw), zero if inactive."""
+        slot = self.layout.get(f"tip{b + 1}")
+        values = [0] * N_FIELDS
+        for i, comp in enumerate(slot.components):
+            values[comp] = f[slot.q.start + i] if f is self.gq else f[slot.w.start + i]
+        return values
+
+
+@dataclass
+class Frame:
+    """Motion of the axes x_i y_i z_i of one body (all UFL)."""
+
+    A: ufl.core.expr.Expr  # direction cosines relative to inertial axes
+    R_o: ufl.core.expr.Expr  # inertial position of the origin O_i
+    V_o: ufl.core.expr.Expr  # velocity of O_i in body axes (10)
+    Omega_r: ufl.core.expr.Expr  # angular velocity of the axes, body axes (13)
+
+
+def _joint_dcm_and_rate(joint: Joint, slot: Slot, g: Globals):
+    """``C_i`` and ``omega_i`` of hinge ``i`` from its coordinates and speeds."""
+    if slot.kind == "spherical":
+        quat = vec(g.gq, slot.q)
+        pi = vec(g.pert, slot.pert)
+        dcm = ufl.dot(rot.identity() - rot.skew(pi), rot.quaternion_dcm(quat))
+        return dcm, vec(g.gw, slot.w)
+    axes = [np.asarray(a, dtype=float) for a in joint.axes]
+    angles = [g.gq[k] for k in range(slot.q.start, slot.q.stop)]
+    rates = [g.gw[k] for k in range(slot.w.start, slot.w.stop)]
+    return rot.hinge_dcm_and_rate(axes, angles, rates)
+
+
+def base_frame(scene: Scene, g: Globals) -> Frame:
+    """Motion of body-1 axes: clamped, hinged to the ground, prescribed or free.
+
+    V_o1 and Omega_r1 are returned as ``ufl.variable``s, so that the momenta
+    dT/dV_o1 and dT/dOmega_r1 of the whole chain can be taken with ``ufl.diff``.
+    """
+    frame = _base_frame(scene, g)
+    return Frame(frame.A, frame.R_o, ufl.variable(frame.V_o), ufl.variable(frame.Omega_r))
+
+
+def _base_frame(scene: Scene, g: Globals) -> Frame:
+    base = scene.base
+    ground = ufl.as_matrix(np.asarray(base.attitude, dtype=float).tolist())
+    position = ufl.as_vector([float(c) for c in base.position])
+    zero = ufl.as_vector([0.0, 0.0, 0.0])
+    if base.kind == "clamped":
+        return Frame(ground, position, zero, zero)
+    if base.kind in ("revolute", "universal", "spherical"):
+        dcm, omega = _joint_dcm_and_rate(base.joint, g.layout.get("joint1"), g)
+        return Frame(ufl.dot(dcm, ground), position, zero, omega)
+    if base.kind == "prescribed":
+        p = g.gp
+        A = ufl.as_matrix([[p[6 + 3 * i + j] for j in range(3)] for i in range(3)])
+        return Frame(A, ufl.as_vector([p[15], p[16], p[17]]), ufl.as_vector([p[0], p[1], p[2]]),
+                     ufl.as_vector([p[3], p[4], p[5]]))
+    slot = g.layout.get("base")
+    q = vec(g.gq, slot.q)
+    w = vec(g.gw, slot.w)
+    pi = vec(g.pert, slot.pert)
+    A = ufl.dot(rot.identity() - rot.skew(pi), rot.quaternion_dcm(ufl.as_vector([q[3], q[4], q[5], q[6]])))
+    return Frame(A, ufl.as_vector([q[0], q[1], q[2]]), ufl.as_vector([w[0], w[1], w[2]]),
+                 ufl.as_vector([w[3], w[4], w[5]]))
+
+
+def tip_offset(body, g: Globals, b: int):
+    """r_i(l_i) + u_i(l_i, t) (65a) of body ``b``: where the next hinge sits."""
+    if isinstance(body, RigidBody):
+        return ufl.as_vector([float(c) for c in body.next_hinge])
+    u = g.tip_fields(b, g.gq)
+    return ufl.as_vector([body.length, u[0], u[1]])
+
+
+def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
+    """Forward recursion (3, 7, 10, 13) over the chain.
+
+    ``C*_i = C_i E_{i-1}(l)`` with ``E = I - skew(psi)`` (6, 7);
+    ``V_oi = C*_i [V_o,i-1 + Omega_r,i-1 x (r + u)(l) + v(l)]`` (10);
+    ``Omega_ri = C*_i [Omega_r,i-1 + Omega_e(l)] + omega_i`` (13);
+    ``R_oi = R_o,i-1 + A_{i-1}^T (r + u)(l)`` (3, inertial components).
+    """
+    frames = [base_frame(scene, g)]
+    for i in range(1, len(scene.bodies)):
+        prev, body = frames[-1], scene.bodies[i - 1]
+        offset = tip_offset(body, g, i - 1)
+        if isinstance(body, FlexibleBody):
+            psi = g.tip_fields(i - 1, g.gq)
+            rate = g.tip_fields(i - 1, g.gw)
+            E = rot.identity() - rot.skew(ufl.as_vector([psi[2], psi[3], psi[4]]))
+            v_tip = ufl.as_vector([0, rate[0], rate[1]])
+            Omega_e = ufl.as_vector([rate[2], rate[3], rate[4]])
+        else:
+            E = rot.identity()
+            v_tip = ufl.as_vector([0.0, 0.0, 0.0])
+            Omega_e = ufl.as_vector([0.0, 0.0, 0.0])
+        dcm, omega = _joint_dcm_and_rate(scene.hinges[i - 1], g.layout.get(f"joint{i + 1}"), g)
+        cstar = ufl.dot(dcm, E)
+        V_o = ufl.dot(cstar, prev.V_o + ufl.cross(prev.Omega_r, offset) + v_tip)
+        Omega_r = ufl.dot(cstar, prev.Omega_r + Omega_e) + omega
+        frames.append(Frame(ufl.dot(cstar, prev.A), prev.R_o + ufl.dot(prev.A.T, offset), V_o, Omega_r))
+    return frames

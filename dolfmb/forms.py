@@ -1,0 +1,109 @@
+"""UFL physics of one body: energies (16-26) and virtual work (27-28).
+
+Everything here is a density per unit length of a body, written in the
+body's own axes x_i y_i z_i, with the frame motion (V_oi, Omega_ri) passed in
+as UFL expressions. The equations of motion (57, 76e-l) and the end-point
+conditions (77c-f) are not written by hand: :mod:`dolfmb.system` obtains them
+from these densities by differentiation, so these functions are the single
+source of the physics. Add a new term here and it enters the equations, the
+energy outputs and the Jacobian at once.
+
+Model switches (``scene.model``): ``shear`` off replaces the shear rigidities
+by a penalty ``SHEAR_PENALTY * E I / l^2`` (the Euler-Bernoulli limit to a
+relative error of order ``3 / SHEAR_PENALTY``); ``rotatory_inertia`` off drops
+the bending parts of the section inertia J_yy, J_zz; ``torsion`` off removes
+psi_x (the field and its tip value are not unknowns at all).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import ufl
+
+from .scene import FlexibleBody, Model, RigidBody
+
+SHEAR_PENALTY = 1e8
+
+
+@dataclass
+class Section:
+    """Section data of a flexible body with the model switches applied."""
+
+    mass_per_length: float  # rho A [kg/m]
+    J: tuple[float, float, float]  # (J_xx, J_yy, J_zz) mass moments per length [kg m]
+    torsion_rigidity: float  # k_x G I_x [N m^2]
+    bending_rigidity: tuple[float, float]  # (E I_y, E I_z) [N m^2]
+    shear_rigidity: tuple[float, float]  # (k_y G A, k_z G A) [N]
+    length: float
+
+
+def section(body: FlexibleBody, model: Model) -> Section:
+    """Section constants (19b, 22-24) with the switches of ``model``."""
+    J = (body.Jxx if model.torsion else 0.0,
+         body.Jyy if model.rotatory_inertia else 0.0,
+         body.Jzz if model.rotatory_inertia else 0.0)
+    EI = (body.E * body.Iy, body.E * body.Iz)
+    if model.shear:
+        kGA = (body.ky * body.G * body.A, body.kz * body.G * body.A)
+    else:
+        kGA = tuple(SHEAR_PENALTY * ei / body.length**2 for ei in EI)
+    return Section(body.rho * body.A, J, body.kx * body.G * body.J if model.torsion else 0.0, EI, kGA, body.length)
+
+
+def elastic_vectors(fields):
+    """``u = (0, u_y, u_z)`` and ``psi = (psi_x, psi_y, psi_z)`` from the 5 fields."""
+    return ufl.as_vector([0, fields[0], fields[1]]), ufl.as_vector([fields[2], fields[3], fields[4]])
+
+
+def kinetic_energy_density(sec: Section, x, V_o, Omega_r, fields, rates):
+    """Kinetic energy density (17): ``1/2 (rho V.V + Omega.J_c Omega)``.
+
+    ``V = V_o + Omega_r x (r + u) + v`` (8) and ``Omega = Omega_r + Omega_e``
+    (12), with ``r = (x, 0, 0)`` (2a).
+    """
+    u, _ = elastic_vectors(fields)
+    v, Omega_e = elastic_vectors(rates)
+    r = ufl.as_vector([x, 0, 0])
+    V = V_o + ufl.cross(Omega_r, r + u) + v
+    Omega = Omega_r + Omega_e
+    Jc = ufl.as_vector(sec.J)
+    return 0.5 * sec.mass_per_length * ufl.dot(V, V) + 0.5 * sum(Jc[k] * Omega[k] ** 2 for k in range(3))
+
+
+def bending_torsion_energy_density(sec: Section, dfields):
+    """Torsion and bending part of the strain energy density (26)."""
+    return 0.5 * (sec.torsion_rigidity * dfields[2] ** 2
+                  + sec.bending_rigidity[0] * dfields[3] ** 2
+                  + sec.bending_rigidity[1] * dfields[4] ** 2)
+
+
+def shear_energy_density(sec: Section, fields, dfields):
+    """Shear part of (26): ``k_y G A (u_y' - psi_z)^2 + k_z G A (u_z' + psi_y)^2``, halved."""
+    return 0.5 * (sec.shear_rigidity[0] * (dfields[0] - fields[4]) ** 2
+                  + sec.shear_rigidity[1] * (dfields[1] + fields[3]) ** 2)
+
+
+def distributed_power_density(force, torque, x, V_o, Omega_r, rates):
+    """Power of distributed loads, the virtual work (27) per unit length.
+
+    ``f . (V_o + Omega_r x r + v) + m . (Omega_r + Omega_e)`` - the paper's
+    (27) drops the term ``f . (Omega_r x u)`` as second order; so do we.
+    ``force`` and ``torque`` are 3-vectors in body axes (N/m, N m/m).
+    """
+    v, Omega_e = elastic_vectors(rates)
+    r = ufl.as_vector([x, 0, 0])
+    return ufl.dot(force, V_o + ufl.cross(Omega_r, r) + v) + ufl.dot(torque, Omega_r + Omega_e)
+
+
+def rigid_kinetic_energy(body: RigidBody, V_o, Omega_r):
+    """Kinetic energy of a rigid body about its hinge point O_i.
+
+    ``1/2 m V_o.V_o + m V_o.(Omega x c) + 1/2 Omega.J_O Omega`` with
+    ``J_O = J_c + m (c.c I - c c^T)`` (parallel axes).
+    """
+    m = body.mass
+    c = ufl.as_vector([float(v) for v in body.com])
+    J_c = ufl.as_matrix([[float(v) for v in row] for row in body.inertia])
+    J_O = J_c + m * (ufl.dot(c, c) * ufl.Identity(3) - ufl.outer(c, c))
+    return 0.5 * m * ufl.dot(V_o, V_o) + m * ufl.dot(V_o, ufl.cross(Omega_r, c)) + 0.5 * ufl.dot(Omega_r, ufl.dot(J_O, Omega_r))

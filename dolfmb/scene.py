@@ -1,0 +1,676 @@
+"""Scene schema: a chain of flexible Timoshenko beams and rigid bodies.
+
+Plain dataclasses, all SI units, validated in ``__post_init__`` (so scenes
+built in Python are checked too).  :func:`load_scene` reads a TOML file and
+:func:`scene_from_dict` a dict of the same layout; see docs/scene-schema.md.
+Every problem raises :class:`SceneError` with a one-line message naming the
+field path, the value and what is allowed.
+
+Conventions
+-----------
+* Body i has axes (x along the beam) with origin O_i at its inboard hinge.
+* Direction-cosine matrices follow Meirovitch: A of a frame maps inertial
+  components to frame components, r_frame = A @ r_inertial (the rows of A
+  are the frame's unit vectors in inertial components).  A rotation by q
+  about unit axis a gives C(q) = cos q I - sin q skew(a) + (1 - cos q) a a^T,
+  r_rotated = C @ r_before (the transpose of the active Rodrigues matrix).
+* Hinge k (0-based) joins the tip of body k to O_{k+1} of body k+1.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable, Union
+
+import numpy as np
+
+from .expressions import Expr, SceneError, join_path, parse_expression
+from .laws import (LAW_KEYS, TimeLaw, as_law, check_bool, check_choice, check_int, check_list,
+                   check_matrix3, check_real, check_str, check_vector, is_real)
+
+__all__ = ["SceneError", "Model", "Solver", "Joint", "Base", "FlexibleBody", "RigidBody",
+           "DistributedLoad", "Scene", "load_scene", "scene_from_dict", "scene_to_dict",
+           "JOINT_KINDS", "BASE_KINDS", "BODY_KINDS", "TimeLaw", "Expr"]
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+Torque = Union[TimeLaw, Callable[[float, Any], float]]
+Body = Union["FlexibleBody", "RigidBody"]
+
+JOINT_KINDS = ("revolute", "universal", "spherical")
+BASE_KINDS = ("clamped", "revolute", "universal", "spherical", "prescribed", "free")
+BODY_KINDS = ("flexible", "rigid")
+_DOF = {"revolute": 1, "universal": 2, "spherical": 3}
+_TOL = 1e-9
+_IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def _not_for(path: str, kinds: tuple[str, ...]) -> SceneError:
+    label = "kind" if len(kinds) == 1 else "kinds"
+    return SceneError(path, f"only allowed for {label} " + ", ".join(kinds))
+
+
+def _unit_vector(value: Any, path: str) -> Vec3:
+    v = np.array(check_vector(value, path))
+    n = float(np.linalg.norm(v))
+    if n == 0.0:
+        raise SceneError(path, "must be a non-zero vector", value)
+    return tuple(float(c) for c in v / n)
+
+
+def _laws(value: Any, path: str, n: int, unit: str, callables: bool = False) -> tuple:
+    what = "laws" + (" or callables f(t, state)" if callables else "") + f" ({unit})"
+    seq = check_list(value, path, n, what)
+    out = []
+    for i, item in enumerate(seq):
+        if callables and callable(item) and not isinstance(item, TimeLaw):
+            out.append(item)
+        else:
+            out.append(as_law(item, f"{path}[{i}]"))
+    return tuple(out)
+
+
+def _zero_laws(n: int) -> tuple[TimeLaw, ...]:
+    return tuple(TimeLaw("constant") for _ in range(n))
+
+
+def _show3(p: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in p) + ")"
+
+
+def rotation_matrix(axis: Vec3, angle: float) -> np.ndarray:
+    """Active Rodrigues matrix R of a rotation by ``angle`` (rad) about unit ``axis``.
+
+    The DCM of the rotated frame is its transpose, C = R.T.
+    """
+    k = np.asarray(axis, dtype=float)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
+
+
+# ------------------------------------------------------------------ model
+@dataclass(kw_only=True)
+class Model:
+    """Which beam effects are kept (all True = full Timoshenko beam with torsion)."""
+
+    shear: bool = True
+    rotatory_inertia: bool = True
+    torsion: bool = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            setattr(self, f.name, check_bool(getattr(self, f.name), f.name))
+
+
+@dataclass(kw_only=True)
+class Solver:
+    """Time integration: t_end, dt (s); method midpoint or generalised-alpha."""
+
+    t_end: float = 1.0
+    dt: float = 1e-3
+    method: str = "midpoint"
+    rho_inf: float = 0.9
+    snes_rtol: float = 1e-10
+    snes_atol: float = 1e-12
+    max_newton: int = 25
+    output_every: int = 1
+
+    def __post_init__(self) -> None:
+        self.t_end = check_real(self.t_end, "t_end", gt=0, unit="s")
+        self.dt = check_real(self.dt, "dt", gt=0, unit="s")
+        self.method = check_choice(self.method, "method", ("midpoint", "alpha"))
+        self.rho_inf = check_real(self.rho_inf, "rho_inf", ge=0, le=1)
+        self.snes_rtol = check_real(self.snes_rtol, "snes_rtol", gt=0)
+        self.snes_atol = check_real(self.snes_atol, "snes_atol", gt=0)
+        self.max_newton = check_int(self.max_newton, "max_newton", ge=1)
+        self.output_every = check_int(self.output_every, "output_every", ge=1, unit="steps")
+        if self.dt > self.t_end:
+            raise SceneError("dt", f"must be <= t_end = {self.t_end!r} (s)", self.dt)
+
+
+# ------------------------------------------------------------------ joints
+@dataclass(kw_only=True)
+class Joint:
+    """A hinge: revolute (1 DOF), universal (2) or spherical (3).
+
+    axes: unit axes in the inboard frame (revolute default ((0,0,1),);
+    universal: 2 orthogonal axes, required; spherical: ()).  The outboard
+    frame is A_out = C(a2, q2) @ C(a1, q1) @ A_in (a2 fixed in the outboard
+    body), with C as in the module docstring; spherical: A_out = C(rotation) @ A_in.
+    angles (rad), rates (rad/s): initial joint coordinates, one per DOF
+    (revolute/universal; () for spherical).
+    rotation (rad, rotation vector) and angular_velocity (rad/s, outboard body
+    axes): initial relative motion, spherical only (None otherwise).
+    torques (N m): one TimeLaw or callable f(t, state) per DOF, about the axes
+    (spherical: about the outboard body axes); default zero.
+    """
+
+    kind: str
+    axes: tuple[Vec3, ...] | None = None
+    angles: tuple[float, ...] | None = None
+    rates: tuple[float, ...] | None = None
+    rotation: Vec3 | None = None
+    angular_velocity: Vec3 | None = None
+    torques: tuple[Torque, ...] | None = None
+
+    @property
+    def dof(self) -> int:
+        """Number of joint degrees of freedom (1, 2 or 3)."""
+        return _DOF[self.kind]
+
+    def __post_init__(self) -> None:
+        self.kind = check_choice(self.kind, "kind", JOINT_KINDS)
+        n = self.dof
+        if self.kind == "spherical":
+            for name in ("axes", "angles", "rates"):
+                value = getattr(self, name)
+                if value is not None and len(value) > 0:  # None or () are fine
+                    raise _not_for(name, ("revolute", "universal"))
+            self.axes, self.angles, self.rates = (), (), ()
+            self.rotation = check_vector(
+                (0, 0, 0) if self.rotation is None else self.rotation, "rotation", unit="rad")
+            self.angular_velocity = check_vector(
+                (0, 0, 0) if self.angular_velocity is None else self.angular_velocity,
+                "angular_velocity", unit="rad/s")
+        else:
+            for name in ("rotation", "angular_velocity"):
+                if getattr(self, name) is not None:
+                    raise _not_for(name, ("spherical",))
+            self._check_axes(n)
+            self.angles = check_vector((0,) * n if self.angles is None else self.angles,
+                                       "angles", n, "rad")
+            self.rates = check_vector((0,) * n if self.rates is None else self.rates,
+                                      "rates", n, "rad/s")
+        self.torques = (_zero_laws(n) if self.torques is None
+                        else _laws(self.torques, "torques", n, "N m", callables=True))
+
+    def _check_axes(self, n: int) -> None:
+        raw = self.axes
+        if raw is None:
+            if self.kind == "universal":
+                raise SceneError("axes", "required for kind universal (2 orthogonal axes)")
+            raw = ((0.0, 0.0, 1.0),)
+        seq = check_list(raw, "axes", n, f"axis{'es' if n > 1 else ''} (3 numbers each)")
+        self.axes = tuple(_unit_vector(a, f"axes[{i}]") for i, a in enumerate(seq))
+        if n == 2:
+            dot = abs(float(np.dot(*self.axes)))
+            if dot > _TOL:
+                raise SceneError("axes", f"universal axes must be orthogonal (|a1.a2| = {dot:.3g} > 1e-9)", raw)
+
+
+# ------------------------------------------------------------------ base
+@dataclass(kw_only=True)
+class Base:
+    """How body 1 is attached to the ground.
+
+    position (m): initial R_o1 in inertial axes.  attitude: 3x3 DCM (given as
+    rows) of the ground frame relative to inertial axes, r_frame =
+    attitude @ r_inertial.  For clamped and free it is body-1 axes at t=0; for
+    hinged kinds it is the frame the joint axes are given in (= body-1 axes
+    at zero joint angles); for prescribed it is body-1 axes at zero angle.
+    joint: the ground hinge, required for revolute/universal/spherical.
+    prescribed: A_1(t) = C(attitude_law(t)) @ attitude, a rotation about the
+    fixed attitude_axis (same components in body-1 and attitude frame), and
+    R_o1(t) = position +
+    (f_x, f_y, f_z)(t) from position_laws (None entry = no motion).
+    free: initial velocity (m/s) and angular_velocity (rad/s) of body 1 in
+    body axes, base force (N) and torque (N m) on body 1 at O_1, body axes.
+    Fields that do not belong to the kind are None.
+    """
+
+    kind: str
+    position: Vec3 = (0.0, 0.0, 0.0)
+    attitude: Mat3 = _IDENTITY
+    joint: Joint | None = None
+    attitude_axis: Vec3 | None = None
+    attitude_law: TimeLaw | None = None
+    position_laws: tuple[TimeLaw | None, TimeLaw | None, TimeLaw | None] | None = None
+    velocity: Vec3 | None = None
+    angular_velocity: Vec3 | None = None
+    force: tuple[TimeLaw, TimeLaw, TimeLaw] | None = None
+    torque: tuple[TimeLaw, TimeLaw, TimeLaw] | None = None
+
+    def __post_init__(self) -> None:
+        kind = self.kind = check_choice(self.kind, "kind", BASE_KINDS)
+        self.position = check_vector(self.position, "position", unit="m")
+        c = check_matrix3(self.attitude, "attitude")
+        if (np.abs(c.T @ c - np.eye(3)).max() > _TOL or abs(np.linalg.det(c) - 1.0) > _TOL):
+            raise SceneError("attitude", "must be a rotation matrix (orthonormal, det +1, tol 1e-9)",
+                             self.attitude)
+        self.attitude = tuple(tuple(float(v) for v in row) for row in c)
+        self._check_joint()
+        self._check_prescribed()
+        self._check_free()
+
+    def _check_joint(self) -> None:
+        if self.kind not in JOINT_KINDS:
+            if self.joint is not None:
+                raise _not_for("joint", JOINT_KINDS)
+            return
+        if not isinstance(self.joint, Joint):
+            raise SceneError("joint", f"required for kind {self.kind}; must be a Joint", self.joint)
+        if self.joint.kind != self.kind:
+            raise SceneError("joint.kind", f"must equal base kind {self.kind!r}", self.joint.kind)
+
+    def _check_prescribed(self) -> None:
+        names = ("attitude_axis", "attitude_law", "position_laws")
+        if self.kind != "prescribed":
+            for name in names:
+                if getattr(self, name) is not None:
+                    raise _not_for(name, ("prescribed",))
+            return
+        if self.attitude_law is None and self.position_laws is None:
+            raise SceneError("", "kind prescribed needs attitude_law and/or position_laws")
+        axis = (0.0, 0.0, 1.0) if self.attitude_axis is None else self.attitude_axis
+        self.attitude_axis = _unit_vector(axis, "attitude_axis")
+        if self.attitude_law is not None:
+            self.attitude_law = as_law(self.attitude_law, "attitude_law")
+        if self.position_laws is not None:
+            seq = check_list(self.position_laws, "position_laws", 3, "laws or None (m)")
+            self.position_laws = tuple(None if v is None else as_law(v, f"position_laws[{i}]")
+                                       for i, v in enumerate(seq))
+
+    def _check_free(self) -> None:
+        names = ("velocity", "angular_velocity", "force", "torque")
+        if self.kind != "free":
+            for name in names:
+                if getattr(self, name) is not None:
+                    raise _not_for(name, ("free",))
+            return
+        self.velocity = check_vector((0, 0, 0) if self.velocity is None else self.velocity,
+                                     "velocity", unit="m/s")
+        self.angular_velocity = check_vector(
+            (0, 0, 0) if self.angular_velocity is None else self.angular_velocity,
+            "angular_velocity", unit="rad/s")
+        self.force = _zero_laws(3) if self.force is None else _laws(self.force, "force", 3, "N")
+        self.torque = _zero_laws(3) if self.torque is None else _laws(self.torque, "torque", 3, "N m")
+
+    # prescribed motion -------------------------------------------------
+    def position_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Prescribed R_o1, its velocity and acceleration at t (inertial axes; m, m/s, m/s^2)."""
+        r, v, a = np.array(self.position), np.zeros(3), np.zeros(3)
+        for i, law in enumerate(self.position_laws or ()):
+            if law is not None:
+                r[i] += law.value_at(t)
+                v[i] = law.rate_at(t)
+                a[i] = law.accel_at(t)
+        return r, v, a
+
+    def attitude_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Prescribed body-1 DCM A_1 (r_body = A_1 r_inertial), angular velocity and acceleration.
+
+        Angular velocity (rad/s) and acceleration (rad/s^2) are in body-1 axes.
+        """
+        c = np.array(self.attitude)
+        if self.attitude_law is None:
+            return c, np.zeros(3), np.zeros(3)
+        n = np.array(self.attitude_axis)
+        law = self.attitude_law
+        return (rotation_matrix(self.attitude_axis, law.value_at(t)).T @ c,
+                law.rate_at(t) * n, law.accel_at(t) * n)
+
+
+# ------------------------------------------------------------------ bodies
+@dataclass(kw_only=True)
+class FlexibleBody:
+    """A Timoshenko beam along its body x axis, from O_i (x=0) to the tip (x=length).
+
+    length (m), cells (mesh intervals), degree (Lagrange 1..4), rho (kg/m^3),
+    E, G (Pa), A (m^2), J torsion constant, Iy, Iz (m^4), shear factors
+    ky, kz and torsion factor kx (-), Jxx, Jyy, Jzz cross-section mass
+    moments per unit length (kg m; defaults rho*(Iy+Iz), rho*Iy, rho*Iz).
+    initial_displacement / initial_velocity: amplitudes a of
+    (u_y, u_z, psi_x, psi_y, psi_z) with shape a*(x/length)^2
+    ((m, m, rad, rad, rad) and per second).
+    """
+
+    name: str | None = None
+    length: float
+    cells: int
+    degree: int = 2
+    rho: float
+    E: float
+    G: float
+    A: float
+    J: float | None = None
+    Iy: float
+    Iz: float
+    ky: float = 5 / 6
+    kz: float = 5 / 6
+    kx: float = 1.0
+    Jxx: float | None = None
+    Jyy: float | None = None
+    Jzz: float | None = None
+    initial_displacement: tuple[float, ...] = (0.0,) * 5
+    initial_velocity: tuple[float, ...] = (0.0,) * 5
+
+    @property
+    def mass_per_length(self) -> float:
+        """rho*A (kg/m)."""
+        return self.rho * self.A
+
+    def __post_init__(self) -> None:
+        if self.name is not None:
+            self.name = check_str(self.name, "name")
+        self.length = check_real(self.length, "length", gt=0, unit="m")
+        self.cells = check_int(self.cells, "cells", ge=1)
+        if not (isinstance(self.degree, numbers.Integral) and not isinstance(self.degree, bool)
+                and self.degree in (1, 2, 3, 4)):
+            raise SceneError("degree", "must be one of 1, 2, 3, 4", self.degree)
+        self.degree = int(self.degree)
+        units = {"rho": "kg/m^3", "E": "Pa", "G": "Pa", "A": "m^2", "Iy": "m^4", "Iz": "m^4"}
+        for name, unit in units.items():
+            setattr(self, name, check_real(getattr(self, name), name, gt=0, unit=unit))
+        self.J = check_real(self.Iy + self.Iz if self.J is None else self.J, "J", gt=0, unit="m^4")
+        for name in ("ky", "kz", "kx"):
+            setattr(self, name, check_real(getattr(self, name), name, gt=0, le=1.5))
+        defaults = {"Jxx": self.Iy + self.Iz, "Jyy": self.Iy, "Jzz": self.Iz}
+        for name, moment in defaults.items():
+            value = getattr(self, name)
+            value = self.rho * moment if value is None else value
+            setattr(self, name, check_real(value, name, gt=0, unit="kg m"))
+        self.initial_displacement = check_vector(self.initial_displacement, "initial_displacement",
+                                                 5, "m, m, rad, rad, rad")
+        self.initial_velocity = check_vector(self.initial_velocity, "initial_velocity",
+                                             5, "m/s, m/s, rad/s, rad/s, rad/s")
+
+
+@dataclass(kw_only=True)
+class RigidBody:
+    """A rigid body with axes at its hinge point O_i.
+
+    mass (kg); com (m): centre of mass from O_i, body axes; inertia (kg m^2):
+    3x3 about the centre of mass, body axes; next_hinge (m): where the next
+    hinge sits, from O_i, body axes.
+    """
+
+    name: str | None = None
+    mass: float
+    com: Vec3 = (0.0, 0.0, 0.0)
+    inertia: Mat3
+    next_hinge: Vec3 = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.name is not None:
+            self.name = check_str(self.name, "name")
+        self.mass = check_real(self.mass, "mass", gt=0, unit="kg")
+        self.com = check_vector(self.com, "com", unit="m")
+        self.next_hinge = check_vector(self.next_hinge, "next_hinge", unit="m")
+        m = check_matrix3(self.inertia, "inertia", "kg m^2")
+        scale = float(np.abs(m).max())
+        if scale == 0.0 or np.abs(m - m.T).max() > 1e-12 * scale:
+            raise SceneError("inertia", "must be symmetric and positive definite (kg m^2)", self.inertia)
+        p = np.linalg.eigvalsh(0.5 * (m + m.T))
+        if p.min() <= 0.0:
+            raise SceneError("inertia", f"must be positive definite; eigenvalues {_show3(p)} (kg m^2)",
+                             self.inertia)
+        if p.max() > p.sum() - p.max() + 1e-12 * p.sum():
+            raise SceneError("inertia", f"principal moments {_show3(p)} violate the triangle "
+                             "inequality I1 <= I2 + I3 (kg m^2)", self.inertia)
+        self.inertia = tuple(tuple(float(v) for v in row) for row in m)
+
+
+# ------------------------------------------------------------------ loads
+@dataclass(kw_only=True)
+class DistributedLoad:
+    """Loads per unit length on flexible body ``body``, in its body axes.
+
+    force (N/m) and torque (N m/m): 3 entries, each a number, an Expr or an
+    expression string in x (m) and t (s) (see dolfmb.expressions).
+    """
+
+    body: str
+    force: tuple[float | Expr, float | Expr, float | Expr] = (0.0, 0.0, 0.0)
+    torque: tuple[float | Expr, float | Expr, float | Expr] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        self.body = check_str(self.body, "body")
+        self.force = _components(self.force, "force", "N/m")
+        self.torque = _components(self.torque, "torque", "N m/m")
+
+
+def _components(value: Any, path: str, unit: str) -> tuple:
+    seq = check_list(value, path, 3, f"numbers or expression strings ({unit})")
+    out = []
+    for i, item in enumerate(seq):
+        p = f"{path}[{i}]"
+        if isinstance(item, Expr):
+            out.append(item)
+        elif isinstance(item, str):
+            out.append(parse_expression(item, p))
+        elif is_real(item):
+            out.append(check_real(item, p, unit=unit))
+        else:
+            raise SceneError(p, f"must be a number or an expression string ({unit})", item)
+    return tuple(out)
+
+
+# ------------------------------------------------------------------ scene
+@dataclass(kw_only=True)
+class Scene:
+    """The whole problem: bodies[0] hangs on the base, hinges[k] joins bodies[k] to bodies[k+1]."""
+
+    name: str = "scene"
+    model: Model = field(default_factory=Model)
+    solver: Solver = field(default_factory=Solver)
+    base: Base
+    bodies: list[Body]
+    hinges: list[Joint] = field(default_factory=list)
+    loads: list[DistributedLoad] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.name = check_str(self.name, "name")
+        for name, cls in (("model", Model), ("solver", Solver), ("base", Base)):
+            if not isinstance(getattr(self, name), cls):
+                raise SceneError(name, f"must be a {cls.__name__} (got {type(getattr(self, name)).__name__})")
+        self.bodies = self._items("bodies", (FlexibleBody, RigidBody))
+        self.hinges = self._items("hinges", (Joint,))
+        self.loads = self._items("loads", (DistributedLoad,))
+        if not self.bodies:
+            raise SceneError("bodies", "at least one body is required")
+        if not any(isinstance(b, FlexibleBody) for b in self.bodies):
+            raise SceneError("bodies", "at least one flexible body is required")
+        seen: set[str] = set()
+        for k, body in enumerate(self.bodies):
+            if body.name is None:
+                body.name = f"body{k + 1}"
+            if body.name in seen:
+                raise SceneError(f"bodies[{k}].name", "duplicate body name; names must be unique", body.name)
+            seen.add(body.name)
+        need = len(self.bodies) - 1
+        if len(self.hinges) != need:
+            raise SceneError("hinges", f"{len(self.hinges)} given but {len(self.bodies)} bodies need "
+                             f"exactly {need} (hinge k joins body k to body k+1)")
+        flexible = [b.name for b in self.bodies if isinstance(b, FlexibleBody)]
+        for k, load in enumerate(self.loads):
+            if load.body not in flexible:
+                raise SceneError(f"loads[{k}].body", "must name a flexible body; flexible bodies: "
+                                 + ", ".join(flexible), load.body)
+
+    def _items(self, name: str, classes: tuple[type, ...]) -> list:
+        items = getattr(self, name)
+        if not isinstance(items, (list, tuple)):
+            raise SceneError(name, "must be a list", items)
+        allowed = " or ".join(c.__name__ for c in classes)
+        for k, item in enumerate(items):
+            if not isinstance(item, classes):
+                raise SceneError(f"{name}[{k}]", f"must be a {allowed} (got {type(item).__name__})")
+        return list(items)
+
+    def body(self, name: str) -> Body:
+        """The body called ``name``."""
+        for b in self.bodies:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+
+# ------------------------------------------------------------------ loading
+_TOP_KEYS = ("name", "model", "solver", "base", "bodies", "hinges", "loads")
+_JOINT_KEYS = ("axes", "angles", "rates", "rotation", "angular_velocity", "torques")
+_BASE_KEYS = ("kind", "position", "attitude", "axes", "angles", "rates", "rotation",
+              "angular_velocity", "torques", "attitude_axis", "attitude_law", "position_laws",
+              "velocity", "force", "torque")
+
+
+def _table(d: Any, path: str, known: tuple[str, ...] | list[str]) -> dict:
+    if not isinstance(d, dict):
+        raise SceneError(path, "must be a table", d)
+    for key in d:
+        if key not in known:
+            raise SceneError(join_path(path, str(key)), "unknown key; allowed: " + ", ".join(known))
+    return d
+
+
+def _keys(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
+def _make(cls: type, d: dict, path: str):
+    for f in fields(cls):
+        if f.default is MISSING and f.default_factory is MISSING and f.name not in d:
+            raise SceneError(join_path(path, f.name), "required key missing")
+    try:
+        return cls(**d)
+    except SceneError as exc:
+        raise exc.prefixed(path) from None
+
+
+def _array(d: dict, key: str) -> list:
+    value = d.get(key, [])
+    if not isinstance(value, list):
+        raise SceneError(key, f"must be an array of tables [[{key}]]", value)
+    return value
+
+
+def _base_from_dict(d: Any, path: str = "base") -> Base:
+    _table(d, path, _BASE_KEYS)
+    if "kind" not in d:
+        raise SceneError(f"{path}.kind", "required key missing; one of " + ", ".join(BASE_KINDS))
+    kind = check_choice(d["kind"], f"{path}.kind", BASE_KINDS)
+    rest = dict(d)
+    if kind in JOINT_KINDS:
+        jd = {k: rest.pop(k) for k in _JOINT_KEYS if k in rest}
+        rest["joint"] = _make(Joint, {"kind": kind, **jd}, path)
+    else:
+        for key in _JOINT_KEYS:
+            if key == "angular_velocity":
+                if key in rest and kind != "free":
+                    raise _not_for(f"{path}.{key}", ("spherical", "free"))
+            elif key in rest:
+                raise _not_for(f"{path}.{key}", JOINT_KINDS)
+    return _make(Base, rest, path)
+
+
+def _body_from_dict(d: Any, path: str) -> Body:
+    if not isinstance(d, dict):
+        raise SceneError(path, "must be a table", d)
+    if "kind" not in d:
+        raise SceneError(f"{path}.kind", "required key missing; one of " + ", ".join(BODY_KINDS))
+    kind = check_choice(d["kind"], f"{path}.kind", BODY_KINDS)
+    cls = FlexibleBody if kind == "flexible" else RigidBody
+    _table(d, path, ("name", "kind") + _keys(cls)[1:])
+    return _make(cls, {k: v for k, v in d.items() if k != "kind"}, path)
+
+
+def scene_from_dict(d: dict) -> Scene:
+    """Build and validate a :class:`Scene` from a dict with the TOML layout."""
+    _table(d, "", _TOP_KEYS)
+    if "base" not in d:
+        raise SceneError("base", "required table missing")
+    if "bodies" not in d:
+        raise SceneError("bodies", "required key missing (at least one [[bodies]] table)")
+    kwargs: dict[str, Any] = {}
+    if "name" in d:
+        kwargs["name"] = d["name"]
+    for key, cls in (("model", Model), ("solver", Solver)):
+        kwargs[key] = _make(cls, _table(d.get(key, {}), key, _keys(cls)), key)
+    kwargs["base"] = _base_from_dict(d["base"])
+    kwargs["bodies"] = [_body_from_dict(b, f"bodies[{k}]") for k, b in enumerate(_array(d, "bodies"))]
+    kwargs["hinges"] = [_make(Joint, _table(h, f"hinges[{k}]", _keys(Joint)), f"hinges[{k}]")
+                        for k, h in enumerate(_array(d, "hinges"))]
+    kwargs["loads"] = [_make(DistributedLoad, _table(ld, f"loads[{k}]", _keys(DistributedLoad)),
+                             f"loads[{k}]") for k, ld in enumerate(_array(d, "loads"))]
+    return Scene(**kwargs)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a TOML scene file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise SceneError(str(p), "file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(str(p), f"TOML syntax error: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(str(p), f"cannot read file ({exc})") from None
+    return scene_from_dict(data)
+
+
+# ------------------------------------------------------------------ dumping
+def _law_dict(law: Any, path: str) -> Any:
+    if law is None:
+        return None
+    if not isinstance(law, TimeLaw):
+        raise SceneError(path, "a Python callable cannot be written to a scene dict", law)
+    return {"law": law.law, **{k: getattr(law, k) for k in LAW_KEYS[law.law]}}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value.text if isinstance(value, Expr) else value
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """The inverse of :func:`scene_from_dict` (TOML layout, plain lists/dicts).
+
+    ``scene_from_dict(scene_to_dict(s)) == s``.  Callable torques cannot be
+    written and raise SceneError; None entries of position_laws stay None
+    (TOML cannot hold them).
+    """
+    def laws(seq, path):
+        return [_law_dict(v, f"{path}[{i}]") for i, v in enumerate(seq)]
+
+    def joint(j: Joint, path: str) -> dict:
+        d: dict[str, Any] = {"kind": j.kind}
+        if j.kind == "spherical":
+            d.update(rotation=list(j.rotation), angular_velocity=list(j.angular_velocity))
+        else:
+            d.update(axes=_plain(j.axes), angles=list(j.angles), rates=list(j.rates))
+        d["torques"] = laws(j.torques, f"{path}.torques")
+        return d
+
+    b = scene.base
+    base: dict[str, Any] = {"kind": b.kind, "position": list(b.position), "attitude": _plain(b.attitude)}
+    if b.joint is not None:
+        base.update({k: v for k, v in joint(b.joint, "base").items() if k != "kind"})
+    if b.kind == "prescribed":
+        base["attitude_axis"] = list(b.attitude_axis)
+        if b.attitude_law is not None:
+            base["attitude_law"] = _law_dict(b.attitude_law, "base.attitude_law")
+        if b.position_laws is not None:
+            base["position_laws"] = laws(b.position_laws, "base.position_laws")
+    if b.kind == "free":
+        base.update(velocity=list(b.velocity), angular_velocity=list(b.angular_velocity),
+                    force=laws(b.force, "base.force"), torque=laws(b.torque, "base.torque"))
+    bodies = []
+    for body in scene.bodies:
+        kind = "flexible" if isinstance(body, FlexibleBody) else "rigid"
+        bodies.append({"kind": kind, **{f.name: _plain(getattr(body, f.name)) for f in fields(body)}})
+    return {
+        "name": scene.name,
+        "model": {f.name: getattr(scene.model, f.name) for f in fields(Model)},
+        "solver": {f.name: getattr(scene.solver, f.name) for f in fields(Solver)},
+        "base": base,
+        "bodies": bodies,
+        "hinges": [joint(h, f"hinges[{k}]") for k, h in enumerate(scene.hinges)],
+        "loads": [{"body": ld.body, "force": _plain(ld.force), "torque": _plain(ld.torque)}
+                  for ld in scene.loads],
+    }

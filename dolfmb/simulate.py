@@ -1,0 +1,113 @@
+"""Run a scene: build the system, step it, record and write the results."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .coupling import active_fields
+from .integrate import Integrator, SolverError
+from .results import Recorder
+from .scene import FlexibleBody, Scene
+from .system import System
+
+
+class Progress:
+    """A one-line progress bar on stderr, shown once a run lasts a few seconds."""
+
+    def __init__(self, total: int, enabled: bool, delay: float = 2.0):
+        self.total, self.enabled, self.delay = total, enabled and sys.stderr.isatty() or enabled == "always", delay
+        self.start = time.perf_counter()
+        self._last = 0.0
+        self.shown = False
+
+    def update(self, done: int) -> None:
+        now = time.perf_counter() - self.start
+        if not self.enabled or now < self.delay or now - self._last < 0.25:
+            return
+        self._last, self.shown = now, True
+        frac = done / self.total
+        eta = now / max(frac, 1e-12) * (1 - frac)
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {done}/{self.total} steps  eta {eta:6.1f} s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+
+
+def simulate(scene: Scene, output: Path | str | None = None, progress: bool = True,
+             comm=None) -> dict[str, np.ndarray]:
+    """Integrate ``scene`` from 0 to ``scene.solver.t_end`` and return the channels.
+
+    The NPZ file ``output`` (if given) is rewritten as the run goes and once
+    more at the end, also when the solver fails (then :class:`SolverError`
+    is raised after writing).
+    """
+    from mpi4py import MPI
+
+    comm = comm or MPI.COMM_WORLD
+    check_runnable(scene)
+    system = System(scene, comm, conservative=scene.solver.method == "midpoint")
+    integrator = Integrator(system)
+    recorder = Recorder(system, Path(output) if output is not None else None)
+    integrator.set_time(0.0)
+    recorder.accumulate_work(0.0)
+    recorder.record(0.0)
+    bar = Progress(integrator.n_steps, progress and comm.rank == 0)
+    try:
+        for n in range(1, integrator.n_steps + 1):
+            t = integrator.step()
+            integrator.set_time(t)
+            recorder.accumulate_work(t)
+            if n % scene.solver.output_every == 0 or n == integrator.n_steps:
+                recorder.record(t)
+            bar.update(n)
+    finally:
+        bar.close()
+        recorder.flush()
+        integrator.destroy()
+    return recorder.arrays()
+
+
+def check_runnable(scene: Scene) -> None:
+    """Combinations the solver cannot treat correctly are errors, not wrong numbers."""
+    if not scene.model.rotatory_inertia and scene.solver.method == "midpoint":
+        raise ValueError(
+            "model.rotatory_inertia = false with solver.method = 'midpoint': the section rotations "
+            "become algebraic unknowns, which the midpoint rule does not control; use "
+            "solver.method = 'alpha' with solver.rho_inf < 1"
+        )
+
+
+def describe(scene: Scene) -> str:
+    """A human-readable summary of the model: bodies, unknowns, switches."""
+    from .coupling import build_layout
+
+    lay = build_layout(scene)
+    lines = [f"scene: {scene.name}"]
+    m = scene.model
+    lines.append(f"model: shear={m.shear} rotatory_inertia={m.rotatory_inertia} torsion={m.torsion}")
+    s = scene.solver
+    lines.append(f"solver: method={s.method} dt={s.dt:g} s t_end={s.t_end:g} s "
+                 f"({int(round(s.t_end / s.dt))} steps)" + (f" rho_inf={s.rho_inf:g}" if s.method == "alpha" else ""))
+    lines.append(f"base: {scene.base.kind}")
+    n_field = 0
+    for b, body in enumerate(scene.bodies):
+        if isinstance(body, FlexibleBody):
+            nodes = body.cells * body.degree - 1
+            n_field += 2 * nodes * len(active_fields(scene))
+            lines.append(f"  body {b + 1} '{body.name}': flexible, l={body.length:g} m, {body.cells} cells P{body.degree}, "
+                         f"rho A={body.rho * body.A:g} kg/m, EI=({body.E * body.Iy:g}, {body.E * body.Iz:g}) N m^2")
+        else:
+            lines.append(f"  body {b + 1} '{body.name}': rigid, m={body.mass:g} kg")
+        if b < len(scene.hinges):
+            lines.append(f"  hinge {b + 2}: {scene.hinges[b].kind}")
+    lines.append(f"unknowns: {n_field} interior field values + {lay.nq} global coordinates + {lay.nw} global speeds")
+    for slot in lay.slots:
+        lines.append(f"  {slot.name}: {slot.kind}, {slot.q.stop - slot.q.start} coordinates, {slot.w.stop - slot.w.start} speeds")
+    return "\n".join(lines)

@@ -1,0 +1,311 @@
+"""The monolithic system: Lagrangian -> residual and Jacobian forms.
+
+Unknowns (four blocks): the interior elastic fields ``fq`` and their rates
+``fw`` (one 5-component Lagrange space per block, cloned), and the real-space
+globals ``gq`` (coordinates) and ``gw`` (speeds); see :mod:`dolfmb.coupling`.
+
+The Lagrangian is ``L = T - V`` with T from (16, 17) and V from (25, 26), the
+virtual work from (27). The equations of motion are the paper's Lagrange
+equations in quasi-coordinates (57), with the elastic PDEs (34b, c) in weak
+form and the end-point conditions (36c-f) = (77c-f) coming out of the tip
+unknowns' rows; in one variational statement, for all test directions,
+
+    d/dt (dT/dw . D)  +  dT/dw . D_hamel  -  dL/dq|_w . D_q  -  Q . D  =  0,
+
+* ``D`` maps each speed to its test direction; for a free base the rows of
+  V_o1 and omega_1 are combined into the inertial linear momentum
+  ``P = C_1^T dT/dV_o1`` and angular momentum about the origin
+  ``H = C_1^T dT/domega_1 + R_o1 x P`` (that is (76e, f) premultiplied by
+  C_1^T and (39, 45) used), so that their balance is a conservation law;
+* ``D_hamel`` gives ``omega~ dT/domega`` of (58) for 3-axis hinges;
+* ``dL/dq|_w`` at fixed speeds, through virtual rotations for 3-axis
+  rotations (``B^T dL/dq`` of (57));
+* ``Q . D`` is the virtual power of the applied loads (27, 78).
+
+Time rates ``d/dt`` of the momenta are taken in one of two ways, both from
+the same forms: as the directional derivative along the state rate (any
+PETSc TS method; used for generalized-alpha) or, for the implicit midpoint
+rule, as the exact difference ``(Pi(y_{n+1}) - Pi(y_n)) / dt`` with
+``y_{n+1,n} = y_{n+1/2} +- dt/2 ydot``. The second form conserves linear and
+angular momentum of a free chain to solver tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import basix.ufl
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from . import forms
+from .bodies import N_FIELDS, ROOT, BodyMesh, build_body_mesh, end_dofs
+from .coupling import Globals, active_fields, build_layout, chain_frames, vec
+from .laws import TimeLaw
+from .rotations import quaternion_rate
+from .scene import FlexibleBody, RigidBody, Scene
+
+
+@dataclass
+class Unknowns:
+    """The four blocks of the state, their rates, and the prescribed motion."""
+
+    fq: fem.Function
+    fw: fem.Function
+    gq: fem.Function
+    gw: fem.Function
+    rates: list[fem.Function]
+    pert: fem.Function
+    gp: fem.Function  # prescribed base motion at the evaluation time
+    gp_rate: fem.Function
+    gp_minus: fem.Function  # ... at t - dt/2 and t + dt/2 (midpoint rule)
+    gp_plus: fem.Function
+
+    @property
+    def state(self) -> list[fem.Function]:
+        return [self.fq, self.fw, self.gq, self.gw]
+
+
+class System:
+    """Forms of the monolithic hybrid system of a scene."""
+
+    def __init__(self, scene: Scene, comm: MPI.Intracomm = MPI.COMM_WORLD, conservative: bool = True):
+        self.scene = scene
+        self.comm = comm
+        self.bm: BodyMesh = build_body_mesh(scene, comm)
+        self.layout = build_layout(scene)
+        msh = self.bm.mesh
+
+        def real(n: int) -> fem.FunctionSpace:
+            return fem.functionspace(msh, basix.ufl.real_element("interval", value_shape=(max(n, 1),)))
+
+        self.spaces = [self.bm.field_space, self.bm.rate_space, real(self.layout.nq), real(self.layout.nw)]
+        state = [fem.Function(V, name=n) for V, n in zip(self.spaces, ("fq", "fw", "gq", "gw"))]
+        rates = [fem.Function(V, name=f"{n}_rate") for V, n in zip(self.spaces, ("fq", "fw", "gq", "gw"))]
+        P = real(18)
+        self.u = Unknowns(*state, rates, fem.Function(real(self.layout.npert), name="pert"),
+                          fem.Function(P), fem.Function(P), fem.Function(P), fem.Function(P))
+        self.time = fem.Constant(msh, 0.0)
+        self.dt = fem.Constant(msh, 1.0)
+        self.inv_dt = fem.Constant(msh, 1.0)
+        self.shift = fem.Constant(msh, 1.0)
+        self.conservative = conservative
+        self.globals = Globals(self.layout, self.u.gq, self.u.gw, self.u.pert, self.u.gp)
+        self._build_loads()
+        self._build_energies()
+        self._build_residual()
+        self.bcs = self._boundary_conditions()
+
+    # --- measures -------------------------------------------------------
+    def dx(self, b: int, **kw):
+        return ufl.Measure("dx", domain=self.bm.mesh, subdomain_data=self.bm.cell_tags, **kw)(b + 1)
+
+    @property
+    def ds_root(self):
+        """A single vertex (root of the first flexible body): globals-only terms."""
+        b0 = min(self.bm.offsets)
+        return ufl.Measure("ds", domain=self.bm.mesh, subdomain_data=self.bm.facet_tags)(ROOT + b0)
+
+    # --- fields of a flexible body ----------------------------------------
+    def body_fields(self, b: int, interior, tip_values):
+        """The 5 fields of body ``b`` and their x-derivatives: interior + phi * tip."""
+        phi = self.bm.tip_basis
+        f = [interior[k] + phi * tip_values[k] for k in range(N_FIELDS)]
+        df = [interior[k].dx(0) + phi.dx(0) * tip_values[k] for k in range(N_FIELDS)]
+        return f, df
+
+    def axial(self, b: int):
+        return ufl.SpatialCoordinate(self.bm.mesh)[0] - self.bm.offsets[b]
+
+    # --- loads ------------------------------------------------------------
+    def _build_loads(self):
+        """Constants for hinge torques and base loads; UFL for distributed loads."""
+        msh = self.bm.mesh
+        self.torque_constants: list[tuple[fem.Constant, object]] = []  # (constant, law or callable)
+        self.joint_torques: dict[str, list[fem.Constant]] = {}
+        joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
+        joints += [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges)]
+        for name, joint in joints:
+            consts = []
+            for law in joint.torques:
+                c = fem.Constant(msh, 0.0)
+                self.torque_constants.append((c, law))
+                consts.append(c)
+            self.joint_torques[name] = consts
+        self.base_loads = None
+        if self.scene.base.kind == "free":
+            consts = []
+            for law in tuple(self.scene.base.force) + tuple(self.scene.base.torque):
+                c = fem.Constant(msh, 0.0)
+                self.torque_constants.append((c, law))
+                consts.append(c)
+            self.base_loads = consts
+
+    def update_loads(self, t: float, state_callback=None):
+        """Evaluate time laws at ``t``; callables get ``(t, state)``."""
+        for const, law in self.torque_constants:
+            if isinstance(law, TimeLaw):
+                const.value = law.value_at(t)
+            elif callable(law) and state_callback is not None:
+                const.value = float(law(t, state_callback()))
+
+    def _distributed_load(self, b: int):
+        """Sum of the distributed force and torque vectors acting on body ``b``."""
+        x = self.axial(b)
+        name = self.scene.bodies[b].name
+        force = ufl.as_vector([0.0, 0.0, 0.0])
+        torque = ufl.as_vector([0.0, 0.0, 0.0])
+        for load in self.scene.loads:
+            if load.body != name:
+                continue
+
+            def to_ufl(v):
+                return float(v) if isinstance(v, (int, float)) else v.evaluate(x, self.time, ufl)
+
+            force = force + ufl.as_vector([to_ufl(v) for v in load.force])
+            torque = torque + ufl.as_vector([to_ufl(v) for v in load.torque])
+        return force, torque
+
+    # --- energies -----------------------------------------------------------
+    def _build_energies(self):
+        """T (16, 17, rigid bodies), V (25, 26) and the power of the loads (27)."""
+        g, u = self.globals, self.u
+        self.frames = chain_frames(self.scene, g)
+        base = self.frames[0]
+        self.base_V, self.base_Omega = base.V_o, base.Omega_r
+
+        T_terms, V_form, power = [], 0, 0
+        q_degree = 2 * self.bm.degree - 1  # p-point Gauss rule for the shear term (no locking)
+        for b, body in enumerate(self.scene.bodies):
+            fr = self.frames[b]
+            if isinstance(body, RigidBody):
+                T_terms.append((forms.rigid_kinetic_energy(body, fr.V_o, fr.Omega_r), self.ds_root))
+                continue
+            sec = forms.section(body, self.scene.model)
+            x = self.axial(b)
+            f, df = self.body_fields(b, u.fq, g.tip_fields(b, g.gq))
+            r, _ = self.body_fields(b, u.fw, g.tip_fields(b, g.gw))
+            T_terms.append((forms.kinetic_energy_density(sec, x, fr.V_o, fr.Omega_r, f, r), self.dx(b)))
+            V_form += forms.bending_torsion_energy_density(sec, df) * self.dx(b)
+            V_form += forms.shear_energy_density(sec, f, df) * self.dx(b, metadata={"quadrature_degree": q_degree})
+            force, torque = self._distributed_load(b)
+            power += forms.distributed_power_density(force, torque, x, fr.V_o, fr.Omega_r, r) * self.dx(b)
+        for name, consts in self.joint_torques.items():
+            slot = self.layout.get(name)
+            omega = vec(g.gw, slot.w)
+            power += sum(c * omega[k] for k, c in enumerate(consts)) * self.ds_root
+        if self.base_loads is not None:
+            F, M = ufl.as_vector(self.base_loads[:3]), ufl.as_vector(self.base_loads[3:])
+            power += (ufl.dot(F, base.V_o) + ufl.dot(M, base.Omega_r)) * self.ds_root
+        self.T_terms = T_terms
+        self.T = sum(e * m for e, m in T_terms)
+        self.V = V_form
+        self.power = power
+        # momenta (Noether): P = C_1^T dT/dV_o1, H = C_1^T dT/domega_1 + R_o1 x P
+        A1, R1 = self.frames[0].A, self.frames[0].R_o
+        pV = [ufl.dot(A1.T, ufl.diff(e, self.base_V)) for e, _ in T_terms]
+        pW = [ufl.dot(A1.T, ufl.diff(e, self.base_Omega)) + ufl.cross(R1, ufl.dot(A1.T, ufl.diff(e, self.base_V)))
+              for e, _ in T_terms]
+        self.momentum_forms = [sum(p[k] * m for p, (_, m) in zip(pV, T_terms)) for k in range(3)]
+        self.momentum_forms += [sum(p[k] * m for p, (_, m) in zip(pW, T_terms)) for k in range(3)]
+
+    # --- residual -----------------------------------------------------------
+    def _directions(self, tests):
+        """Test directions D, D_hamel, D_q, D_pi (see the module docstring)."""
+        t_fq, t_fw, t_gq, t_gw = tests
+        lay, g = self.layout, self.globals
+        D = [t_gw[k] for k in range(lay.nw)] or [0]
+        Dh = [0] * max(lay.nw, 1)
+        Dq = [0] * max(lay.nq, 1)
+        Dpi = [0] * max(lay.npert, 1)
+        A1, R1 = self.frames[0].A, self.frames[0].R_o
+        for slot in lay.slots:
+            tw = vec(t_gw, slot.w)
+            if slot.kind == "base-free":
+                dP, dH = ufl.as_vector([tw[0], tw[1], tw[2]]), ufl.as_vector([tw[3], tw[4], tw[5]])
+                DV = ufl.dot(A1, dP + ufl.cross(dH, R1))
+                DW = ufl.dot(A1, dH)
+                for k in range(3):
+                    D[slot.w.start + k] = DV[k]
+                    D[slot.w.start + 3 + k] = DW[k]
+                    Dq[slot.q.start + k] = (dP + ufl.cross(dH, R1))[k]
+                    Dpi[slot.pert.start + k] = DW[k]
+            elif slot.kind == "spherical":
+                omega = vec(g.gw, slot.w)
+                hamel = ufl.cross(tw, omega)
+                for k in range(3):
+                    Dh[slot.w.start + k] = hamel[k]
+                    Dpi[slot.pert.start + k] = tw[k]
+            else:  # hinge angles and tips: true generalized coordinates
+                for k in range(slot.w.stop - slot.w.start):
+                    Dq[slot.q.start + k] = tw[k]
+        return [ufl.as_vector(d) for d in (D, Dh, Dq, Dpi)]
+
+    def _kinematic_rows(self, tests):
+        """dq/dt = B(q) w (41b, 76a-d) for fields and globals."""
+        t_fq, _, t_gq, _ = tests
+        u, g = self.u, self.globals
+        fq_rate, _, gq_rate, _ = u.rates
+        rows = ufl.inner(t_fq, fq_rate - u.fw) * ufl.dx(domain=self.bm.mesh)
+        glob = 0
+        for slot in self.layout.slots:
+            tq, qd = vec(t_gq, slot.q), vec(gq_rate, slot.q)
+            q, w = vec(g.gq, slot.q), vec(g.gw, slot.w)
+            if slot.kind == "base-free":
+                A1 = self.frames[0].A
+                Rd = ufl.as_vector([qd[0], qd[1], qd[2]]) - ufl.dot(A1.T, ufl.as_vector([w[0], w[1], w[2]]))
+                quat = ufl.as_vector([q[3], q[4], q[5], q[6]])
+                Qd = ufl.as_vector([qd[3], qd[4], qd[5], qd[6]]) - quaternion_rate(quat, ufl.as_vector([w[3], w[4], w[5]]))
+                glob += ufl.dot(ufl.as_vector([tq[0], tq[1], tq[2]]), Rd) + ufl.dot(ufl.as_vector([tq[3], tq[4], tq[5], tq[6]]), Qd)
+            elif slot.kind == "spherical":
+                glob += ufl.dot(tq, qd - quaternion_rate(q, w))
+            else:
+                glob += ufl.dot(tq, qd - w)
+        return rows + glob * self.ds_root
+
+    def _rate(self, form):
+        """d/dt of a form: exact step difference (midpoint) or directional derivative."""
+        u = self.u
+        if self.conservative:
+            half = 0.5 * self.dt
+            plus = {f: f + half * r for f, r in zip(u.state, u.rates)}
+            minus = {f: f - half * r for f, r in zip(u.state, u.rates)}
+            plus[u.gp], minus[u.gp] = u.gp_plus, u.gp_minus
+            return self.inv_dt * (ufl.replace(form, plus) - ufl.replace(form, minus))
+        out = sum(ufl.derivative(form, f, r) for f, r in zip(u.state, u.rates))
+        return out + ufl.derivative(form, u.gp, u.gp_rate)
+
+    def _build_residual(self):
+        u = self.u
+        W = ufl.MixedFunctionSpace(*self.spaces)
+        tests = ufl.TestFunctions(W)
+        trials = ufl.TrialFunctions(W)
+        t_fw = tests[1]
+        t_fw_vec = ufl.as_vector([t_fw[k] for k in range(N_FIELDS)])
+        D, Dh, Dq, Dpi = self._directions(tests)
+        L = self.T - self.V
+        momentum = ufl.derivative(self.T, u.fw, t_fw) + ufl.derivative(self.T, u.gw, D)
+        hamel = ufl.derivative(self.T, u.gw, Dh)
+        gradient = ufl.derivative(L, u.fq, t_fw_vec) + ufl.derivative(L, u.gq, Dq) + ufl.derivative(L, u.pert, Dpi)
+        loads = ufl.derivative(self.power, u.fw, t_fw) + ufl.derivative(self.power, u.gw, D)
+        F = self._rate(momentum) + hamel - gradient - loads + self._kinematic_rows(tests)
+        J = sum(ufl.derivative(F, f, du) for f, du in zip(u.state, trials))
+        J += self.shift * sum(ufl.derivative(F, r, du) for r, du in zip(u.rates, trials))
+        self.F_ufl = ufl.extract_blocks(F)
+        self.J_ufl = ufl.extract_blocks(J)
+        self.F_form = fem.form(self.F_ufl)
+        self.J_form = fem.form(self.J_ufl)
+
+    def _boundary_conditions(self) -> list[fem.DirichletBC]:
+        """Interior parts vanish at roots (36a, b) and tips (tip values are globals)."""
+        bcs = []
+        for V in self.spaces[:2]:
+            dofs = end_dofs(V, self.bm, self.scene)
+            bcs.append(fem.dirichletbc(np.zeros(N_FIELDS), dofs, V))
+            if 2 not in active_fields(self.scene):
+                sub, _ = V.sub(2).collapse()
+                all_dofs = fem.locate_dofs_geometrical((V.sub(2), sub), lambda x: np.full(x.shape[1], True))
+                bcs.append(fem.dirichletbc(0.0, all_dofs[0], V.sub(2)))
+        return bcs
