@@ -10,7 +10,7 @@ FROM ghcr.io/fenics/dolfinx/dolfinx:v0.11.0
 
 # EGL + Mesa software rendering for off-screen pyvista/VTK (no X server).
 RUN apt-get -qq update && \
-    apt-get -y install --no-install-recommends libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri && \
+    apt-get -y install --no-install-recommends libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libopengl0 && \
     apt-get clean && rm -rf /var/lib/apt/lists/*
 
 ENV VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow \

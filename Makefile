@@ -9,11 +9,14 @@
 # .venv is created with the first Python >= 3.12 that .ci/find-python finds
 # (set PYTHON=/path/to/python3 to choose one). Extra pytest arguments:
 #   make test PYTEST_ARGS='-m slow'
+# With a DOLFINx of your own (conda, Spack) instead of the wheel:
+#   make test PYTHON=/path/to/that/python3 VENV_ARGS=--system-site-packages EXTRAS=viz,test
 
 VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 EXTRAS  ?= wheel,viz,test
+VENV_ARGS ?=
 PYTEST_ARGS ?=
 
 # Off-screen rendering without X: VTK through EGL, matplotlib through Agg.
@@ -27,6 +30,7 @@ RUN := PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VPY)
 .PHONY: demo test bench clean distclean venv
 
 demo: $(STAMP)
+	@mkdir -p results
 	$(RUN) demos/two_link_arm.py
 
 test: $(STAMP)
@@ -41,7 +45,7 @@ venv: $(STAMP)
 $(VPY):
 	@py="$$(PYTHON='$(PYTHON)' sh .ci/find-python)" || exit 1; \
 	echo "creating $(VENV) with $$py"; \
-	"$$py" -m venv $(VENV)
+	"$$py" -m venv $(VENV_ARGS) $(VENV)
 
 $(STAMP): pyproject.toml | $(VPY)
 	$(VPY) -m pip install -e '.[$(EXTRAS)]'

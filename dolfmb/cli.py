@@ -6,9 +6,9 @@
 Everything heavy (DOLFINx, the solver, matplotlib, pyvista) is imported inside
 the commands, so ``dolfmb --help`` answers at once.
 
-Exit codes: 0 success, 1 other handled error (missing file, missing optional
-dependency), 2 bad command line or invalid scene (``SceneError``), 3 solver
-failure (``SolverError``), 130 interrupted.
+Exit codes: 0 success, 1 other handled error (e.g. the viz extra missing for
+--plot/--png), 2 bad command line or invalid/missing scene (``SceneError``),
+3 solver failure (``SolverError``), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -85,8 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(scene_path: pathlib.Path):
-    if not scene_path.is_file():
-        raise _Handled(f"scene file not found: {scene_path}", EXIT_FAILURE)
+    # load_scene reports a missing or unreadable file as a SceneError too
     from dolfmb.scene import load_scene
 
     return load_scene(scene_path)
@@ -98,8 +97,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     output: pathlib.Path = args.output
     output.parent.mkdir(parents=True, exist_ok=True)
+    started_at = time.time()
     start = time.perf_counter()
-    simulate(scene, output, progress=not args.no_progress)
+    try:
+        simulate(scene, output, progress=not args.no_progress)
+    except Exception as exc:
+        if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
+            raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
+        raise
     wall = time.perf_counter() - start
     print(f"{PROG}: wrote {output} ({wall:.1f} s wall time)")
 

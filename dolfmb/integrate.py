@@ -151,8 +151,8 @@ class Integrator:
         ts.setTime(0.0)
         ts.setTimeStep(self.solver.dt)
         ts.setMaxSteps(10**9)
-        ts.setMaxTime(self.solver.t_end + 0.5 * self.solver.dt)
-        ts.setExactFinalTime(PETSc.TS.ExactFinalTime.MATCHSTEP)
+        ts.setMaxTime(self.solver.t_end + 10 * self.solver.dt)  # steps are counted by the caller
+        ts.setExactFinalTime(PETSc.TS.ExactFinalTime.STEPOVER)
         PETSc.Options().setValue(f"{prefix}ts_adapt_type", "none")
         ts.setMaxSNESFailures(1)
         ts.setErrorIfStepFails(False)
@@ -222,7 +222,7 @@ class Integrator:
         """Advance one step; the state functions then hold the new state."""
         ts = self.ts
         t0 = ts.getTime()
-        ts.setMaxTime(t0 + 1.5 * self.solver.dt)
+        ts.setTimeStep(self.solver.dt)
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
