@@ -31,6 +31,9 @@ from .scene import FlexibleBody, Scene
 from .system import System
 
 
+JACOBIAN_LAG = 20
+
+
 class SolverError(RuntimeError):
     """The time integration could not continue."""
 
@@ -156,6 +159,14 @@ class Integrator:
         PETSc.Options().setValue(f"{prefix}ts_adapt_type", "none")
         ts.setMaxSNESFailures(1)
         ts.setErrorIfStepFails(False)
+        # modified Newton: keep the factorised Jacobian over iterations and steps,
+        # refresh it every JACOBIAN_LAG iterations, and after a failed step
+        opts = PETSc.Options()
+        for key, value in (("snes_linesearch_type", "basic"), ("snes_lag_jacobian", JACOBIAN_LAG),
+                           ("snes_lag_jacobian_persists", "true")):
+            if not opts.hasName(prefix + key):
+                opts.setValue(prefix + key, value)
+        self.prefix = prefix
         snes = ts.getSNES()
         snes.setTolerances(rtol=self.solver.snes_rtol, atol=self.solver.snes_atol, max_it=self.solver.max_newton)
         ksp = snes.getKSP()
@@ -222,11 +233,22 @@ class Integrator:
         """Advance one step; the state functions then hold the new state."""
         ts = self.ts
         t0 = ts.getTime()
+        saved = ts.getSolution().copy()
         ts.setTimeStep(self.solver.dt)
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
         t = ts.getTime()
+        if reason < 0 or t <= t0:  # retry once with a fresh Jacobian in every iteration
+            saved.copy(ts.getSolution())
+            ts.setTime(t0)
+            ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
+            self._set_lag(1)
+            ts.step()
+            self._set_lag(JACOBIAN_LAG)
+            reason = snes.getConvergedReason()
+            t = ts.getTime()
+        saved.destroy()
         if reason < 0 or t <= t0:
             fnorm = snes.getFunctionNorm()
             why = "residual is not finite (NaN/Inf)" if not math.isfinite(fnorm) else (
@@ -240,6 +262,10 @@ class Integrator:
         if not all(np.all(np.isfinite(f.x.array)) for f in u.state):
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
         return t
+
+    def _set_lag(self, lag: int) -> None:
+        PETSc.Options().setValue(self.prefix + "snes_lag_jacobian", lag)
+        self.ts.getSNES().setFromOptions()
 
     def newton_iterations(self) -> int:
         return self.ts.getSNES().getIterationNumber()

@@ -52,7 +52,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
 
     comm = comm or MPI.COMM_WORLD
     check_runnable(scene)
-    import os; system = System(scene, comm, conservative=scene.solver.method == "midpoint" and not os.environ.get("NOCONS"))
+    system = System(scene, comm, conservative=scene.solver.method == "midpoint")
     integrator = Integrator(system)
     recorder = Recorder(system, Path(output) if output is not None else None)
     integrator.set_time(0.0)

@@ -32,11 +32,13 @@ angular momentum of a free chain to solver tolerance.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import basix.ufl
 import numpy as np
 import ufl
+import ufl.algorithms
 from dolfinx import fem
 from mpi4py import MPI
 
@@ -46,6 +48,11 @@ from .coupling import Globals, active_fields, build_layout, chain_frames, vec
 from .laws import TimeLaw
 from .rotations import quaternion_rate
 from .scene import FlexibleBody, RigidBody, Scene
+
+
+# These forms are large and evaluated at a handful of quadrature points: the C
+# compiler's optimiser costs far more at JIT time than it saves at run time.
+JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_CFLAGS", "-O0 -g0").split()}
 
 
 @dataclass
@@ -263,7 +270,7 @@ class System:
                 glob += ufl.dot(tq, qd - quaternion_rate(q, w))
             else:
                 glob += ufl.dot(tq, qd - w)
-        return rows + glob * self.ds_root
+        return rows, glob * self.ds_root
 
     def _rate(self, form):
         """d/dt of a form: exact step difference (midpoint) or directional derivative."""
@@ -278,6 +285,12 @@ class System:
         return out + ufl.derivative(form, u.gp, u.gp_rate)
 
     def _build_residual(self):
+        """Residual rows by block (kinematic rows, then dynamic rows) and Jacobian blocks.
+
+        The rows are built block by block from the directions (no
+        ``ufl.extract_blocks``, which costs tens of seconds on these forms);
+        Jacobian blocks that vanish identically are dropped.
+        """
         u = self.u
         W = ufl.MixedFunctionSpace(*self.spaces)
         tests = ufl.TestFunctions(W)
@@ -286,17 +299,24 @@ class System:
         t_fw_vec = ufl.as_vector([t_fw[k] for k in range(N_FIELDS)])
         D, Dh, Dq, Dpi = self._directions(tests)
         L = self.T - self.V
-        momentum = ufl.derivative(self.T, u.fw, t_fw) + ufl.derivative(self.T, u.gw, D)
-        hamel = ufl.derivative(self.T, u.gw, Dh)
-        gradient = ufl.derivative(L, u.fq, t_fw_vec) + ufl.derivative(L, u.gq, Dq) + ufl.derivative(L, u.pert, Dpi)
-        loads = ufl.derivative(self.power, u.fw, t_fw) + ufl.derivative(self.power, u.gw, D)
-        F = self._rate(momentum) + hamel - gradient - loads + self._kinematic_rows(tests)
-        J = sum(ufl.derivative(F, f, du) for f, du in zip(u.state, trials))
-        J += self.shift * sum(ufl.derivative(F, r, du) for r, du in zip(u.rates, trials))
-        self.F_ufl = ufl.extract_blocks(F)
-        self.J_ufl = ufl.extract_blocks(J)
-        self.F_form = fem.form(self.F_ufl)
-        self.J_form = fem.form(self.J_ufl)
+        field_kinematics, global_kinematics = self._kinematic_rows(tests)
+        field_dynamics = (self._rate(ufl.derivative(self.T, u.fw, t_fw))
+                          - ufl.derivative(L, u.fq, t_fw_vec) - ufl.derivative(self.power, u.fw, t_fw))
+        global_dynamics = (self._rate(ufl.derivative(self.T, u.gw, D)) + ufl.derivative(self.T, u.gw, Dh)
+                           - ufl.derivative(L, u.gq, Dq) - ufl.derivative(L, u.pert, Dpi)
+                           - ufl.derivative(self.power, u.gw, D))
+        rows = [field_kinematics, field_dynamics, global_kinematics, global_dynamics]
+        self.F_ufl = rows
+        self.J_ufl = [[self._jacobian_block(F, j, trials[j]) for j in range(4)] for F in rows]
+        self.F_form = fem.form(self.F_ufl, jit_options=JIT_OPTIONS)
+        self.J_form = fem.form(self.J_ufl, jit_options=JIT_OPTIONS)
+
+    def _jacobian_block(self, F, j: int, trial):
+        """dF/dU_j + shift dF/d(dU_j/dt), or None when it vanishes identically."""
+        u = self.u
+        block = ufl.derivative(F, u.state[j], trial) + self.shift * ufl.derivative(F, u.rates[j], trial)
+        expanded = ufl.algorithms.expand_derivatives(block)
+        return None if expanded.empty() else expanded
 
     def _boundary_conditions(self) -> list[fem.DirichletBC]:
         """Interior parts vanish at roots (36a, b) and tips (tip values are globals)."""
