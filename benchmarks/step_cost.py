@@ -1,0 +1,581 @@
+#!/usr/bin/env python
+"""Cost of one time step of dolfmb, and where it goes.
+
+Chains of N flexible aluminium tubes (revolute base about z, hinges about
+y, z, y, ...; small initial hinge rates and elastic velocities so the chain
+moves and bends) x cells per body x element degree.  For every configuration
+a fresh subprocess builds the System (timed: UFL construction vs fem.form =
+FFCx + C compiler when the JIT cache is cold), takes warm-up steps and then
+times steps with:
+
+* the residual and Jacobian callbacks (time.perf_counter around the
+  Integrator callbacks, via a subclass),
+* the linear solves (PETSc log events KSPSolve, MatLUFactorSym/Num, MatSolve),
+* the rest (PETSc TS/SNES and the Python of Integrator.step),
+
+Newton iterations, Jacobian evaluations, unknowns; then, on the assembled
+Jacobian, the cost of a bare sparse direct solve (the floor of any implicit
+step: fresh LU + solve, numeric refactorisation, solve with a reused factor),
+and bare assembly calls outside TS.  Prints a table and writes
+results/step_cost.json.
+
+Run from the repo root:  python benchmarks/step_cost.py [--quick] [--ten] [--cold]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET_MS = 0.5  # owner's target: 3 bodies x 20 P2 cells per step
+TARGET_CONFIG = (3, 20, 2)
+_MARK = "@@STEP_COST_JSON@@"
+
+# Aluminium tube, 25 mm outer diameter, 2 mm wall, 1 m long.
+ALU = dict(rho=2700.0, E=70e9, G=26e9)
+_DO, _DI = 0.025, 0.021
+TUBE = dict(A=math.pi / 4 * (_DO**2 - _DI**2), Iy=math.pi / 64 * (_DO**4 - _DI**4),
+            Iz=math.pi / 64 * (_DO**4 - _DI**4), J=math.pi / 32 * (_DO**4 - _DI**4), ky=0.5, kz=0.5)
+LENGTH = 1.0
+
+
+# --------------------------------------------------------------------------- scene
+def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "midpoint", dt: float = 1e-3,
+                t_end: float = 1.0, torques: bool = False, base_rate: float = 0.5,
+                hinge_rate: float = 0.3, tip_velocity: float = 0.02):
+    """The benchmark chain: revolute base about z, hinges about y, z, y, ...
+
+    ``torques``: a sinusoidal base torque and a ramped torque on hinge 2 (used
+    by work_precision.py) instead of relying on initial rates only.
+    """
+    import dolfmb  # noqa: F401  (loads the PETSc of the wheel before dolfinx)
+    from dolfmb.scene import Base, FlexibleBody, Joint, Scene, Solver, TimeLaw
+
+    bodies = [FlexibleBody(name=f"link{k + 1}", length=LENGTH, cells=cells, degree=degree, **ALU, **TUBE,
+                           initial_velocity=(tip_velocity, tip_velocity, 0.0, 0.0, 0.0))
+              for k in range(n_bodies)]
+    axes = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))  # hinge 2 about y, hinge 3 about z, ...
+    base_torque = (TimeLaw("sinusoid", amplitude=5.0, frequency=30.0),) if torques else None
+    base = Base(kind="revolute", joint=Joint(kind="revolute", axes=((0.0, 0.0, 1.0),), rates=(base_rate,),
+                                             torques=base_torque))
+    hinges = []
+    for k in range(n_bodies - 1):
+        tq = (TimeLaw("ramp", value=0.5, ramp_time=0.2),) if torques and k == 0 else None
+        hinges.append(Joint(kind="revolute", axes=(axes[k % 2],), rates=(hinge_rate * (-1) ** k,), torques=tq))
+    return Scene(name=f"chain{n_bodies}-c{cells}-p{degree}", base=base, bodies=bodies, hinges=hinges,
+                 solver=Solver(t_end=t_end, dt=dt, method=method))
+
+
+def timed_build(scene):
+    """Build System with its JIT phases timed; returns (system, info).
+
+    ufl_s: UFL construction in System (derivatives, replace, expand); fem_form_s:
+    dolfinx.fem.form in total, of which codegen_s (FFCx code generation) and cc_s
+    (the C compiler, through cffi) when a module is not in the cache yet;
+    compiled_modules: how many modules this build compiled (0 = warm cache).
+    """
+    import dolfinx.fem as dfem
+    import ffcx.codegeneration.jit as fjit
+    import ffcx.compiler
+
+    from dolfmb.system import System
+
+    spent = {"form": 0.0, "compile_objects": 0.0, "codegen": 0.0, "modules": 0}
+    originals = (dfem.form, fjit._compile_objects, ffcx.compiler.compile_ufl_objects)
+
+    def timed(fn, key, count=False):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[key] += time.perf_counter() - t0
+                if count:
+                    spent["modules"] += 1
+        return wrapper
+
+    dfem.form = timed(originals[0], "form")
+    fjit._compile_objects = timed(originals[1], "compile_objects", count=True)
+    ffcx.compiler.compile_ufl_objects = timed(originals[2], "codegen")
+    t0 = time.perf_counter()
+    try:
+        system = System(scene, conservative=scene.solver.method == "midpoint")
+    finally:
+        dfem.form, fjit._compile_objects, ffcx.compiler.compile_ufl_objects = originals
+    total = time.perf_counter() - t0
+    return system, {"build_s": total, "ufl_s": total - spent["form"], "fem_form_s": spent["form"],
+                    "codegen_s": spent["codegen"], "cc_s": spent["compile_objects"] - spent["codegen"],
+                    "compiled_modules": spent["modules"]}
+
+
+def make_timed_integrator(system):
+    """An Integrator whose TS callbacks are timed with perf_counter."""
+    from dolfmb.integrate import Integrator
+
+    class TimedIntegrator(Integrator):
+        def __init__(self, system):
+            self.reset_counters()
+            super().__init__(system)
+
+        def reset_counters(self):
+            self.t_res = self.t_jac = 0.0
+            self.n_res = self.n_jac = 0
+
+        def _ifunction(self, ts, t, Y, Ydot, F):
+            t0 = time.perf_counter()
+            super()._ifunction(ts, t, Y, Ydot, F)
+            self.t_res += time.perf_counter() - t0
+            self.n_res += 1
+
+        def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
+            t0 = time.perf_counter()
+            super()._ijacobian(ts, t, Y, Ydot, shift, J, P)
+            self.t_jac += time.perf_counter() - t0
+            self.n_jac += 1
+
+    return TimedIntegrator(system)
+
+
+# --------------------------------------------------------------------------- worker
+EVENTS = ("TSStep", "SNESSolve", "SNESFunctionEval", "SNESJacobianEval", "KSPSolve", "PCSetUp",
+          "MatLUFactorSym", "MatLUFactorNum", "MatSolve", "SNESLineSearch")
+
+
+def _events():
+    import dolfmb  # noqa: F401
+    from petsc4py import PETSc
+
+    return {name: PETSc.Log.Event(name).getPerfInfo() for name in EVENTS}
+
+
+def _event_diff(a, b):
+    return {k: {"time_s": b[k]["time"] - a[k]["time"], "count": int(b[k]["count"] - a[k]["count"])} for k in a}
+
+
+def _repeat(fn, budget_s: float, min_n: int = 3, max_n: int = 50) -> list[float]:
+    times = []
+    t_start = time.perf_counter()
+    while len(times) < max_n and (len(times) < min_n or time.perf_counter() - t_start < budget_s):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def lu_floor(J, orderings: list[str], budget_s: float) -> dict:
+    """Bare PETSc LU on the assembled Jacobian: fresh (symbolic + numeric) + solve,
+    numeric refactorisation (same pattern, what a Jacobian refresh costs), solve alone."""
+    from petsc4py import PETSc
+
+    b = J.createVecLeft()
+    b.setRandom()
+    x = J.createVecRight()
+    nnz = J.getInfo()["nz_used"]
+    out = {"n": J.getSize()[0], "nnz": int(nnz), "mat_type": J.getType(), "orderings": {}}
+    for ordering in orderings:
+        def make():
+            ksp = PETSc.KSP().create(J.comm)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("lu")
+            pc.setFactorSolverType("petsc")
+            pc.setFactorOrdering(ordering)
+            ksp.setOperators(J)
+            return ksp
+
+        fresh = []
+        t_start = time.perf_counter()
+        while len(fresh) < 20 and (len(fresh) < 3 or time.perf_counter() - t_start < budget_s):
+            ksp = make()
+            t0 = time.perf_counter()
+            ksp.setUp()
+            ksp.solve(b, x)
+            fresh.append(time.perf_counter() - t0)
+            factor_nnz = ksp.getPC().getFactorMatrix().getInfo()["nz_used"]
+            ksp.destroy()
+        ksp = make()
+        ksp.setUp()
+
+        def refactor():
+            # a changed matrix (same pattern): PCSetUp refactorises numerically only
+            J.setValue(0, 0, 0.0, addv=PETSc.InsertMode.ADD_VALUES)
+            J.assemble()
+            ksp.getPC().setUp()
+
+        ev0 = {k: PETSc.Log.Event(k).getPerfInfo()["count"] for k in ("MatLUFactorSym", "MatLUFactorNum")}
+        numeric = _repeat(refactor, budget_s / 2, max_n=20)
+        counts = {k: PETSc.Log.Event(k).getPerfInfo()["count"] - v for k, v in ev0.items()}
+        if counts["MatLUFactorNum"] != len(numeric) or counts["MatLUFactorSym"] != 0:
+            raise RuntimeError(f"refactorisation not measured as intended: {counts}, {len(numeric)} calls")
+        residual = J.createVecLeft()
+
+        def solve():
+            ksp.solve(b, x)
+
+        solves = _repeat(solve, budget_s / 4, min_n=5, max_n=200)
+        J.mult(x, residual)
+        residual.axpy(-1.0, b)
+        out["orderings"][ordering] = {
+            "fresh_lu_solve_ms": 1e3 * min(fresh), "numeric_refactor_ms": 1e3 * min(numeric),
+            "solve_ms": 1e3 * min(solves), "factor_nnz": int(factor_nnz), "fill": factor_nnz / nnz,
+            "relative_residual": residual.norm() / b.norm()}
+        ksp.destroy()
+        residual.destroy()
+    return out
+
+
+def worker(cfg: dict) -> dict:
+    import dolfmb  # noqa: F401  (first: loads the PETSc of the wheel)
+    from petsc4py import PETSc
+
+    PETSc.Log.begin()
+    import numpy as np
+    from dolfinx.fem import petsc as fem_petsc
+
+    scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"], method=cfg["method"], dt=cfg["dt"])
+    system, build = timed_build(scene)
+    t0 = time.perf_counter()
+    integ = make_timed_integrator(system)
+    build["integrator_s"] = time.perf_counter() - t0
+    snes = integ.ts.getSNES()
+    for _ in range(cfg["warmup"]):
+        integ.step()
+
+    integ.reset_counters()
+    ev0 = _events()
+    step_times, iters = [], []
+    cpu0 = time.process_time()
+    for _ in range(cfg["steps"]):
+        t0 = time.perf_counter()
+        integ.step()
+        step_times.append(time.perf_counter() - t0)
+        iters.append(snes.getIterationNumber())
+    cpu = time.process_time() - cpu0
+    ev = _event_diff(ev0, _events())
+    n = cfg["steps"]
+    total = sum(step_times)
+    lin = ev["KSPSolve"]["time_s"]
+    ms = lambda s: 1e3 * s / n  # noqa: E731  (per step, ms)
+    res = {
+        "config": cfg,
+        "unknowns": integ.x.getSize(),
+        "globals": system.layout.nq + system.layout.nw,
+        "build": build,
+        "step_ms": {"mean": ms(total), "median": 1e3 * statistics.median(step_times),
+                    "min": 1e3 * min(step_times), "max": 1e3 * max(step_times), "cpu": ms(cpu)},
+        "per_step_ms": {"residual_callback": ms(integ.t_res), "jacobian_callback": ms(integ.t_jac),
+                        "linear_solve": ms(lin),
+                        "lu_factor": ms(ev["MatLUFactorSym"]["time_s"] + ev["MatLUFactorNum"]["time_s"]),
+                        "triangular_solve": ms(ev["MatSolve"]["time_s"]),
+                        "rest": ms(total - integ.t_res - integ.t_jac - lin)},
+        "per_step": {"newton_iterations": sum(iters) / n, "residual_evaluations": integ.n_res / n,
+                     "jacobian_evaluations": integ.n_jac / n, "newton_min": min(iters), "newton_max": max(iters)},
+        "per_call_ms": {"residual_callback": 1e3 * integ.t_res / max(integ.n_res, 1),
+                        "jacobian_callback": 1e3 * integ.t_jac / max(integ.n_jac, 1)},
+        "petsc_events": ev,
+        "sim_time_reached_s": integ.ts.getTime(),
+    }
+
+    # bare calls outside TS at the current state
+    F, J, budget = integ.F, integ.J, cfg["budget_s"]
+    x = integ.ts.getSolution()
+    xdot = x.duplicate()
+    xdot.set(0.0)
+    t_now = integ.ts.getTime()
+
+    def load():
+        integ._load_state(x, xdot)
+        integ.set_time(t_now)
+
+    def vec():
+        with F.localForm() as local:
+            local.set(0.0)
+        fem_petsc.assemble_vector(F, system.F_form)
+        F.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+
+    def mat():
+        J.zeroEntries()
+        fem_petsc.assemble_matrix(J, system.J_form, system.bcs, diag=1.0)
+        J.assemble()
+
+    load()
+    res["bare_ms"] = {"load_state_set_time": 1e3 * min(_repeat(load, budget / 4, min_n=5, max_n=200)),
+                      "assemble_vector": 1e3 * min(_repeat(vec, budget / 2, max_n=100)),
+                      "assemble_matrix": 1e3 * min(_repeat(mat, budget, max_n=50))}
+    res["lu_floor"] = lu_floor(J, cfg["orderings"], budget)  # J as mat() left it: the current state
+    res["lu_floor"]["ts_ordering"] = "nd (PETSc default; the Integrator sets none)"
+    res["matrix_nnz"] = int(J.getInfo()["nz_used"])
+    res["finite_state"] = bool(all(np.all(np.isfinite(f.x.array)) for f in system.u.state))
+    xdot.destroy()
+    integ.destroy()
+    return res
+
+
+def cold_worker(cfg: dict) -> dict:
+    """Only build the System (run with XDG_CACHE_HOME set to an empty directory)."""
+    scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"], method=cfg["method"], dt=cfg["dt"])
+    _, build = timed_build(scene)
+    return {"config": cfg, "build": build}
+
+
+# --------------------------------------------------------------------------- driver
+def run_sub(cfg: dict, mode: str, env_extra: dict | None = None, timeout: float | None = None) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    env.update(env_extra or {})
+    cmd = [sys.executable, str(Path(__file__).resolve()), f"--{mode}", json.dumps(cfg)]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"config": cfg, "error": f"timed out after {timeout:.0f} s", "wall_s": time.perf_counter() - t0}
+    wall = time.perf_counter() - t0
+    for line in proc.stdout.splitlines():
+        if line.startswith(_MARK):
+            out = json.loads(line[len(_MARK):])
+            out["process_wall_s"] = wall
+            return out
+    tail = (proc.stderr or proc.stdout).strip().splitlines()[-15:]
+    return {"config": cfg, "error": f"worker failed (exit {proc.returncode})", "stderr_tail": tail,
+            "process_wall_s": wall}
+
+
+def machine_info() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    code = ("import dolfmb, dolfinx, ffcx, ufl; from petsc4py import PETSc; import json; "
+            "print(json.dumps({'dolfinx': dolfinx.__version__, 'ffcx': ffcx.__version__, "
+            "'ufl': ufl.__version__, 'petsc': '.'.join(map(str, PETSc.Sys.getVersion())), "
+            "'dolfmb': dolfmb.__version__}))")
+    versions = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                         text=True, check=True).stdout)
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    git = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "dolfmb"], capture_output=True, text=True)
+    return {"cores": os.cpu_count(), "cpu": cpu, "platform": platform.platform(),
+            "python": platform.python_version(), **versions,
+            "git": git.stdout.strip() + ("+dirty(dolfmb/)" if dirty.stdout.strip() else ""),
+            "load_average_at_start": os.getloadavg(),
+            "DOLFMB_CFLAGS": os.environ.get("DOLFMB_CFLAGS", "(default -O0 -g0)"),
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
+
+
+def _fmt(v, width=7, prec=2):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-".rjust(width)
+    return f"{v:{width}.{prec}f}"
+
+
+def print_table(results: list[dict]) -> None:
+    hdr = (f"{'N':>3} {'cells':>5} {'P':>2} {'unkn':>6} | {'step':>7} {'med':>7} {'cpu':>7} | {'resid':>7} {'jac':>7} "
+           f"{'linear':>7} {'rest':>7} | {'newt':>5} {'jac/st':>6} | {'LUfresh':>7} {'refac':>7} {'solve':>7} "
+           f"| {'build':>6} {'form':>6}")
+    print("\nper-step wall time (ms; mean over the timed steps, 'med' = median step, 'cpu' = process CPU time)")
+    print("resid/jac = residual/Jacobian callbacks (assembly), linear = KSPSolve, rest = TS/SNES + Python;")
+    print("LU columns: bare PETSc LU on the same Jacobian (ms), build/form = System() / fem.form seconds")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in results:
+        c = r["config"]
+        if "error" in r:
+            print(f"{c['bodies']:>3} {c['cells']:>5} {c['degree']:>2}   ERROR: {r['error']}")
+            continue
+        s, p, k, lu = r["step_ms"], r["per_step_ms"], r["per_step"], r["lu_floor"]["orderings"]
+        nd = lu.get("nd") or next(iter(lu.values()))
+        print(f"{c['bodies']:>3} {c['cells']:>5} {c['degree']:>2} {r['unknowns']:>6} | {_fmt(s['mean'])} "
+              f"{_fmt(s['median'])} {_fmt(s['cpu'])} | {_fmt(p['residual_callback'])} {_fmt(p['jacobian_callback'])} "
+              f"{_fmt(p['linear_solve'])} {_fmt(p['rest'])} | {k['newton_iterations']:5.2f} "
+              f"{k['jacobian_evaluations']:6.2f} | {_fmt(nd['fresh_lu_solve_ms'], prec=3)} "
+              f"{_fmt(nd['numeric_refactor_ms'], prec=3)} {_fmt(nd['solve_ms'], prec=3)} | "
+              f"{r['build']['build_s']:6.1f} {r['build']['fem_form_s']:6.1f}")
+
+
+def scaling(results: list[dict]) -> list[dict]:
+    """Cost per body relative to the 1-body chain of the same cells and degree (same run)."""
+    ok = {(r["config"]["bodies"], r["config"]["cells"], r["config"]["degree"]): r for r in results if "error" not in r}
+    rows = []
+    for (nb, cells, deg), r in sorted(ok.items()):
+        one = ok.get((1, cells, deg))
+        if nb == 1 or one is None:
+            continue
+
+        def ratio(get):
+            return get(r) / nb / get(one)
+
+        rows.append({
+            "bodies": nb, "cells": cells, "degree": deg,
+            "step_per_body_ratio": ratio(lambda x: x["step_ms"]["mean"]),
+            "residual_call_per_body_ratio": ratio(lambda x: x["per_call_ms"]["residual_callback"]),
+            "jacobian_call_per_body_ratio": ratio(lambda x: x["per_call_ms"]["jacobian_callback"]),
+            "bare_vector_per_body_ratio": ratio(lambda x: x["bare_ms"]["assemble_vector"]),
+            "bare_matrix_per_body_ratio": ratio(lambda x: x["bare_ms"]["assemble_matrix"]),
+            "lu_solve_per_body_ratio": ratio(lambda x: x["lu_floor"]["orderings"]["nd"]["solve_ms"])
+            if "nd" in r["lu_floor"]["orderings"] else None,
+            "newton_ratio": r["per_step"]["newton_iterations"] / one["per_step"]["newton_iterations"],
+            "build_per_body_ratio": ratio(lambda x: x["build"]["build_s"]),
+        })
+    return rows
+
+
+def print_scaling(rows: list[dict], cold: dict) -> None:
+    if rows:
+        print("\ncost per body relative to 1 body, same cells/degree ((t_N / N) / t_1; 1.0 = linear in N)")
+        hdr = (f"{'N':>3} {'cells':>5} {'P':>2} | {'step':>6} {'res/call':>8} {'jac/call':>8} {'bareF':>6} "
+               f"{'bareJ':>6} {'LUsolve':>7} | {'newton x':>8} {'build':>6}")
+        print(hdr)
+        print("-" * len(hdr))
+        for s in rows:
+            lu = s["lu_solve_per_body_ratio"]
+            print(f"{s['bodies']:>3} {s['cells']:>5} {s['degree']:>2} | {s['step_per_body_ratio']:6.2f} "
+                  f"{s['residual_call_per_body_ratio']:8.2f} {s['jacobian_call_per_body_ratio']:8.2f} "
+                  f"{s['bare_vector_per_body_ratio']:6.2f} {s['bare_matrix_per_body_ratio']:6.2f} "
+                  f"{_fmt(lu, 7)} | {s['newton_ratio']:8.2f} {s['build_per_body_ratio']:6.2f}")
+    if cold:
+        print(f"\nJIT build of System() with an empty cache (s), flags {os.environ.get('DOLFMB_CFLAGS', '-O0 -g0')}")
+        for key, r in cold.items():
+            if "error" in r:
+                print(f"  {key}: ERROR {r['error']}")
+            else:
+                b = r["build"]
+                print(f"  {key}: total {b['build_s']:7.1f}  ufl {b['ufl_s']:6.1f}  fem.form {b['fem_form_s']:7.1f}"
+                      f" (FFCx codegen {b['codegen_s']:6.1f}, C compiler {b['cc_s']:7.1f}), "
+                      f"{b['compiled_modules']} modules")
+
+
+def print_breakdown(results: list[dict]) -> None:
+    print("\nbare calls outside TS (ms, best of repeats) and per-callback cost (ms per call)")
+    hdr = (f"{'N':>3} {'cells':>5} {'P':>2} | {'assemF':>7} {'assemJ':>7} {'load+t':>7} | {'resCB':>7} "
+           f"{'jacCB':>7} | {'nnz':>7} {'LUfill':>6} {'best ordering (fresh LU+solve ms)':>34}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in results:
+        if "error" in r:
+            continue
+        c, b, pc, lu = r["config"], r["bare_ms"], r["per_call_ms"], r["lu_floor"]
+        best = min(lu["orderings"].items(), key=lambda kv: kv[1]["fresh_lu_solve_ms"])
+        fill = lu["orderings"].get("nd", best[1])["fill"]
+        print(f"{c['bodies']:>3} {c['cells']:>5} {c['degree']:>2} | {_fmt(b['assemble_vector'])} "
+              f"{_fmt(b['assemble_matrix'])} {_fmt(b['load_state_set_time'], prec=3)} | "
+              f"{_fmt(pc['residual_callback'])} {_fmt(pc['jacobian_callback'])} | {lu['nnz']:>7} {fill:6.2f} "
+              f"{best[0] + ' ' + format(best[1]['fresh_lu_solve_ms'], '.3f'):>34}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="only 1 and 3 bodies x 20 cells x P1, P2, fewer steps")
+    ap.add_argument("--ten", action="store_true",
+                    help="also run 10-body chains (opt-in: their cold JIT compile takes long, see README)")
+    ap.add_argument("--bodies", type=int, nargs="+", help="override the body counts (e.g. --bodies 1 3 10)")
+    ap.add_argument("--cells", type=int, nargs="+", default=[20, 80], help="cells per body (default 20 80)")
+    ap.add_argument("--degrees", type=int, nargs="+", default=[1, 2], help="element degrees (default 1 2)")
+    ap.add_argument("--method", choices=("midpoint", "alpha"), default="midpoint")
+    ap.add_argument("--dt", type=float, default=1e-3, help="time step (s), default 1e-3")
+    ap.add_argument("--steps", type=int, default=50, help="timed steps (default 50)")
+    ap.add_argument("--warmup", type=int, default=5, help="warm-up steps (default 5)")
+    ap.add_argument("--budget", type=float, default=2.0,
+                    help="seconds per bare-call / LU measurement group (default 2)")
+    ap.add_argument("--orderings", default="nd,rcm,qmd,natural",
+                    help="PETSc LU orderings for the floor measurement (default nd,rcm,qmd,natural)")
+    ap.add_argument("--cold", action="store_true",
+                    help="also time System() with an empty JIT cache (XDG_CACHE_HOME = temp dir), "
+                         "once per (bodies, degree): the forms do not depend on the cell count")
+    ap.add_argument("--cold-timeout", type=float, default=1800.0, help="seconds per cold build (default 1800)")
+    ap.add_argument("--cflags", help="C flags for the form JIT (sets DOLFMB_CFLAGS, e.g. '-O2 -g0')")
+    ap.add_argument("--output", type=Path, default=ROOT / "results" / "step_cost.json")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--cold-worker", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.worker or args.cold_worker:
+        cfg = json.loads(args.worker or args.cold_worker)
+        out = worker(cfg) if args.worker else cold_worker(cfg)
+        print(_MARK + json.dumps(out), flush=True)
+        return 0
+
+    if args.cflags is not None:
+        os.environ["DOLFMB_CFLAGS"] = args.cflags
+    bodies = args.bodies or ([1, 3] if args.quick else [1, 3] + ([10] if args.ten else []))
+    cells = [20] if args.quick and args.cells == [20, 80] else args.cells
+    steps = min(args.steps, 20) if args.quick else args.steps
+    configs = [dict(bodies=nb, cells=c, degree=p, method=args.method, dt=args.dt, steps=steps,
+                    warmup=args.warmup, budget_s=args.budget / (2 if args.quick else 1),
+                    orderings=[o.strip() for o in args.orderings.split(",") if o.strip()])
+               for nb in bodies for p in args.degrees for c in cells]
+
+    t_start = time.perf_counter()
+    info = machine_info()
+    print(f"machine: {info['cores']} cores, {info['cpu']}, python {info['python']}, PETSc {info['petsc']}, "
+          f"DOLFINx {info['dolfinx']}, load avg {info['load_average_at_start'][0]:.2f}, "
+          f"JIT flags {info['DOLFMB_CFLAGS']}")
+
+    cold = {}
+    if args.cold:
+        for nb in bodies:
+            for p in args.degrees:
+                key = f"{nb} bodies P{p}"
+                with tempfile.TemporaryDirectory(prefix="dolfmb-cold-") as tmp:
+                    cfg = dict(configs[0], bodies=nb, degree=p, cells=cells[0])
+                    print(f"cold JIT build: {key} ...", flush=True)
+                    cold[key] = run_sub(cfg, "cold-worker", {"XDG_CACHE_HOME": tmp}, timeout=args.cold_timeout)
+                    b = cold[key].get("build")
+                    print(f"  {b['build_s']:.1f} s" if b else f"  {cold[key].get('error')}", flush=True)
+
+    results = []
+    for cfg in configs:
+        print(f"run: {cfg['bodies']} bodies x {cfg['cells']} cells P{cfg['degree']} ...", end=" ", flush=True)
+        r = run_sub(cfg, "worker")
+        results.append(r)
+        if "error" in r:
+            print(r["error"], *r.get("stderr_tail", []), sep="\n  ")
+        else:
+            print(f"{r['step_ms']['mean']:.2f} ms/step ({r['process_wall_s']:.0f} s incl. build "
+                  f"{r['build']['build_s']:.1f} s, {r['build']['compiled_modules']} modules compiled)", flush=True)
+
+    print_table(results)
+    print_breakdown(results)
+    rows = scaling(results)
+    print_scaling(rows, cold)
+
+    target = next((r for r in results if "error" not in r and
+                   (r["config"]["bodies"], r["config"]["cells"], r["config"]["degree"]) == TARGET_CONFIG), None)
+    target_info = {"target_ms": TARGET_MS, "config": dict(zip(("bodies", "cells", "degree"), TARGET_CONFIG))}
+    if target:
+        m = target["step_ms"]["mean"]
+        lu = target["lu_floor"]["orderings"]
+        best_solve = min(v["solve_ms"] for v in lu.values())
+        target_info.update(measured_ms=m, factor_over_target=m / TARGET_MS,
+                           floor_solve_ms_per_step=best_solve * target["per_step"]["newton_iterations"])
+        print(f"\ntarget: {TARGET_MS} ms/step for 3 bodies x 20 P2 cells; measured {m:.2f} ms/step "
+              f"= {m / TARGET_MS:.1f}x the target ({target['per_step']['newton_iterations']:.1f} Newton "
+              f"iterations/step; bare triangular solves alone would be "
+              f"{target_info['floor_solve_ms_per_step']:.3f} ms/step)")
+
+    out = {"machine": info, "load_average_at_end": os.getloadavg(), "args": {k: (str(v) if isinstance(v, Path) else v)
+           for k, v in vars(args).items() if k not in ("worker", "cold_worker")},
+           "target": target_info, "results": results, "scaling": rows, "cold_jit": cold,
+           "wall_s": time.perf_counter() - t_start}
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(out, indent=1))
+    print(f"\nwrote {args.output} ({out['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,216 @@
+#!/usr/bin/env python
+"""Work-precision of dolfmb: error of the tip deflection against wall time.
+
+The scene is the 3-body chain of step_cost.py (aluminium tubes, revolute base
+about z, hinges about y and z) driven by a sinusoidal base torque (5 N m,
+30 rad/s) and a ramped torque on hinge 2, run to t_end = 0.5 s.  The
+quantity is the elastic tip deflection (u_y, u_z) of the last body at t_end,
+in its body axes.  The error of a run is |d - d_ref| / |d_ref| against a
+reference run (P3, many cells, small dt, midpoint); a second, coarser
+reference-quality run estimates the error of the reference itself.
+
+Wall time is the stepping time (System build / JIT excluded, reported
+separately).  Prints a table and writes results/work_precision.json.  The
+reference is cached in results/work_precision_reference.json, keyed by its
+settings and a hash of dolfmb/*.py (use --recompute-reference to redo it).
+
+Run from the repo root:  python benchmarks/work_precision.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import inspect
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from step_cost import ROOT, chain_scene, machine_info, timed_build  # noqa: E402
+
+N_BODIES = 3
+T_END = 0.5
+
+
+def source_hash() -> str:
+    """Hash of what the reference depends on: dolfmb/*.py, the scene builder, N_BODIES, T_END."""
+    h = hashlib.sha256()
+    for p in sorted((ROOT / "dolfmb").glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    h.update(inspect.getsource(chain_scene).encode())
+    h.update(f"{N_BODIES} {T_END}".encode())
+    return h.hexdigest()[:16]
+
+
+def tip_deflection(system) -> list[float]:
+    """(u_y, u_z) of the last body's tip (m), body axes."""
+    slot = system.layout.get(f"tip{N_BODIES}")
+    gq = system.u.gq.x.array
+    return [float(gq[slot.q.start + slot.components.index(k)]) for k in (0, 1)]
+
+
+def run_case(system, dt: float, t_end: float = T_END) -> dict:
+    """Step a built System from t = 0 to t_end with dt (a fresh Integrator)."""
+    from dolfmb.integrate import Integrator, SolverError
+
+    system.scene.solver.dt = dt
+    system.scene.solver.t_end = t_end
+    integ = Integrator(system)
+    unknowns = integ.x.getSize()
+    n = integ.n_steps
+    newton = 0
+    cpu0 = time.process_time()
+    t0 = time.perf_counter()
+    try:
+        for _ in range(n):
+            integ.step()
+            newton += integ.newton_iterations()
+    except SolverError as exc:
+        integ.destroy()
+        return {"dt": dt, "unknowns": unknowns, "failed": str(exc), "wall_s": time.perf_counter() - t0}
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    t_final = integ.ts.getTime()
+    integ.destroy()
+    if abs(t_final - t_end) > 1e-9 * t_end:
+        return {"dt": dt, "unknowns": unknowns, "failed": f"ended at t = {t_final!r}", "wall_s": wall}
+    return {"dt": dt, "unknowns": unknowns, "steps": n, "wall_s": wall, "cpu_s": cpu, "ms_per_step": 1e3 * wall / n,
+            "newton_per_step": newton / n, "tip": tip_deflection(system)}
+
+
+def build(cells: int, degree: int, method: str):
+    scene = chain_scene(N_BODIES, cells, degree, method=method, dt=1e-3, t_end=T_END, torques=True)
+    system, info = timed_build(scene)
+    return system, info
+
+
+def rel_error(tip, ref) -> float:
+    return math.hypot(tip[0] - ref[0], tip[1] - ref[1]) / math.hypot(*ref)
+
+
+def reference(args) -> dict:
+    key = {"cells": args.ref_cells, "degree": args.ref_degree, "dt": args.ref_dt, "method": "midpoint",
+           "check_cells": args.ref_cells // 2, "check_dt": 2 * args.ref_dt, "source": source_hash()}
+    cache = args.output.parent / "work_precision_reference.json"
+    if cache.exists() and not args.recompute_reference:
+        stored = json.loads(cache.read_text())
+        if stored.get("key") == key:
+            print(f"reference: cached in {cache}")
+            return stored
+    print(f"reference: P{key['degree']} x {key['cells']} cells, dt {key['dt']:g} (midpoint) ...", flush=True)
+    system, binfo = build(key["cells"], key["degree"], "midpoint")
+    ref = run_case(system, key["dt"])
+    if "failed" in ref:
+        raise SystemExit(f"reference run failed: {ref['failed']}")
+    ref["build"] = binfo
+    print(f"  tip = ({ref['tip'][0]:.6e}, {ref['tip'][1]:.6e}) m in {ref['wall_s']:.0f} s", flush=True)
+    print(f"check: P{key['degree']} x {key['check_cells']} cells, dt {key['check_dt']:g} ...", flush=True)
+    system, binfo = build(key["check_cells"], key["degree"], "midpoint")
+    check = run_case(system, key["check_dt"])
+    check["build"] = binfo
+    if "failed" not in check:
+        check["rel_diff_to_reference"] = rel_error(check["tip"], ref["tip"])
+        print(f"  relative difference to the reference {check['rel_diff_to_reference']:.2e} "
+              f"({check['wall_s']:.0f} s)", flush=True)
+    out = {"key": key, "reference": ref, "check": check}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(out, indent=1))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a small grid (P1/P2 x 10 cells, two dt)")
+    ap.add_argument("--methods", nargs="+", default=["midpoint", "alpha"], choices=("midpoint", "alpha"))
+    ap.add_argument("--discretisations", nargs="+", default=["10x1", "40x1", "5x2", "10x2", "20x2", "5x3", "10x3"],
+                    help="cells x degree per body (default 10x1 40x1 5x2 10x2 20x2 5x3 10x3)")
+    ap.add_argument("--dts", type=float, nargs="+", default=[4e-3, 2e-3, 1e-3, 5e-4],
+                    help="time steps (s), default 4e-3 2e-3 1e-3 5e-4")
+    ap.add_argument("--ref-cells", type=int, default=24, help="reference cells per body (default 24)")
+    ap.add_argument("--ref-degree", type=int, default=3, help="reference degree (default 3)")
+    ap.add_argument("--ref-dt", type=float, default=1.25e-4, help="reference dt (s), default 1.25e-4")
+    ap.add_argument("--recompute-reference", action="store_true", help="ignore the cached reference")
+    ap.add_argument("--output", type=Path, default=ROOT / "results" / "work_precision.json")
+    args = ap.parse_args(argv)
+    if args.quick:
+        if args.discretisations == ap.get_default("discretisations"):
+            args.discretisations = ["10x1", "10x2"]
+        if args.dts == ap.get_default("dts"):
+            args.dts = [2e-3, 1e-3]
+
+    import dolfmb  # noqa: F401
+
+    t_start = time.perf_counter()
+    info = machine_info()
+    print(f"machine: {info['cores']} cores, {info['cpu']}, PETSc {info['petsc']}, load avg "
+          f"{info['load_average_at_start'][0]:.2f}, JIT flags {info['DOLFMB_CFLAGS']}")
+    ref = reference(args)
+    d_ref = ref["reference"]["tip"]
+
+    rows = []
+    for method in args.methods:
+        for disc in args.discretisations:
+            cells, degree = (int(v) for v in disc.lower().split("x"))
+            system, binfo = build(cells, degree, method)
+            for dt in args.dts:
+                r = run_case(system, dt)
+                r.update(method=method, cells=cells, degree=degree, build_s=binfo["build_s"])
+                if "failed" not in r:
+                    r["rel_error"] = rel_error(r["tip"], d_ref)
+                    print(f"{method:>8} {cells:>3} x P{degree} dt {dt:8.2e}: error {r['rel_error']:.2e}, "
+                          f"{r['wall_s']:6.2f} s ({r['ms_per_step']:.2f} ms/step, "
+                          f"{r['newton_per_step']:.1f} Newton/step)", flush=True)
+                else:
+                    print(f"{method:>8} {cells:>3} x P{degree} dt {dt:8.2e}: FAILED {r['failed']}", flush=True)
+                rows.append(r)
+
+    print(f"\nreference: P{ref['key']['degree']} x {ref['key']['cells']} cells/body, dt {ref['key']['dt']:g}, "
+          f"tip deflection of body {N_BODIES} at t = {T_END} s: u_y = {d_ref[0]:.6e} m, u_z = {d_ref[1]:.6e} m")
+    chk = ref["check"]
+    if "rel_diff_to_reference" in chk:
+        print(f"reference error estimate (P{ref['key']['degree']} x {ref['key']['check_cells']}, dt "
+              f"{ref['key']['check_dt']:g} vs reference): {chk['rel_diff_to_reference']:.1e}")
+    hdr = (f"{'method':>8} {'cells':>5} {'P':>2} {'unkn':>5} {'dt':>8} | {'rel.error':>9} {'wall s':>7} "
+           f"{'ms/step':>7} {'newton':>6} | {'build s':>7}")
+    print("\n" + hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        if "failed" in r:
+            print(f"{r['method']:>8} {r['cells']:>5} {r['degree']:>2} {r['unknowns']:>5} {r['dt']:8.1e} | FAILED")
+            continue
+        print(f"{r['method']:>8} {r['cells']:>5} {r['degree']:>2} {r['unknowns']:>5} {r['dt']:8.1e} | "
+              f"{r['rel_error']:9.2e} {r['wall_s']:7.2f} {r['ms_per_step']:7.2f} {r['newton_per_step']:6.2f} | "
+              f"{r['build_s']:7.1f}")
+
+    # Pareto front: cheapest run for each error level
+    ok = sorted((r for r in rows if "failed" not in r), key=lambda r: r["wall_s"])
+    front, best = [], math.inf
+    for r in ok:
+        if r["rel_error"] < best:
+            best = r["rel_error"]
+            front.append(r)
+    print("\nPareto front (no cheaper run is more accurate):")
+    for r in front:
+        print(f"  {r['wall_s']:7.2f} s  error {r['rel_error']:.2e}  {r['method']} {r['cells']} x P{r['degree']} "
+              f"dt {r['dt']:g}")
+
+    out = {"machine": info, "load_average_at_end": os.getloadavg(),
+           "scene": {"bodies": N_BODIES, "t_end": T_END, "quantity": "tip (u_y, u_z) of the last body, body axes",
+                     "torques": "base 5 sin(30 t) N m, hinge 2 ramp to 0.5 N m over 0.2 s"},
+           "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+           "reference": ref, "runs": rows, "pareto": [{k: r[k] for k in ("method", "cells", "degree", "dt",
+                                                                          "wall_s", "rel_error")} for r in front],
+           "wall_s": time.perf_counter() - t_start}
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(out, indent=1))
+    print(f"\nwrote {args.output} ({out['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Scenes shared by the dynamics tests (Python objects, no files)."""
+
+from __future__ import annotations
+
+from dolfmb.laws import TimeLaw
+from dolfmb.scene import Base, FlexibleBody, Joint, RigidBody, Scene, Solver
+
+
+def aluminium_bar(name: str, length: float, cells: int = 2, E: float = 1e8, degree: int = 2, **kw) -> FlexibleBody:
+    """A slender bar, 1 cm^2, softened (E) so that its modes are resolved by the steps used."""
+    return FlexibleBody(name=name, length=length, cells=cells, degree=degree, rho=2700.0, E=E, G=E / 2.6,
+                        A=1e-4, Iy=2e-9, Iz=3e-9, **kw)
+
+
+def free_chain(dt: float, t_end: float, method: str = "midpoint", E: float = 1e8, cells: int = 2) -> Scene:
+    """Free-floating chain of 3 flexible bodies, spherical then universal hinge,
+    rigid and elastic initial velocities, no load."""
+    bodies = [
+        aluminium_bar("a", 1.0, cells, E, initial_velocity=(0.05, -0.02, 0.1, 0.0, 0.0)),
+        aluminium_bar("b", 0.8, cells, E, initial_velocity=(0.0, 0.03, 0.0, 0.02, 0.0)),
+        aluminium_bar("c", 0.6, cells, E, initial_velocity=(0.02, 0.0, 0.0, 0.0, 0.05)),
+    ]
+    base = Base(kind="free", velocity=(0.1, -0.2, 0.05), angular_velocity=(0.3, -0.5, 0.8))
+    hinges = [
+        Joint(kind="spherical", rotation=(0.1, 0.2, -0.3), angular_velocity=(0.5, 0.2, -0.4)),
+        Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.3, -0.2), rates=(0.7, -0.5)),
+    ]
+    return Scene(name="free chain", solver=Solver(t_end=t_end, dt=dt, method=method, rho_inf=0.8),
+                 base=base, bodies=bodies, hinges=hinges)
+
+
+RIGID_LENGTHS = (1.0, 0.8, 0.6)
+RIGID_AXES = ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (1.0, 0.0, 0.0))
+RIGID_THETA0 = (0.1, 0.2, 0.0)
+RIGID_RATE0 = (0.5, -0.3, 1.0)
+RIGID_TORQUES = (TimeLaw(law="sinusoid", amplitude=2.0, frequency=3.0),
+                 TimeLaw(law="sinusoid", amplitude=1.0, frequency=5.0, phase=0.3),
+                 TimeLaw(law="constant", value=0.05))
+
+
+def stiff_chain(dt: float, t_end: float, method: str = "alpha", E: float = 1e14) -> Scene:
+    """Three very stiff bars, revolute hinges about z, y, x, driven by hinge torques."""
+    bodies = [FlexibleBody(name=f"link{i + 1}", length=length, cells=4, degree=2, rho=2700.0, E=E, G=E / 2.6,
+                           A=1e-3, Iy=1e-7, Iz=1.5e-7) for i, length in enumerate(RIGID_LENGTHS)]
+    joints = [Joint(kind="revolute", axes=(axis,), angles=(a,), rates=(r,), torques=(law,))
+              for axis, a, r, law in zip(RIGID_AXES, RIGID_THETA0, RIGID_RATE0, RIGID_TORQUES)]
+    return Scene(name="stiff chain", solver=Solver(t_end=t_end, dt=dt, method=method, rho_inf=0.5, output_every=10),
+                 base=Base(kind="revolute", joint=joints[0]), bodies=bodies, hinges=joints[1:])
+
+
+def loaded_arm(dt: float, t_end: float, method: str = "midpoint") -> Scene:
+    """Two flexible links on a revolute base with hinge torques and a distributed load."""
+    from dolfmb.expressions import parse_expression
+    from dolfmb.scene import DistributedLoad
+
+    bodies = [aluminium_bar("l1", 1.0, 3, 5e8), aluminium_bar("l2", 0.7, 3, 5e8)]
+    base = Base(kind="revolute", joint=Joint(kind="revolute", axes=((0, 0, 1),),
+                                             torques=(TimeLaw(law="sinusoid", amplitude=0.5, frequency=4.0),)))
+    hinges = [Joint(kind="revolute", axes=((0, 1, 0),), angles=(0.3,),
+                    torques=(TimeLaw(law="ramp", value=0.2, ramp_time=0.2),))]
+    loads = [DistributedLoad(body="l2", force=(0.0, parse_expression("0.3*sin(6*t)*x"), 0.1),
+                             torque=(0.01, 0.0, 0.0))]
+    return Scene(name="loaded arm", solver=Solver(t_end=t_end, dt=dt, method=method),
+                 base=base, bodies=bodies, hinges=hinges, loads=loads)
+
+
+def hub_with_appendage(dt: float, t_end: float) -> Scene:
+    """A free rigid hub carrying a flexible appendage on a revolute hinge."""
+    hub = RigidBody(name="hub", mass=20.0, com=(0.2, 0.05, 0.0),
+                    inertia=((1.0, 0.1, 0.0), (0.1, 2.0, 0.0), (0.0, 0.0, 2.5)), next_hinge=(0.4, 0.0, 0.0))
+    boom = aluminium_bar("boom", 2.0, 3, 1e9, initial_velocity=(0.05, 0.02, 0.0, 0.0, 0.0))
+    base = Base(kind="free", velocity=(0.0, 0.1, 0.0), angular_velocity=(0.0, 0.0, 0.2))
+    hinges = [Joint(kind="revolute", axes=((0, 0, 1),), rates=(0.3,))]
+    return Scene(name="hub", solver=Solver(t_end=t_end, dt=dt), base=base, bodies=[hub, boom], hinges=hinges)

@@ -1,0 +1,148 @@
+"""Dynamics of whole chains: invariants, energy balance, the rigid limit, MPI.
+
+Step sizes and tolerances come from convergence studies run on this stack
+(2 cores, DOLFINx 0.11), recorded next to each test. Scenes are in
+:mod:`tests.scenes`.
+
+Free-floating chain (3 bars, E = 1e9 Pa, 2 cells P2, spherical + universal
+hinges, 1 s), implicit midpoint in conservative form:
+
+    dt      |P - P0|   |H - H0|   max|E - E0|   rate
+    4e-3    3.0e-11    5.6e-11    4.77e-7
+    2e-3    5.6e-11    1.0e-10    1.20e-7       1.99
+    1e-3    7.0e-11    1.3e-10    3.27e-8       1.87
+
+(|P0| = 0.45 N s, |H0| = 0.76 N m s, E0 = 0.37 J; the momentum drift is the
+accumulated Newton tolerance.) Generalized-alpha (rho_inf = 0.8) on the same
+scene keeps P, H and E to 2e-6 .. 7e-6 relative, decreasing with dt but not
+at a clean rate: its residual is evaluated off the step secant, so the
+unresolved elastic modes leak into the invariants.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dolfmb.simulate import simulate
+
+from tests.reference.rigid_chain import simulate_chain
+from tests.scenes import (RIGID_AXES, RIGID_LENGTHS, RIGID_RATE0, RIGID_THETA0, RIGID_TORQUES, free_chain,
+                     hub_with_appendage, loaded_arm, stiff_chain)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def invariant_errors(r):
+    P, H, E = r["linear_momentum"], r["angular_momentum"], r["kinetic"] + r["strain"]
+    return (np.abs(P - P[0]).max() / np.abs(P[0]).max(), np.abs(H - H[0]).max() / np.abs(H[0]).max(),
+            np.abs(E - E[0]).max() / E[0])
+
+
+def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two():
+    errors = []
+    for dt in (4e-3, 2e-3, 1e-3):
+        r = simulate(free_chain(dt, 1.0, "midpoint", E=1e9), None, progress=False)
+        dP, dH, dE = invariant_errors(r)
+        assert dP < 1e-9 and dH < 1e-9, (dt, dP, dH)  # solver tolerance (rtol 1e-10), accumulated
+        errors.append(dE)
+    rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(np.abs(rates - 2.0) < 0.2), (errors, rates)
+
+
+def test_free_chain_alpha_invariants_small_and_decreasing():
+    errors = np.array([invariant_errors(simulate(free_chain(dt, 1.0, "alpha", E=1e9), None, progress=False))
+                       for dt in (4e-3, 1e-3)])
+    assert np.all(errors < 5e-5), errors
+    assert np.all(errors[1] < errors[0]), errors
+
+
+def test_free_chain_long_run_stays_bounded():
+    """10^4 midpoint steps: momenta to solver tolerance, energy error stays at its short-run size."""
+    r = simulate(free_chain(2e-3, 20.0, "midpoint", E=1e9), None, progress=False)
+    dP, dH, dE = invariant_errors(r)
+    assert len(r["t"]) == 10_001
+    assert dP < 1e-8 and dH < 1e-8, (dP, dH)
+    assert dE < 3 * 1.20e-7 / 0.37, dE  # short run (1 s) at this step: 1.2e-7 J of 0.37 J
+
+
+def test_free_hub_with_flexible_appendage_conserves_momenta():
+    r = simulate(hub_with_appendage(2e-3, 0.5), None, progress=False)
+    dP, dH, dE = invariant_errors(r)
+    assert dP < 1e-9 and dH < 1e-9, (dP, dH)
+    assert dE < 1e-4, dE
+
+
+def test_energy_balance_with_loads_converges_at_order_two():
+    """kinetic + strain - work is constant up to the time-discretisation error (rate 2)."""
+    errors = []
+    for dt in (4e-3, 2e-3, 1e-3):
+        r = simulate(loaded_arm(dt, 0.5), None, progress=False)
+        balance = r["kinetic"] + r["strain"] - r["work"]
+        assert np.abs(r["work"]).max() > 1e-3  # the loads do work
+        errors.append(np.abs(balance - balance[0]).max())
+    rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(np.abs(rates - 2.0) < 0.3), (errors, rates)
+
+
+def test_rigid_limit_matches_independent_rigid_multibody_solution():
+    """Very stiff bars reproduce a Newton-Euler rigid chain (hinge angles to 1e-5 over 2 s).
+
+    Measured (generalized-alpha, rho_inf = 0.5): max angle error 3.4e-5 at
+    dt = 2e-3, 9.2e-6 at 1e-3; the test runs dt = 5e-4.
+    """
+    r = simulate(stiff_chain(5e-4, 2.0), None, progress=False)
+    t = r["t"]
+    bodies = stiff_chain(5e-4, 2.0).bodies
+    mu = [b.rho * b.A for b in bodies]
+    Jc = np.array([(b.Jxx, b.Jyy, b.Jzz) for b in bodies])
+    theta, _ = simulate_chain(list(RIGID_LENGTHS), mu, Jc, np.array(RIGID_AXES), list(RIGID_THETA0),
+                              list(RIGID_RATE0), lambda s: np.array([law.value_at(s) for law in RIGID_TORQUES]), t)
+    assert abs(t[-1] - 2.0) < 1e-9
+    err = np.abs(r["joint_angles"] - theta).max()
+    assert err < 1e-5, err
+
+
+def test_galilean_invariance_of_prescribed_translation():
+    """A base moving at constant velocity gives exactly the clamped elastic response."""
+    from dolfmb.laws import TimeLaw
+    from dolfmb.scene import Base, Scene, Solver
+
+    from tests.scenes import aluminium_bar
+
+    body = aluminium_bar("beam", 1.0, 3, 1e9, initial_velocity=(0.1, -0.05, 0.2, 0.0, 0.0))
+    solver = Solver(t_end=0.1, dt=2e-3)
+    clamped = simulate(Scene(name="c", solver=solver, base=Base(kind="clamped"), bodies=[body]), None, progress=False)
+    moving = Base(kind="prescribed", position_laws=(TimeLaw(law="ramp", value=3.0, ramp_time=10.0),
+                                                    TimeLaw(law="ramp", value=-1.0, ramp_time=10.0), None))
+    driven = simulate(Scene(name="m", solver=solver, base=moving, bodies=[body]), None, progress=False)
+    assert np.abs(driven["tip_u"] - clamped["tip_u"]).max() < 1e-12
+    assert np.allclose(driven["base_position"][-1], [0.03, -0.01, 0.0], atol=1e-12)
+
+
+@pytest.mark.mpi
+def test_mpi_two_ranks_match_serial(tmp_path):
+    """The same scene under mpirun -n 2 gives the serial results to 1e-10."""
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "from dolfmb.simulate import simulate\n"
+        "from tests.scenes import loaded_arm\n"
+        "simulate(loaded_arm(2e-3, 0.1), sys.argv[1], progress=False)\n"
+    )
+    mpirun = Path(sys.executable).with_name("mpirun")
+    if not mpirun.exists():
+        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
+    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
+        cmd = [str(mpirun), "-n", str(n), sys.executable, str(script), str(tmp_path / name)]
+        subprocess.run(cmd, check=True, timeout=600, cwd=ROOT)
+    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    for key in ("joint_angles", "joint_rates", "tip_u", "tip_psi", "tip_position", "kinetic", "strain", "work",
+                "linear_momentum", "angular_momentum", "centreline"):
+        scale = max(np.abs(serial[key]).max(), 1e-30)
+        assert np.abs(serial[key] - parallel[key]).max() <= 1e-10 * scale, key
