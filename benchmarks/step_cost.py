@@ -55,22 +55,29 @@ def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "midpoi
                 hinge_rate: float = 0.3, tip_velocity: float = 0.02):
     """The benchmark chain: revolute base about z, hinges about y, z, y, ...
 
-    ``torques``: a sinusoidal base torque and a ramped torque on hinge 2 (used
-    by work_precision.py) instead of relying on initial rates only.
+    Default: no torques, small initial hinge rates (base_rate, +-hinge_rate,
+    rad/s) and elastic velocities (tip_velocity (x/l)^2, m/s, in u_y and u_z).
+    ``torques``: smooth hinge torques T (1 - cos w t) (zero value and rate at
+    t = 0, so few high modes are excited): base 10 N m at 20 rad/s, hinge 2
+    1 N m at 25 rad/s (work_precision.py, which also sets the rates to 0).
+    The forms do not depend on these values (they are constants or initial data).
     """
     import dolfmb  # noqa: F401  (loads the PETSc of the wheel before dolfinx)
     from dolfmb.scene import Base, FlexibleBody, Joint, Scene, Solver, TimeLaw
+
+    def one_minus_cos(value, frequency):
+        return TimeLaw("sinusoid", amplitude=value, frequency=frequency, phase=-math.pi / 2, offset=value)
 
     bodies = [FlexibleBody(name=f"link{k + 1}", length=LENGTH, cells=cells, degree=degree, **ALU, **TUBE,
                            initial_velocity=(tip_velocity, tip_velocity, 0.0, 0.0, 0.0))
               for k in range(n_bodies)]
     axes = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))  # hinge 2 about y, hinge 3 about z, ...
-    base_torque = (TimeLaw("sinusoid", amplitude=5.0, frequency=30.0),) if torques else None
+    base_torque = (one_minus_cos(10.0, 20.0),) if torques else None
     base = Base(kind="revolute", joint=Joint(kind="revolute", axes=((0.0, 0.0, 1.0),), rates=(base_rate,),
                                              torques=base_torque))
     hinges = []
     for k in range(n_bodies - 1):
-        tq = (TimeLaw("ramp", value=0.5, ramp_time=0.2),) if torques and k == 0 else None
+        tq = (one_minus_cos(1.0, 25.0),) if torques and k == 0 else None
         hinges.append(Joint(kind="revolute", axes=(axes[k % 2],), rates=(hinge_rate * (-1) ** k,), torques=tq))
     return Scene(name=f"chain{n_bodies}-c{cells}-p{degree}", base=base, bodies=bodies, hinges=hinges,
                  solver=Solver(t_end=t_end, dt=dt, method=method))

@@ -2,8 +2,9 @@
 """Work-precision of dolfmb: error of the tip deflection against wall time.
 
 The scene is the 3-body chain of step_cost.py (aluminium tubes, revolute base
-about z, hinges about y and z) driven by a sinusoidal base torque (5 N m,
-30 rad/s) and a ramped torque on hinge 2, run to t_end = 0.5 s.  The
+about z, hinges about y and z), starting at rest and driven by smooth hinge
+torques T (1 - cos w t): base 10 N m at 20 rad/s, hinge 2 1 N m at 25 rad/s,
+run to t_end = 0.5 s.  The
 quantity is the elastic tip deflection (u_y, u_z) of the last body at t_end,
 in its body axes.  The error of a run is |d - d_ref| / |d_ref| against a
 reference run (P3, many cells, small dt, midpoint); a second, coarser
@@ -84,7 +85,8 @@ def run_case(system, dt: float, t_end: float = T_END) -> dict:
 
 
 def build(cells: int, degree: int, method: str):
-    scene = chain_scene(N_BODIES, cells, degree, method=method, dt=1e-3, t_end=T_END, torques=True)
+    scene = chain_scene(N_BODIES, cells, degree, method=method, dt=1e-3, t_end=T_END, torques=True,
+                        base_rate=0.0, hinge_rate=0.0, tip_velocity=0.0)
     system, info = timed_build(scene)
     return system, info
 
@@ -201,7 +203,7 @@ def main(argv=None) -> int:
 
     out = {"machine": info, "load_average_at_end": os.getloadavg(),
            "scene": {"bodies": N_BODIES, "t_end": T_END, "quantity": "tip (u_y, u_z) of the last body, body axes",
-                     "torques": "base 5 sin(30 t) N m, hinge 2 ramp to 0.5 N m over 0.2 s"},
+                     "torques": "base 10 (1 - cos 20 t) N m, hinge 2 1 (1 - cos 25 t) N m; starts at rest"},
            "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
            "reference": ref, "runs": rows, "pareto": [{k: r[k] for k in ("method", "cells", "degree", "dt",
                                                                           "wall_s", "rel_error")} for r in front],

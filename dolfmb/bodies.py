@@ -51,16 +51,8 @@ class BodyMesh:
 def build_body_mesh(scene: Scene, comm: MPI.Intracomm = MPI.COMM_WORLD) -> BodyMesh:
     """Create the disjoint-interval mesh, its tags and the field spaces."""
     flexible = [(b, body) for b, body in enumerate(scene.bodies) if isinstance(body, FlexibleBody)]
-    degrees = {body.degree for _, body in flexible}
-    if len(degrees) > 1:
-        b0, first = flexible[0]
-        for b, body in flexible:
-            if body.degree != first.degree:
-                raise ValueError(
-                    f"bodies[{b}].degree = {body.degree}: all flexible bodies must share one "
-                    f"element degree for now (bodies[{b0}].degree = {first.degree})"
-                )
-    degree = degrees.pop()
+    degrees = {body.degree for _, body in flexible}  # one degree: checked by simulate.check_runnable
+    degree = max(degrees)
 
     offsets: dict[int, float] = {}
     points, cells, tags = [], [], []

@@ -26,7 +26,7 @@ from petsc4py import PETSc
 
 from .bodies import N_FIELDS
 from .coupling import active_fields
-from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector, rotation_about
+from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector
 from .scene import FlexibleBody, Scene
 from .system import System
 
@@ -49,22 +49,8 @@ def prescribed_motion(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
     ``omega_1 = a dtheta/dt``; the origin moves as ``R_o1 = R_0 + f(t)``
     (inertial) and ``V_o1 = C_1 dR_o1/dt`` (39).
     """
-    base = scene.base
-    C0 = np.asarray(base.attitude, dtype=float)
-    if base.attitude_law is not None:
-        a = np.asarray(base.attitude_axis, dtype=float)
-        law = base.attitude_law
-        th, thd, thdd = law.value_at(t), law.rate_at(t), law.accel_at(t)
-    else:
-        a, th, thd, thdd = np.array([0.0, 0.0, 1.0]), 0.0, 0.0, 0.0
-    C1 = rotation_about(a, th) @ C0
-    omega, omega_rate = a * thd, a * thdd
-    R = np.asarray(base.position, dtype=float).copy()
-    Rd, Rdd = np.zeros(3), np.zeros(3)
-    for k, law in enumerate(base.position_laws or (None, None, None)):
-        if law is not None:
-            R[k] += law.value_at(t)
-            Rd[k], Rdd[k] = law.rate_at(t), law.accel_at(t)
+    C1, omega, omega_rate = scene.base.attitude_at(t)
+    R, Rd, Rdd = scene.base.position_at(t)
     skew = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
     C1_rate = -skew @ C1  # (45)
     V = C1 @ Rd
@@ -138,7 +124,8 @@ class Integrator:
         self.bcs_rows = fem_petsc._bcs_by_block(fem_petsc._extract_function_spaces(system.F_form), system.bcs)
         system.dt.value = self.solver.dt
         system.inv_dt.value = 1.0 / self.solver.dt
-        self.callback_state = None
+        # feedback torques f(t, state) see the state being solved for (the stage state)
+        self.callback_state = lambda: self.joint_state(float(system.time.value))
 
         ts = PETSc.TS().create(comm)
         ts.setOptionsPrefix(prefix)
@@ -262,6 +249,14 @@ class Integrator:
         if not all(np.all(np.isfinite(f.x.array)) for f in u.state):
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
         return t
+
+    def joint_state(self, t: float) -> dict[str, np.ndarray]:
+        """What a feedback torque ``f(t, state)`` sees: hinge coordinates and speeds by hinge."""
+        u, state = self.system.u, {"t": t}
+        for slot in self.system.layout.slots:
+            if slot.kind in ("hinge", "spherical"):
+                state[slot.name] = {"angles": u.gq.x.array[slot.q].copy(), "rates": u.gw.x.array[slot.w].copy()}
+        return state
 
     def _set_lag(self, lag: int) -> None:
         PETSc.Options().setValue(self.prefix + "snes_lag_jacobian", lag)

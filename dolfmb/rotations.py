@@ -97,10 +97,3 @@ def quaternion_from_dcm(dcm) -> np.ndarray:
     q = np.array(q)
     return q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
 
-
-def rotation_about(axis, angle: float) -> np.ndarray:
-    """Direction cosines (numpy) of a rotation by ``angle`` about ``axis``."""
-    a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.cos(angle) * np.eye(3) - np.sin(angle) * k + (1 - np.cos(angle)) * np.outer(a, a)

@@ -112,7 +112,7 @@ class Solver:
 
     t_end: float = 1.0
     dt: float = 1e-3
-    method: str = "midpoint"
+    method: str = "alpha"
     rho_inf: float = 0.9
     snes_rtol: float = 1e-10
     snes_atol: float = 1e-12

@@ -11,7 +11,7 @@ import numpy as np
 from .coupling import active_fields
 from .integrate import Integrator, SolverError
 from .results import Recorder
-from .scene import FlexibleBody, Scene
+from .scene import FlexibleBody, Scene, SceneError
 from .system import System
 
 
@@ -77,11 +77,18 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
 def check_runnable(scene: Scene) -> None:
     """Combinations the solver cannot treat correctly are errors, not wrong numbers."""
     if not scene.model.rotatory_inertia and scene.solver.method == "midpoint":
-        raise ValueError(
-            "model.rotatory_inertia = false with solver.method = 'midpoint': the section rotations "
-            "become algebraic unknowns, which the midpoint rule does not control; use "
-            "solver.method = 'alpha' with solver.rho_inf < 1"
+        raise SceneError(
+            "model.rotatory_inertia",
+            "with solver.method = 'midpoint' the section rotations become algebraic unknowns, which the "
+            "midpoint rule does not control; use solver.method = 'alpha' with solver.rho_inf < 1",
+            False,
         )
+    degrees = {body.degree for body in scene.bodies if isinstance(body, FlexibleBody)}
+    if len(degrees) > 1:
+        first = next(b for b in scene.bodies if isinstance(b, FlexibleBody))
+        k, odd = next((k, b) for k, b in enumerate(scene.bodies) if isinstance(b, FlexibleBody) and b.degree != first.degree)
+        raise SceneError(f"bodies[{k}].degree", f"all flexible bodies must share one element degree for now "
+                         f"(the first has {first.degree})", odd.degree)
 
 
 def describe(scene: Scene) -> str:

@@ -71,4 +71,5 @@ def hub_with_appendage(dt: float, t_end: float) -> Scene:
     boom = aluminium_bar("boom", 2.0, 3, 1e9, initial_velocity=(0.05, 0.02, 0.0, 0.0, 0.0))
     base = Base(kind="free", velocity=(0.0, 0.1, 0.0), angular_velocity=(0.0, 0.0, 0.2))
     hinges = [Joint(kind="revolute", axes=((0, 0, 1),), rates=(0.3,))]
-    return Scene(name="hub", solver=Solver(t_end=t_end, dt=dt), base=base, bodies=[hub, boom], hinges=hinges)
+    return Scene(name="hub", solver=Solver(t_end=t_end, dt=dt, method="midpoint"), base=base, bodies=[hub, boom],
+                 hinges=hinges)
