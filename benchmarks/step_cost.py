@@ -10,7 +10,8 @@ times steps with:
 
 * the residual and Jacobian callbacks (time.perf_counter around the
   Integrator callbacks, via a subclass),
-* the linear solves (PETSc log events KSPSolve, MatLUFactorSym/Num, MatSolve),
+* the linear solves (PETSc log events KSPSolve + PCSetUp, which SNES runs
+  outside KSPSolve when the Jacobian is refreshed; MatLUFactorNum, MatSolve),
 * the rest (PETSc TS/SNES and the Python of Integrator.step),
 
 Newton iterations, Jacobian evaluations, unknowns; then, on the assembled
@@ -25,6 +26,7 @@ Run from the repo root:  python benchmarks/step_cost.py [--quick] [--ten] [--col
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -50,7 +52,7 @@ LENGTH = 1.0
 
 
 # --------------------------------------------------------------------------- scene
-def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "midpoint", dt: float = 1e-3,
+def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "alpha", dt: float = 1e-3,
                 t_end: float = 1.0, torques: bool = False, base_rate: float = 0.5,
                 hinge_rate: float = 0.3, tip_velocity: float = 0.02):
     """The benchmark chain: revolute base about z, hinges about y, z, y, ...
@@ -250,6 +252,10 @@ def worker(cfg: dict) -> dict:
     from dolfinx.fem import petsc as fem_petsc
 
     scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"], method=cfg["method"], dt=cfg["dt"])
+    if cfg.get("snes_rtol") is not None:
+        scene.solver.snes_rtol = cfg["snes_rtol"]
+    if cfg.get("jacobian_lag") is not None:  # the Integrator keeps an option that is already set
+        PETSc.Options().setValue("dolfmb_snes_lag_jacobian", cfg["jacobian_lag"])
     system, build = timed_build(scene)
     t0 = time.perf_counter()
     integ = make_timed_integrator(system)
@@ -271,7 +277,10 @@ def worker(cfg: dict) -> dict:
     ev = _event_diff(ev0, _events())
     n = cfg["steps"]
     total = sum(step_times)
-    lin = ev["KSPSolve"]["time_s"]
+    # PCSetUp (the LU refactorisation after a Jacobian refresh) runs outside KSPSolve in
+    # SNES with a lagged Jacobian; count it once either way
+    nested = ev["KSPSolve"]["time_s"] >= ev["MatSolve"]["time_s"] + 0.9 * ev["PCSetUp"]["time_s"]
+    lin = ev["KSPSolve"]["time_s"] + (0.0 if nested else ev["PCSetUp"]["time_s"])
     ms = lambda s: 1e3 * s / n  # noqa: E731  (per step, ms)
     res = {
         "config": cfg,
@@ -285,12 +294,14 @@ def worker(cfg: dict) -> dict:
                         "lu_factor": ms(ev["MatLUFactorSym"]["time_s"] + ev["MatLUFactorNum"]["time_s"]),
                         "triangular_solve": ms(ev["MatSolve"]["time_s"]),
                         "rest": ms(total - integ.t_res - integ.t_jac - lin)},
+        "linear_solve_definition": "KSPSolve" + ("" if nested else " + PCSetUp (not nested)"),
         "per_step": {"newton_iterations": sum(iters) / n, "residual_evaluations": integ.n_res / n,
                      "jacobian_evaluations": integ.n_jac / n, "newton_min": min(iters), "newton_max": max(iters)},
         "per_call_ms": {"residual_callback": 1e3 * integ.t_res / max(integ.n_res, 1),
                         "jacobian_callback": 1e3 * integ.t_jac / max(integ.n_jac, 1)},
         "petsc_events": ev,
         "sim_time_reached_s": integ.ts.getTime(),
+        "load_average": os.getloadavg(),
     }
 
     # bare calls outside TS at the current state
@@ -376,7 +387,11 @@ def machine_info() -> dict:
         pass
     git = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
     dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "dolfmb"], capture_output=True, text=True)
+    sha = hashlib.sha256()
+    for path in sorted((ROOT / "dolfmb").glob("*.py")):
+        sha.update(path.read_bytes())
     return {"cores": os.cpu_count(), "cpu": cpu, "platform": platform.platform(),
+            "dolfmb_sources_sha256": sha.hexdigest()[:16],
             "python": platform.python_version(), **versions,
             "git": git.stdout.strip() + ("+dirty(dolfmb/)" if dirty.stdout.strip() else ""),
             "load_average_at_start": os.getloadavg(),
@@ -390,23 +405,37 @@ def _fmt(v, width=7, prec=2):
     return f"{v:{width}.{prec}f}"
 
 
+def _key(r: dict) -> tuple:
+    c = r["config"]
+    return c["method"], c["bodies"], c["cells"], c["degree"]
+
+
+def _label(r: dict) -> str:
+    m, nb, cells, deg = _key(r)
+    return f"{m:>8} {nb:>3} {cells:>5} {deg:>2}"
+
+
+_LABEL_HDR = f"{'method':>8} {'N':>3} {'cells':>5} {'P':>2}"
+
+
 def print_table(results: list[dict]) -> None:
-    hdr = (f"{'N':>3} {'cells':>5} {'P':>2} {'unkn':>6} | {'step':>7} {'med':>7} {'cpu':>7} | {'resid':>7} {'jac':>7} "
+    hdr = (f"{_LABEL_HDR} {'unkn':>6} | {'step':>7} {'med':>7} {'cpu':>7} | {'resid':>7} {'jac':>7} "
            f"{'linear':>7} {'rest':>7} | {'newt':>5} {'jac/st':>6} | {'LUfresh':>7} {'refac':>7} {'solve':>7} "
            f"| {'build':>6} {'form':>6}")
-    print("\nper-step wall time (ms; mean over the timed steps, 'med' = median step, 'cpu' = process CPU time)")
-    print("resid/jac = residual/Jacobian callbacks (assembly), linear = KSPSolve, rest = TS/SNES + Python;")
-    print("LU columns: bare PETSc LU on the same Jacobian (ms), build/form = System() / fem.form seconds")
+    print("\nper-step time (ms): step = mean wall, med = median step, cpu = process CPU time. Breakdown:")
+    print("resid/jac = residual/Jacobian callbacks (assembly), linear = KSPSolve + PCSetUp (LU),")
+    print("rest = TS/SNES + Python of Integrator.step; newt = Newton iterations/step, jac/st = Jacobian")
+    print("evaluations/step (lagged). LU: bare PETSc LU (nd) on the same Jacobian (ms): fresh = symbolic +")
+    print("numeric + solve, refac = numeric only, solve = reused factor. build/form = System() / fem.form (s)")
     print(hdr)
     print("-" * len(hdr))
     for r in results:
-        c = r["config"]
         if "error" in r:
-            print(f"{c['bodies']:>3} {c['cells']:>5} {c['degree']:>2}   ERROR: {r['error']}")
+            print(f"{_label(r)}   ERROR: {r['error']}")
             continue
         s, p, k, lu = r["step_ms"], r["per_step_ms"], r["per_step"], r["lu_floor"]["orderings"]
         nd = lu.get("nd") or next(iter(lu.values()))
-        print(f"{c['bodies']:>3} {c['cells']:>5} {c['degree']:>2} {r['unknowns']:>6} | {_fmt(s['mean'])} "
+        print(f"{_label(r)} {r['unknowns']:>6} | {_fmt(s['mean'])} "
               f"{_fmt(s['median'])} {_fmt(s['cpu'])} | {_fmt(p['residual_callback'])} {_fmt(p['jacobian_callback'])} "
               f"{_fmt(p['linear_solve'])} {_fmt(p['rest'])} | {k['newton_iterations']:5.2f} "
               f"{k['jacobian_evaluations']:6.2f} | {_fmt(nd['fresh_lu_solve_ms'], prec=3)} "
@@ -414,21 +443,42 @@ def print_table(results: list[dict]) -> None:
               f"{r['build']['build_s']:6.1f} {r['build']['fem_form_s']:6.1f}")
 
 
+def print_breakdown(results: list[dict]) -> None:
+    print("\nbare calls outside TS (ms, best of repeats) and cost per callback call (ms)")
+    hdr = (f"{_LABEL_HDR} | {'assemF':>7} {'assemJ':>7} {'load+t':>7} | {'resCB':>7} "
+           f"{'jacCB':>7} | {'nnz':>7} {'LUfill':>6} {'best ordering (fresh LU+solve ms)':>34}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in results:
+        if "error" in r:
+            continue
+        b, pc, lu = r["bare_ms"], r["per_call_ms"], r["lu_floor"]
+        best = min(lu["orderings"].items(), key=lambda kv: kv[1]["fresh_lu_solve_ms"])
+        fill = lu["orderings"].get("nd", best[1])["fill"]
+        print(f"{_label(r)} | {_fmt(b['assemble_vector'])} "
+              f"{_fmt(b['assemble_matrix'])} {_fmt(b['load_state_set_time'], prec=3)} | "
+              f"{_fmt(pc['residual_callback'])} {_fmt(pc['jacobian_callback'])} | {lu['nnz']:>7} {fill:6.2f} "
+              f"{best[0] + ' ' + format(best[1]['fresh_lu_solve_ms'], '.3f'):>34}")
+
+
 def scaling(results: list[dict]) -> list[dict]:
-    """Cost per body relative to the 1-body chain of the same cells and degree (same run)."""
-    ok = {(r["config"]["bodies"], r["config"]["cells"], r["config"]["degree"]): r for r in results if "error" not in r}
+    """Cost per body relative to the 1-body chain of the same method, cells, degree (same run)."""
+    ok = {_key(r): r for r in results if "error" not in r}
     rows = []
-    for (nb, cells, deg), r in sorted(ok.items()):
-        one = ok.get((1, cells, deg))
+    for (method, nb, cells, deg), r in sorted(ok.items()):
+        one = ok.get((method, 1, cells, deg))
         if nb == 1 or one is None:
             continue
 
         def ratio(get):
             return get(r) / nb / get(one)
 
+        per_newton = lambda x: x["step_ms"]["mean"] / x["per_step"]["newton_iterations"]  # noqa: E731
         rows.append({
-            "bodies": nb, "cells": cells, "degree": deg,
+            "method": method, "bodies": nb, "cells": cells, "degree": deg,
             "step_per_body_ratio": ratio(lambda x: x["step_ms"]["mean"]),
+            "step_cpu_per_body_ratio": ratio(lambda x: x["step_ms"]["cpu"]),
+            "step_per_newton_per_body_ratio": ratio(per_newton),
             "residual_call_per_body_ratio": ratio(lambda x: x["per_call_ms"]["residual_callback"]),
             "jacobian_call_per_body_ratio": ratio(lambda x: x["per_call_ms"]["jacobian_callback"]),
             "bare_vector_per_body_ratio": ratio(lambda x: x["bare_ms"]["assemble_vector"]),
@@ -441,69 +491,64 @@ def scaling(results: list[dict]) -> list[dict]:
     return rows
 
 
-def print_scaling(rows: list[dict], cold: dict) -> None:
-    if rows:
-        print("\ncost per body relative to 1 body, same cells/degree ((t_N / N) / t_1; 1.0 = linear in N)")
-        hdr = (f"{'N':>3} {'cells':>5} {'P':>2} | {'step':>6} {'res/call':>8} {'jac/call':>8} {'bareF':>6} "
-               f"{'bareJ':>6} {'LUsolve':>7} | {'newton x':>8} {'build':>6}")
-        print(hdr)
-        print("-" * len(hdr))
-        for s in rows:
-            lu = s["lu_solve_per_body_ratio"]
-            print(f"{s['bodies']:>3} {s['cells']:>5} {s['degree']:>2} | {s['step_per_body_ratio']:6.2f} "
-                  f"{s['residual_call_per_body_ratio']:8.2f} {s['jacobian_call_per_body_ratio']:8.2f} "
-                  f"{s['bare_vector_per_body_ratio']:6.2f} {s['bare_matrix_per_body_ratio']:6.2f} "
-                  f"{_fmt(lu, 7)} | {s['newton_ratio']:8.2f} {s['build_per_body_ratio']:6.2f}")
-    if cold:
-        print(f"\nJIT build of System() with an empty cache (s), flags {os.environ.get('DOLFMB_CFLAGS', '-O0 -g0')}")
-        for key, r in cold.items():
-            if "error" in r:
-                print(f"  {key}: ERROR {r['error']}")
-            else:
-                b = r["build"]
-                print(f"  {key}: total {b['build_s']:7.1f}  ufl {b['ufl_s']:6.1f}  fem.form {b['fem_form_s']:7.1f}"
-                      f" (FFCx codegen {b['codegen_s']:6.1f}, C compiler {b['cc_s']:7.1f}), "
-                      f"{b['compiled_modules']} modules")
-
-
-def print_breakdown(results: list[dict]) -> None:
-    print("\nbare calls outside TS (ms, best of repeats) and per-callback cost (ms per call)")
-    hdr = (f"{'N':>3} {'cells':>5} {'P':>2} | {'assemF':>7} {'assemJ':>7} {'load+t':>7} | {'resCB':>7} "
-           f"{'jacCB':>7} | {'nnz':>7} {'LUfill':>6} {'best ordering (fresh LU+solve ms)':>34}")
+def print_scaling(rows: list[dict]) -> None:
+    if not rows:
+        return
+    print("\ncost per body relative to 1 body, same method/cells/degree: (t_N / N) / t_1 (1.00 = linear in N)")
+    print("step/cpu = wall/CPU per step, /newton = per Newton iteration, res/jac = per callback call,")
+    print("bareF/bareJ = bare assembly, LUsolve = bare triangular solve; newton x = t_N/t_1 of iterations/step")
+    hdr = (f"{_LABEL_HDR} | {'step':>6} {'cpu':>6} {'/newton':>7} {'res':>6} {'jac':>6} {'bareF':>6} "
+           f"{'bareJ':>6} {'LUsolve':>7} | {'newton x':>8} {'build':>6}")
     print(hdr)
     print("-" * len(hdr))
-    for r in results:
+    for s in rows:
+        lu = s["lu_solve_per_body_ratio"]
+        print(f"{s['method']:>8} {s['bodies']:>3} {s['cells']:>5} {s['degree']:>2} | {s['step_per_body_ratio']:6.2f} "
+              f"{s['step_cpu_per_body_ratio']:6.2f} {s['step_per_newton_per_body_ratio']:7.2f} "
+              f"{s['residual_call_per_body_ratio']:6.2f} {s['jacobian_call_per_body_ratio']:6.2f} "
+              f"{s['bare_vector_per_body_ratio']:6.2f} {s['bare_matrix_per_body_ratio']:6.2f} "
+              f"{_fmt(lu, 7)} | {s['newton_ratio']:8.2f} {s['build_per_body_ratio']:6.2f}")
+
+
+def print_cold(cold: dict) -> None:
+    if not cold:
+        return
+    print(f"\nJIT build of System() with an empty cache (s), flags {os.environ.get('DOLFMB_CFLAGS', '-O0 -g0')}:"
+          " UFL construction, fem.form = FFCx code generation + C compiler")
+    for key, r in cold.items():
         if "error" in r:
-            continue
-        c, b, pc, lu = r["config"], r["bare_ms"], r["per_call_ms"], r["lu_floor"]
-        best = min(lu["orderings"].items(), key=lambda kv: kv[1]["fresh_lu_solve_ms"])
-        fill = lu["orderings"].get("nd", best[1])["fill"]
-        print(f"{c['bodies']:>3} {c['cells']:>5} {c['degree']:>2} | {_fmt(b['assemble_vector'])} "
-              f"{_fmt(b['assemble_matrix'])} {_fmt(b['load_state_set_time'], prec=3)} | "
-              f"{_fmt(pc['residual_callback'])} {_fmt(pc['jacobian_callback'])} | {lu['nnz']:>7} {fill:6.2f} "
-              f"{best[0] + ' ' + format(best[1]['fresh_lu_solve_ms'], '.3f'):>34}")
+            print(f"  {key:>22}: ERROR {r['error']}")
+        else:
+            b = r["build"]
+            print(f"  {key:>22}: total {b['build_s']:7.1f}  ufl {b['ufl_s']:6.1f}  fem.form {b['fem_form_s']:7.1f}"
+                  f" (codegen {b['codegen_s']:6.1f}, cc {b['cc_s']:7.1f}), {b['compiled_modules']} modules")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="only 1 and 3 bodies x 20 cells x P1, P2, fewer steps")
+    ap.add_argument("--quick", action="store_true",
+                    help="only alpha, 1 and 3 bodies x 20 cells x P1, P2, 20 timed steps")
     ap.add_argument("--ten", action="store_true",
-                    help="also run 10-body chains (opt-in: their cold JIT compile takes long, see README)")
+                    help="also run 10-body chains (opt-in: their cold JIT compile takes > 10 min)")
     ap.add_argument("--bodies", type=int, nargs="+", help="override the body counts (e.g. --bodies 1 3 10)")
     ap.add_argument("--cells", type=int, nargs="+", default=[20, 80], help="cells per body (default 20 80)")
     ap.add_argument("--degrees", type=int, nargs="+", default=[1, 2], help="element degrees (default 1 2)")
-    ap.add_argument("--method", choices=("midpoint", "alpha"), default="midpoint")
+    ap.add_argument("--methods", nargs="+", choices=("alpha", "midpoint"), default=["alpha", "midpoint"],
+                    help="time integrators (default both; alpha is the scene default; --quick: alpha)")
     ap.add_argument("--dt", type=float, default=1e-3, help="time step (s), default 1e-3")
     ap.add_argument("--steps", type=int, default=50, help="timed steps (default 50)")
     ap.add_argument("--warmup", type=int, default=5, help="warm-up steps (default 5)")
     ap.add_argument("--budget", type=float, default=2.0,
                     help="seconds per bare-call / LU measurement group (default 2)")
-    ap.add_argument("--orderings", default="nd,rcm,qmd,natural",
-                    help="PETSc LU orderings for the floor measurement (default nd,rcm,qmd,natural)")
+    ap.add_argument("--orderings", default="nd,qmd,rcm,natural",
+                    help="PETSc LU orderings for the floor measurement (default nd,qmd,rcm,natural)")
     ap.add_argument("--cold", action="store_true",
                     help="also time System() with an empty JIT cache (XDG_CACHE_HOME = temp dir), "
-                         "once per (bodies, degree): the forms do not depend on the cell count")
-    ap.add_argument("--cold-timeout", type=float, default=1800.0, help="seconds per cold build (default 1800)")
+                         "once per (method, bodies, degree): the forms do not depend on the cell count")
+    ap.add_argument("--cold-timeout", type=float, default=3600.0, help="seconds per cold build (default 3600)")
+    ap.add_argument("--snes-rtol", type=float, help="override solver.snes_rtol (scene default 1e-10)")
+    ap.add_argument("--jacobian-lag", type=int,
+                    help="override the Jacobian lag of the modified Newton (dolfmb default 20; 1 = full Newton)")
     ap.add_argument("--cflags", help="C flags for the form JIT (sets DOLFMB_CFLAGS, e.g. '-O2 -g0')")
     ap.add_argument("--output", type=Path, default=ROOT / "results" / "step_cost.json")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -518,35 +563,39 @@ def main(argv=None) -> int:
 
     if args.cflags is not None:
         os.environ["DOLFMB_CFLAGS"] = args.cflags
-    bodies = args.bodies or ([1, 3] if args.quick else [1, 3] + ([10] if args.ten else []))
-    cells = [20] if args.quick and args.cells == [20, 80] else args.cells
+    bodies = args.bodies or ([1, 3] + ([10] if args.ten else []))
+    cells = [20] if args.quick and args.cells == ap.get_default("cells") else args.cells
     steps = min(args.steps, 20) if args.quick else args.steps
-    configs = [dict(bodies=nb, cells=c, degree=p, method=args.method, dt=args.dt, steps=steps,
-                    warmup=args.warmup, budget_s=args.budget / (2 if args.quick else 1),
-                    orderings=[o.strip() for o in args.orderings.split(",") if o.strip()])
-               for nb in bodies for p in args.degrees for c in cells]
+    methods = ["alpha"] if args.quick and args.methods == ap.get_default("methods") else args.methods
+    orderings = [o.strip() for o in args.orderings.split(",") if o.strip()]
+    configs = [dict(bodies=nb, cells=c, degree=p, method=m, dt=args.dt, steps=steps, warmup=args.warmup,
+                    budget_s=args.budget / (2 if args.quick else 1), orderings=orderings,
+                    snes_rtol=args.snes_rtol, jacobian_lag=args.jacobian_lag)
+               for m in methods for nb in bodies for p in args.degrees for c in cells]
 
     t_start = time.perf_counter()
     info = machine_info()
     print(f"machine: {info['cores']} cores, {info['cpu']}, python {info['python']}, PETSc {info['petsc']}, "
           f"DOLFINx {info['dolfinx']}, load avg {info['load_average_at_start'][0]:.2f}, "
-          f"JIT flags {info['DOLFMB_CFLAGS']}")
+          f"JIT flags {info['DOLFMB_CFLAGS']}, dolfmb {info['git']}")
 
     cold = {}
     if args.cold:
-        for nb in bodies:
-            for p in args.degrees:
-                key = f"{nb} bodies P{p}"
-                with tempfile.TemporaryDirectory(prefix="dolfmb-cold-") as tmp:
-                    cfg = dict(configs[0], bodies=nb, degree=p, cells=cells[0])
-                    print(f"cold JIT build: {key} ...", flush=True)
-                    cold[key] = run_sub(cfg, "cold-worker", {"XDG_CACHE_HOME": tmp}, timeout=args.cold_timeout)
-                    b = cold[key].get("build")
-                    print(f"  {b['build_s']:.1f} s" if b else f"  {cold[key].get('error')}", flush=True)
+        for m in methods:
+            for nb in bodies:
+                for p in args.degrees:
+                    key = f"{m} {nb} bodies P{p}"
+                    with tempfile.TemporaryDirectory(prefix="dolfmb-cold-") as tmp:
+                        cfg = dict(configs[0], method=m, bodies=nb, degree=p, cells=cells[0])
+                        print(f"cold JIT build: {key} ...", end=" ", flush=True)
+                        cold[key] = run_sub(cfg, "cold-worker", {"XDG_CACHE_HOME": tmp}, timeout=args.cold_timeout)
+                        b = cold[key].get("build")
+                        print(f"{b['build_s']:.1f} s" if b else cold[key].get("error"), flush=True)
 
     results = []
     for cfg in configs:
-        print(f"run: {cfg['bodies']} bodies x {cfg['cells']} cells P{cfg['degree']} ...", end=" ", flush=True)
+        print(f"run: {cfg['method']} {cfg['bodies']} bodies x {cfg['cells']} cells P{cfg['degree']} ...",
+              end=" ", flush=True)
         r = run_sub(cfg, "worker")
         results.append(r)
         if "error" in r:
@@ -558,25 +607,30 @@ def main(argv=None) -> int:
     print_table(results)
     print_breakdown(results)
     rows = scaling(results)
-    print_scaling(rows, cold)
+    print_scaling(rows)
+    print_cold(cold)
 
-    target = next((r for r in results if "error" not in r and
-                   (r["config"]["bodies"], r["config"]["cells"], r["config"]["degree"]) == TARGET_CONFIG), None)
-    target_info = {"target_ms": TARGET_MS, "config": dict(zip(("bodies", "cells", "degree"), TARGET_CONFIG))}
-    if target:
-        m = target["step_ms"]["mean"]
-        lu = target["lu_floor"]["orderings"]
-        best_solve = min(v["solve_ms"] for v in lu.values())
-        target_info.update(measured_ms=m, factor_over_target=m / TARGET_MS,
-                           floor_solve_ms_per_step=best_solve * target["per_step"]["newton_iterations"])
-        print(f"\ntarget: {TARGET_MS} ms/step for 3 bodies x 20 P2 cells; measured {m:.2f} ms/step "
-              f"= {m / TARGET_MS:.1f}x the target ({target['per_step']['newton_iterations']:.1f} Newton "
-              f"iterations/step; bare triangular solves alone would be "
-              f"{target_info['floor_solve_ms_per_step']:.3f} ms/step)")
+    targets = []
+    for r in results:
+        if "error" in r or (r["config"]["bodies"], r["config"]["cells"], r["config"]["degree"]) != TARGET_CONFIG:
+            continue
+        m = r["step_ms"]["mean"]
+        lu = r["lu_floor"]["orderings"]
+        newton = r["per_step"]["newton_iterations"]
+        t = {"method": r["config"]["method"], "target_ms": TARGET_MS, "measured_ms": m, "cpu_ms": r["step_ms"]["cpu"],
+             "factor_over_target": m / TARGET_MS, "newton_per_step": newton,
+             "floor_triangular_solves_ms_per_step": min(v["solve_ms"] for v in lu.values()) * newton,
+             "floor_bare_residual_assembly_ms_per_step": r["bare_ms"]["assemble_vector"] * (newton + 1)}
+        targets.append(t)
+        print(f"\ntarget {TARGET_MS} ms/step, 3 bodies x 20 P2 cells, {t['method']}: measured {m:.2f} ms/step wall "
+              f"({t['cpu_ms']:.2f} ms CPU) = {m / TARGET_MS:.0f}x the target; {newton:.1f} Newton iterations/step; "
+              f"the bare triangular solves alone are {t['floor_triangular_solves_ms_per_step']:.3f} ms/step and "
+              f"bare residual assembly {t['floor_bare_residual_assembly_ms_per_step']:.2f} ms/step")
 
-    out = {"machine": info, "load_average_at_end": os.getloadavg(), "args": {k: (str(v) if isinstance(v, Path) else v)
-           for k, v in vars(args).items() if k not in ("worker", "cold_worker")},
-           "target": target_info, "results": results, "scaling": rows, "cold_jit": cold,
+    out = {"machine": info, "load_average_at_end": os.getloadavg(),
+           "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+                    if k not in ("worker", "cold_worker")},
+           "target": targets, "results": results, "scaling": rows, "cold_jit": cold,
            "wall_s": time.perf_counter() - t_start}
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(out, indent=1))

@@ -7,8 +7,11 @@ torques T (1 - cos w t): base 10 N m at 20 rad/s, hinge 2 1 N m at 25 rad/s,
 run to t_end = 0.5 s.  The
 quantity is the elastic tip deflection (u_y, u_z) of the last body at t_end,
 in its body axes.  The error of a run is |d - d_ref| / |d_ref| against a
-reference run (P3, many cells, small dt, midpoint); a second, coarser
-reference-quality run estimates the error of the reference itself.
+reference run (P3 x 12 cells, dt = 3.125e-5, midpoint; two checks at 2 dt and
+at half the cells estimate its error).  The error in dt is dominated by the phase
+error of the bending modes the torque onset excites (a cantilevered link has
+~150 and ~900 rad/s): expect slow, irregular convergence until dt resolves
+them over the whole 0.5 s, before the asymptotic second order.
 
 Wall time is the stepping time (System build / JIT excluded, reported
 separately).  Prints a table and writes results/work_precision.json.  The
@@ -96,30 +99,34 @@ def rel_error(tip, ref) -> float:
 
 
 def reference(args) -> dict:
+    """The reference run and two checks of it: the same at 2 dt (time error) and at half the
+    cells (space error).  Its error is estimated as diff(2 dt) / 3 (second order in time) plus
+    diff(cells / 2) (an upper bound for the space part)."""
     key = {"cells": args.ref_cells, "degree": args.ref_degree, "dt": args.ref_dt, "method": "midpoint",
-           "check_cells": args.ref_cells // 2, "check_dt": 2 * args.ref_dt, "source": source_hash()}
+           "source": source_hash()}
     cache = args.output.parent / "work_precision_reference.json"
     if cache.exists() and not args.recompute_reference:
         stored = json.loads(cache.read_text())
         if stored.get("key") == key:
             print(f"reference: cached in {cache}")
             return stored
-    print(f"reference: P{key['degree']} x {key['cells']} cells, dt {key['dt']:g} (midpoint) ...", flush=True)
-    system, binfo = build(key["cells"], key["degree"], "midpoint")
-    ref = run_case(system, key["dt"])
-    if "failed" in ref:
-        raise SystemExit(f"reference run failed: {ref['failed']}")
-    ref["build"] = binfo
-    print(f"  tip = ({ref['tip'][0]:.6e}, {ref['tip'][1]:.6e}) m in {ref['wall_s']:.0f} s", flush=True)
-    print(f"check: P{key['degree']} x {key['check_cells']} cells, dt {key['check_dt']:g} ...", flush=True)
-    system, binfo = build(key["check_cells"], key["degree"], "midpoint")
-    check = run_case(system, key["check_dt"])
-    check["build"] = binfo
-    if "failed" not in check:
-        check["rel_diff_to_reference"] = rel_error(check["tip"], ref["tip"])
-        print(f"  relative difference to the reference {check['rel_diff_to_reference']:.2e} "
-              f"({check['wall_s']:.0f} s)", flush=True)
-    out = {"key": key, "reference": ref, "check": check}
+    out = {"key": key}
+    for name, cells, dt in (("reference", key["cells"], key["dt"]), ("check_time", key["cells"], 2 * key["dt"]),
+                            ("check_space", key["cells"] // 2, key["dt"])):
+        print(f"{name}: P{key['degree']} x {cells} cells, dt {dt:g} (midpoint) ...", flush=True)
+        system, binfo = build(cells, key["degree"], "midpoint")
+        run = run_case(system, dt)
+        run.update(cells=cells, build=binfo)
+        if "failed" in run:
+            raise SystemExit(f"{name} run failed: {run['failed']}")
+        if name != "reference":
+            run["rel_diff_to_reference"] = rel_error(run["tip"], out["reference"]["tip"])
+        print(f"  tip = ({run['tip'][0]:.6e}, {run['tip'][1]:.6e}) m in {run['wall_s']:.0f} s"
+              + (f", relative difference to the reference {run['rel_diff_to_reference']:.2e}"
+                 if name != "reference" else ""), flush=True)
+        out[name] = run
+        del system
+    out["error_estimate"] = out["check_time"]["rel_diff_to_reference"] / 3 + out["check_space"]["rel_diff_to_reference"]
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(out, indent=1))
     return out
@@ -133,10 +140,11 @@ def main(argv=None) -> int:
                     help="cells x degree per body (default 10x1 40x1 5x2 10x2 20x2 5x3 10x3)")
     ap.add_argument("--dts", type=float, nargs="+", default=[4e-3, 2e-3, 1e-3, 5e-4],
                     help="time steps (s), default 4e-3 2e-3 1e-3 5e-4")
-    ap.add_argument("--ref-cells", type=int, default=24, help="reference cells per body (default 24)")
+    ap.add_argument("--ref-cells", type=int, default=12, help="reference cells per body (default 12)")
     ap.add_argument("--ref-degree", type=int, default=3, help="reference degree (default 3)")
-    ap.add_argument("--ref-dt", type=float, default=1.25e-4, help="reference dt (s), default 1.25e-4")
+    ap.add_argument("--ref-dt", type=float, default=3.125e-5, help="reference dt (s), default 3.125e-5")
     ap.add_argument("--recompute-reference", action="store_true", help="ignore the cached reference")
+    ap.add_argument("--reference-only", action="store_true", help="compute (or check) the reference and stop")
     ap.add_argument("--output", type=Path, default=ROOT / "results" / "work_precision.json")
     args = ap.parse_args(argv)
     if args.quick:
@@ -153,6 +161,8 @@ def main(argv=None) -> int:
           f"{info['load_average_at_start'][0]:.2f}, JIT flags {info['DOLFMB_CFLAGS']}")
     ref = reference(args)
     d_ref = ref["reference"]["tip"]
+    if args.reference_only:
+        return 0
 
     rows = []
     for method in args.methods:
@@ -173,12 +183,11 @@ def main(argv=None) -> int:
 
     print(f"\nreference: P{ref['key']['degree']} x {ref['key']['cells']} cells/body, dt {ref['key']['dt']:g}, "
           f"tip deflection of body {N_BODIES} at t = {T_END} s: u_y = {d_ref[0]:.6e} m, u_z = {d_ref[1]:.6e} m")
-    chk = ref["check"]
-    if "rel_diff_to_reference" in chk:
-        print(f"reference error estimate (P{ref['key']['degree']} x {ref['key']['check_cells']}, dt "
-              f"{ref['key']['check_dt']:g} vs reference): {chk['rel_diff_to_reference']:.1e}")
+    print(f"reference checks: 2 dt -> {ref['check_time']['rel_diff_to_reference']:.1e}, half the cells -> "
+          f"{ref['check_space']['rel_diff_to_reference']:.1e}; estimated reference error "
+          f"{ref['error_estimate']:.1e} (errors below ~2x this are not resolved)")
     hdr = (f"{'method':>8} {'cells':>5} {'P':>2} {'unkn':>5} {'dt':>8} | {'rel.error':>9} {'wall s':>7} "
-           f"{'ms/step':>7} {'newton':>6} | {'build s':>7}")
+           f"{'cpu s':>7} {'ms/step':>7} {'newton':>6} | {'build s':>7}")
     print("\n" + hdr)
     print("-" * len(hdr))
     for r in rows:
@@ -186,7 +195,7 @@ def main(argv=None) -> int:
             print(f"{r['method']:>8} {r['cells']:>5} {r['degree']:>2} {r['unknowns']:>5} {r['dt']:8.1e} | FAILED")
             continue
         print(f"{r['method']:>8} {r['cells']:>5} {r['degree']:>2} {r['unknowns']:>5} {r['dt']:8.1e} | "
-              f"{r['rel_error']:9.2e} {r['wall_s']:7.2f} {r['ms_per_step']:7.2f} {r['newton_per_step']:6.2f} | "
+              f"{r['rel_error']:9.2e} {r['wall_s']:7.2f} {r['cpu_s']:7.2f} {r['ms_per_step']:7.2f} {r['newton_per_step']:6.2f} | "
               f"{r['build_s']:7.1f}")
 
     # Pareto front: cheapest run for each error level

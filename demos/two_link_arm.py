@@ -86,6 +86,8 @@ import pathlib
 import sys
 import time
 
+DEMO_START = time.perf_counter()
+
 # Off-screen rendering without a display: VTK through EGL, matplotlib
 # through Agg. Set before pyvista/matplotlib are imported; a choice already
 # made (e.g. by the Makefile) wins.
@@ -93,9 +95,9 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import numpy as np
+import dolfmb  # first: with the DOLFINx wheel it loads the right PETSc before dolfinx
 
-import dolfmb
+import numpy as np
 from dolfmb import viz
 from dolfmb.coupling import active_fields, build_layout
 from dolfmb.scene import FlexibleBody, load_scene
@@ -125,6 +127,8 @@ if unknown and "ipykernel" not in sys.modules:
 # +
 scene = load_scene(HERE / "two_link_arm.toml")
 if args.t_end is not None:
+    if args.t_end < 10 * scene.solver.dt:
+        parser.error(f"--t-end {args.t_end:g}: the checks need at least 10 steps of {scene.solver.dt:g} s")
     scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, t_end=args.t_end))
 out_dir = args.out
 out_dir.mkdir(parents=True, exist_ok=True)
@@ -215,8 +219,9 @@ kinetic, strain, work = res["kinetic"], res["strain"], res["work"]
 #
 # `plot_tips` plots the elastic tip deflections in body axes (solid u_y,
 # dashed u_z) and the energies; `render_chain` draws the arm with pyvista,
-# here at the largest upper-arm deflection of the braking half of the slew,
-# with the elastic deflections exaggerated (the grey line is the arm at t = 0).
+# here at the largest upper-arm deflection in the second half of the run (the
+# braking half of the full slew), with the elastic deflections exaggerated
+# (the grey line is the arm at t = 0).
 
 # +
 plot_path = viz.plot_tips(npz_path, out_dir / "two_link_arm_tips.png")
@@ -259,18 +264,24 @@ print(f"unknowns                  {n_unknowns(scene)}")
 # Without damping, T + U - W (kinetic plus strain energy minus the work of
 # the torques and the load, accumulated by the trapezoidal rule) is constant.
 # The midpoint rule does not conserve it exactly (T depends on the
-# configuration), but its error is second order. So we repeat the run with
-# twice the step and require the observed order
-# $p = \log_2(e(2\Delta t)/e(\Delta t))$ to be 2 within ±0.3; the difference of
-# the two runs also gives a Richardson estimate $(x_{\Delta t} -
-# x_{2\Delta t})/3$ of the time-discretisation error of any result x of the
-# main run. Measured for the full 2.5 s scene: e = 9.86e-6 at 4 ms, 2.49e-6 at
-# 2 ms, 6.2e-7 at 1 ms (p = 1.98, 2.0). The tolerance on e(dt) is 2e-5, eight
-# times the 2 ms value: an error in a load's power or a lost energy term is
-# orders of magnitude larger (the torque work alone is 0.19 J, e ~ 1), and
-# the order test catches an error that does not shrink with the step. In
-# short runs (the tests) e can sit at the Newton-tolerance floor, where the
-# order is meaningless; the order test is then skipped and said so.
+# configuration) and W is a quadrature, but both errors are second order. So
+# we repeat the run with twice the step and require the observed order
+# $p = \log_2(e(2\Delta t)/e(\Delta t))$ to be 2 within ±0.3, where e is the
+# largest drift of T + U - W relative to max T; the difference of the two
+# runs also gives a Richardson estimate $(x_{\Delta t} - x_{2\Delta t})/3$ of
+# the time-discretisation error of a result x of the main run.
+#
+# Measured for the full 2.5 s scene: e = 1.21e-4 at 4 ms, 3.02e-5 at 2 ms,
+# 7.52e-6 at 1 ms (ratios 4.01 and 4.02; most of it comes from the 50 ms
+# push, without it e = 2.5e-6 at 2 ms); for the first 0.2 s alone (as in the
+# tests, when T is still small) e = 1.09e-3 at 4 ms and 2.85e-4 at 2 ms
+# (ratio 3.8). So the error is truncation error, and the sharp test is the
+# order: it fails for any error that does not shrink like dt^2 (a missing or
+# wrong power term, a non-converged solve: the work of the torques alone is
+# about max T, e ~ 1). On top, e(dt) must stay below 1e-3, 3.5 times the
+# short-run and 33 times the full-run value at 2 ms. When e is at the
+# Newton-tolerance floor an order means nothing; the order test is then
+# skipped, and says so.
 
 # +
 failures = []
@@ -292,7 +303,7 @@ fine_idx = np.searchsorted(np.round(t, 9), common)
 coarse_idx = np.searchsorted(np.round(coarse["t"], 9), common)
 balance_c = coarse["kinetic"] + coarse["strain"] - coarse["work"]
 energy_error_c = np.max(np.abs(balance_c - balance_c[0])) / np.max(coarse["kinetic"])
-ENERGY_TOL = 2e-5
+ENERGY_TOL = 1e-3
 FLOOR = 1e-9  # Newton tolerances (rtol 1e-10) leave errors of this size
 if energy_error_c > 100 * FLOOR:
     order = np.log2(energy_error_c / energy_error)
@@ -309,37 +320,51 @@ print(f"       Richardson error estimate of the hinge angles of the main run: "
 # ### 2. The rigid limit: what flexibility explains
 #
 # The shoulder torque is the only external moment about the shoulder axis
-# (the hinge reaction passes through the origin or acts about x and y, and the
-# push acts along z), so the angular momentum about that axis is
-# $H_z(t) = \int_0^t \tau_1$ for the flexible arm *and* for the rigid one.
-# Write it with the in-plane polar coordinates (rho, phi) of the centreline
-# points: $H_z = \int \mu\,\rho^2\dot\phi\,ds$ + section terms. Define the arm's
-# mean angle $\Phi = \int \mu\,\rho_0^2\,\phi\,ds \,/ \int \mu\,\rho_0^2\,ds$
-# with the undeformed radii rho_0. Integrating $H_z$ in time and subtracting
-# the rigid solution gives
+# (the hinge reaction passes through the origin or acts about x and y, the
+# push acts along z, the elbow torque is internal), so the angular momentum
+# about that axis is $H_z(t) = \int_0^t \tau_1$ for the flexible arm *and*
+# for the rigid one. Write it with the in-plane polar coordinates (rho, phi)
+# of the centreline points, $H_z = \int \mu\,\rho^2\dot\phi\,ds$ + section
+# terms, and define the arm's mean angle
+# $\Phi = \int \mu\,\rho_0^2\,\phi\,ds \,/ \int \mu\,\rho_0^2\,ds$ with the
+# undeformed radii rho_0. Integrating $H_z$ in time and subtracting the rigid
+# solution leaves
 #
-# $$\Phi - \theta_r = \frac{-\int_0^t\!\int \mu(\rho^2 - \rho_0^2)\,\dot\phi\,ds\,dt' + \text{(section inertia)}}{\int\mu\rho_0^2\,ds},$$
+# $$\Phi - \theta_r = \frac{-\int_0^t\!\int \mu\,(\rho^2 - \rho_0^2)\,\dot\phi\,ds\,dt'
+#   + \text{(section inertia terms)}}{\int\mu\rho_0^2\,ds},$$
 #
-# which is of *second* order in the deflections: the links do not stretch, so
-# $\rho^2/\rho_0^2 - 1 = \epsilon$ is quadratic in the deflection angles, and
-# $|\Phi - \theta_r| \le \max\epsilon \int_0^t|\dot\Phi|\,dt'$ plus the
-# section-inertia share $\sum J_{\max} l / \int\mu\rho_0^2$ of $(|\theta_r| + 1)$
-# (the section inertias, 1e-4 of J here, are left out of Phi), plus twice the
-# Richardson estimate of the error of Phi. That is check 2a: the mean angle of
-# the flexible arm follows the rigid arm. Then the hinge angle,
-# $\theta_1 = \Phi - \langle\delta\phi\rangle$, differs from the rigid one by
-# the mean angular deflection $\langle\delta\phi\rangle$ of the arm as seen from
-# the shoulder (weights $\mu\rho_0^2$; delta phi = phi - theta_1): check 2b
-# prints $\theta_1 - \theta_r$ next to $\max_s|\delta\phi|$, the bound that
-# flexibility allows ("peak deflection over radius"), which it must not exceed
-# by more than the 2a tolerance. The polar angles come from the centreline
-# channel (nodes of the P2 elements: Simpson's rule), the hinge angles from
-# the joint-angle channel.
+# which is of *second* order in the deflections: the links do not stretch,
+# so $\epsilon = \rho^2/\rho_0^2 - 1$ is quadratic in the deflection angles.
+# One more second-order effect belongs to the model: as in the paper, the
+# forearm frame is carried by the upper arm's tip section through
+# $E = I - \tilde\psi(l_1)$, a rotation only to first order, which scales
+# the elbow velocity seen by the forearm and the forearm's output positions
+# by up to $1 + \delta$, $\delta = \sqrt{1 + |\psi(l_1)|^2} - 1$; each
+# changes $\rho^2\dot\phi$ terms by at most $2\delta + \delta^2$. So
+#
+# $$|\Phi - \theta_r| \le \int_0^t (\max_s|\epsilon| + 4\delta + 2\delta^2)\,d\bar\phi
+#   + \frac{\sum J_{\max}\,l}{\int\mu\rho_0^2}\,(|\theta_r| + 1) + 2\,\mathrm{Rich}(\Phi),$$
+#
+# with $d\bar\phi = \int\mu\rho_0^2|\dot\phi|\,ds\,dt / \int\mu\rho_0^2\,ds$ the
+# mean angle travelled (summed over the output intervals, taking the larger
+# end value of the bracket), the section inertias (largest of J_xx, J_yy, J_zz
+# per length; 1e-4 of J here) left out of Phi, and twice the Richardson
+# estimate of the time-discretisation error of Phi. That is check 2a.
+#
+# Check 2b is about the hinge angle. $\theta_1 = \Phi - \langle\delta\phi\rangle$,
+# where $\delta\phi = \phi - \theta_1$ is the angular deflection of a point
+# of the arm away from the upper arm's hinge axis as seen from the shoulder,
+# and $\langle\,\rangle$ the mean with weights $\mu\rho_0^2$. So the hinge
+# angle may differ from the rigid one by the peak angular deflection
+# $\max_s|\delta\phi|$ ("peak deflection over radius") plus the 2a
+# allowance, not more. The polar angles come from the centreline channel
+# (the nodes of the P2 elements: Simpson's rule), the hinge angles from the
+# joint-angle channel, psi(l_1) from the tip-rotation channel.
 
 # +
 def mean_angle(result):
-    """Phi(t), max |delta phi|(t), max epsilon(t) of a result, and int mu rho0^2 ds."""
-    x = result["centreline"]                       # (n_t, n_pts, 3)
+    """Phi(t), mean travel, max |delta phi|(t), max |epsilon|(t) of a result; int mu rho0^2 ds."""
+    x = result["centreline"]                       # (n_t, n_pts, 3), inertial
     body_of = result["centreline_body"]
     phi = np.unwrap(np.arctan2(x[:, :, 1], x[:, :, 0]), axis=0)
     rho2 = x[:, :, 0] ** 2 + x[:, :, 1] ** 2
@@ -352,31 +377,35 @@ def mean_angle(result):
         w[1:-1:2], w[2:-1:2] = 4.0, 2.0            # composite Simpson (odd node count: P2)
         weights[idx] += body.rho * body.A * h / 3 * w * rho0[idx] ** 2
     inside = rho0 > 1e-9                           # the shoulder point has no polar angle
-    J_mu = weights.sum()
-    Phi = (phi[:, inside] @ weights[inside]) / J_mu
-    dphi = np.max(np.abs(phi[:, inside] - result["joint_angles"][:, :1]), axis=1)
+    phi, w, J_mu = phi[:, inside], weights[inside], weights.sum()
+    Phi = phi @ w / J_mu
+    travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(phi, axis=0)) @ w)]) / J_mu
+    dphi = np.max(np.abs(phi - result["joint_angles"][:, :1]), axis=1)
     eps = np.max(np.abs(rho2[:, inside] / rho0[inside] ** 2 - 1.0), axis=1)
-    return Phi, dphi, eps, J_mu
+    return Phi, travel, dphi, eps, J_mu
 
 
-Phi, dphi_max, eps, J_mu = mean_angle(res)
-Phi_c, _, _, _ = mean_angle(coarse)
-assert abs(J_mu + J_sec - J_rigid) < 1e-9 * J_rigid, "Simpson's rule should integrate mu rho0^2 exactly"
+Phi, travel, dphi_max, eps, J_mu = mean_angle(res)
+Phi_c = mean_angle(coarse)[0]
+assert abs(J_mu + J_sec - J_rigid) < 1e-9 * J_rigid, "Simpson's rule integrates mu rho0^2 exactly"
+delta = np.sqrt(1.0 + np.sum(res["tip_psi"][:, 0] ** 2, axis=1)) - 1.0
 J_sec_max = sum(max(b.Jxx, b.Jyy, b.Jzz) * b.length for b in scene.bodies)
-travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(Phi)))])
-tol_2a = (np.maximum.accumulate(eps) * travel + J_sec_max / J_mu * (np.abs(theta_r) + 1.0)
-          + 2 * np.max(np.abs(Phi[fine_idx] - Phi_c[coarse_idx])) / 3)
+rich_Phi = np.max(np.abs(Phi[fine_idx] - Phi_c[coarse_idx])) / 3
+rate = eps + 4 * delta + 2 * delta**2            # relative size of the second-order terms
+second_order = np.concatenate([[0.0], np.cumsum(np.maximum(rate[1:], rate[:-1]) * np.diff(travel))])
+tol_2a = second_order + J_sec_max / J_mu * (np.abs(theta_r) + 1.0) + 2 * rich_Phi
 dev_mean = np.abs(Phi - theta_r)
 k = int(np.argmax(dev_mean / tol_2a))
 check("rigid limit, mean angle", bool(np.all(dev_mean <= tol_2a)),
-      f"max |Phi - theta_r| = {np.degrees(dev_mean.max()):.2e} deg; worst ratio to the second-order "
-      f"bound {dev_mean[k] / tol_2a[k]:.2f} at t = {t[k]:.2f} s (bound {np.degrees(tol_2a[k]):.2e} deg)")
+      f"max |Phi - theta_r| = {np.degrees(dev_mean.max()):.3f} deg; worst ratio to the second-order "
+      f"allowance {dev_mean[k] / tol_2a[k]:.2f} at t = {t[k]:.2f} s (allowance {np.degrees(tol_2a[k]):.3f} deg; "
+      f"max eps = {eps.max():.1e}, max delta = {delta.max():.1e})")
 dev_hinge = np.abs(theta[:, 0] - theta_r)
 k = int(np.argmax(dev_hinge))
 check("rigid limit, hinge angle", bool(np.all(dev_hinge <= dphi_max + tol_2a)),
       f"max |theta_1 - theta_r| = {np.degrees(dev_hinge[k]):.3f} deg at t = {t[k]:.2f} s, where flexibility "
-      f"explains up to max|delta phi| = {np.degrees(dphi_max[k]):.3f} deg; at t_end "
-      f"{np.degrees(dev_hinge[-1]):.3f} deg <= {np.degrees(dphi_max[-1] + tol_2a[-1]):.3f} deg")
+      f"allows {np.degrees(dphi_max[k]):.3f} + {np.degrees(tol_2a[k]):.3f} deg; at t_end "
+      f"{np.degrees(dev_hinge[-1]):.3f} deg <= {np.degrees(dphi_max[-1]):.3f} + {np.degrees(tol_2a[-1]):.3f} deg")
 # -
 
 # ### 3. The angular-momentum theorem, step by step
@@ -401,8 +430,9 @@ check("angular momentum", bool(np.all(dev_H <= tol_3)),
       f"max |H_z - int tau_1| = {dev_H.max():.2e} N m s (max H_z = {np.max(np.abs(H)):.3g} N m s), "
       f"worst ratio to the quadrature bound {dev_H[k] / tol_3[k]:.2f}")
 
+print(f"\ndemo wall time {time.perf_counter() - DEMO_START:.1f} s")
 if failures:
-    print(f"\n{len(failures)} check(s) failed: {', '.join(failures)}")
+    print(f"{len(failures)} check(s) failed: {', '.join(failures)}")
     sys.exit(1)
-print("\nall checks passed")
+print("all checks passed")
 # -

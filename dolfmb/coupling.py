@@ -118,6 +118,7 @@ class Globals:
     gw: ufl.core.expr.Expr
     pert: ufl.core.expr.Expr | None
     gp: ufl.core.expr.Expr | None  # prescribed base: V(3), omega(3), C(9), R(3)
+    const: object = None  # value -> fem.Constant on the mesh (scene data enter the forms as constants)
 
     def tip_fields(self, b: int, f):
         """5 tip values of body ``b`` from ``f`` (= gq or gw), zero if inactive."""
@@ -145,7 +146,7 @@ def _joint_dcm_and_rate(joint: Joint, slot: Slot, g: Globals):
         pi = vec(g.pert, slot.pert)
         dcm = ufl.dot(rot.identity() - rot.skew(pi), rot.quaternion_dcm(quat))
         return dcm, vec(g.gw, slot.w)
-    axes = [np.asarray(a, dtype=float) for a in joint.axes]
+    axes = [g.const(a) for a in joint.axes]
     angles = [g.gq[k] for k in range(slot.q.start, slot.q.stop)]
     rates = [g.gw[k] for k in range(slot.w.start, slot.w.stop)]
     return rot.hinge_dcm_and_rate(axes, angles, rates)
@@ -163,8 +164,8 @@ def base_frame(scene: Scene, g: Globals) -> Frame:
 
 def _base_frame(scene: Scene, g: Globals) -> Frame:
     base = scene.base
-    ground = ufl.as_matrix(np.asarray(base.attitude, dtype=float).tolist())
-    position = ufl.as_vector([float(c) for c in base.position])
+    ground = g.const(base.attitude)
+    position = g.const(base.position)
     zero = ufl.as_vector([0.0, 0.0, 0.0])
     if base.kind == "clamped":
         return Frame(ground, position, zero, zero)
@@ -188,9 +189,9 @@ def _base_frame(scene: Scene, g: Globals) -> Frame:
 def tip_offset(body, g: Globals, b: int):
     """r_i(l_i) + u_i(l_i, t) (65a) of body ``b``: where the next hinge sits."""
     if isinstance(body, RigidBody):
-        return ufl.as_vector([float(c) for c in body.next_hinge])
+        return g.const(body.next_hinge)
     u = g.tip_fields(b, g.gq)
-    return ufl.as_vector([body.length, u[0], u[1]])
+    return ufl.as_vector([g.const(body.length), u[0], u[1]])
 
 
 def chain_frames(scene: Scene, g: Globals) -> list[Frame]:

@@ -9,8 +9,9 @@ source of the physics. Add a new term here and it enters the equations, the
 energy outputs and the Jacobian at once.
 
 Model switches (``scene.model``): ``shear`` off replaces the shear rigidities
-by a penalty ``SHEAR_PENALTY * E I / l^2`` (the Euler-Bernoulli limit to a
-relative error of order ``3 / SHEAR_PENALTY``); ``rotatory_inertia`` off drops
+by a penalty ``SHEAR_PENALTY * E I / l^2`` of the same plane (the Euler-Bernoulli
+limit to a relative error of order ``3 / SHEAR_PENALTY``; larger penalties lose
+more to round-off than they gain); ``rotatory_inertia`` off drops
 the bending parts of the section inertia J_yy, J_zz; ``torsion`` off removes
 psi_x (the field and its tip value are not unknowns at all).
 """
@@ -21,14 +22,18 @@ from dataclasses import dataclass
 
 import ufl
 
-from .scene import FlexibleBody, Model, RigidBody
+from .scene import FlexibleBody, Model
 
-SHEAR_PENALTY = 1e8
+SHEAR_PENALTY = 1e7
 
 
 @dataclass
 class Section:
-    """Section data of a flexible body with the model switches applied."""
+    """Section data of a flexible body with the model switches applied.
+
+    Floats from :func:`section`; :mod:`dolfmb.system` turns them into
+    ``fem.Constant``s, so that new material data need no new compiled forms.
+    """
 
     mass_per_length: float  # rho A [kg/m]
     J: tuple[float, float, float]  # (J_xx, J_yy, J_zz) mass moments per length [kg m]
@@ -47,7 +52,8 @@ def section(body: FlexibleBody, model: Model) -> Section:
     if model.shear:
         kGA = (body.ky * body.G * body.A, body.kz * body.G * body.A)
     else:
-        kGA = tuple(SHEAR_PENALTY * ei / body.length**2 for ei in EI)
+        # (u_y' - psi_z) shears the x-y plane, which bends with E I_z; (u_z' + psi_y) the x-z plane, E I_y
+        kGA = tuple(SHEAR_PENALTY * ei / body.length**2 for ei in EI[::-1])
     return Section(body.rho * body.A, J, body.kx * body.G * body.J if model.torsion else 0.0, EI, kGA, body.length)
 
 
@@ -96,14 +102,12 @@ def distributed_power_density(force, torque, x, V_o, Omega_r, rates):
     return ufl.dot(force, V_o + ufl.cross(Omega_r, r) + v) + ufl.dot(torque, Omega_r + Omega_e)
 
 
-def rigid_kinetic_energy(body: RigidBody, V_o, Omega_r):
+def rigid_kinetic_energy(m, c, J_c, V_o, Omega_r):
     """Kinetic energy of a rigid body about its hinge point O_i.
 
     ``1/2 m V_o.V_o + m V_o.(Omega x c) + 1/2 Omega.J_O Omega`` with
-    ``J_O = J_c + m (c.c I - c c^T)`` (parallel axes).
+    ``J_O = J_c + m (c.c I - c c^T)`` (parallel axes); mass ``m`` [kg], centre
+    of mass ``c`` [m] and inertia ``J_c`` about it [kg m^2], body axes.
     """
-    m = body.mass
-    c = ufl.as_vector([float(v) for v in body.com])
-    J_c = ufl.as_matrix([[float(v) for v in row] for row in body.inertia])
     J_O = J_c + m * (ufl.dot(c, c) * ufl.Identity(3) - ufl.outer(c, c))
     return 0.5 * m * ufl.dot(V_o, V_o) + m * ufl.dot(V_o, ufl.cross(Omega_r, c)) + 0.5 * ufl.dot(Omega_r, ufl.dot(J_O, Omega_r))

@@ -62,9 +62,11 @@ def rest_matrices(system: System) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def natural_frequencies(system: System, n: int) -> np.ndarray:
     """The ``n`` lowest natural frequencies (rad/s) of the clamped chain at rest."""
     M, K, free = rest_matrices(system)
-    values = scipy.linalg.eigh(K[np.ix_(free, free)], M[np.ix_(free, free)], eigvals_only=True,
-                               subset_by_index=[0, n - 1])
-    return np.sqrt(np.maximum(values, 0.0))
+    Mf, Kf = M[np.ix_(free, free)], K[np.ix_(free, free)]
+    # K is positive definite (clamped); M is singular when rotatory inertia is off:
+    # solve M x = mu K x, omega^2 = 1 / mu, largest mu first
+    mu = scipy.linalg.eigh(Mf, Kf, eigvals_only=True, subset_by_index=[len(free) - n, len(free) - 1])[::-1]
+    return 1.0 / np.sqrt(mu)
 
 
 def static_response(system: System, load: np.ndarray) -> np.ndarray:

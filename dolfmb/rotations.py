@@ -34,20 +34,18 @@ def identity():
     return ufl.Identity(3)
 
 
-def revolute_dcm(axis: np.ndarray, theta):
-    """Direction cosines of a rotation by ``theta`` about the unit ``axis``."""
-    a = ufl.as_vector([float(c) for c in axis])
+def revolute_dcm(a, theta):
+    """Direction cosines of a rotation by ``theta`` about the unit axis ``a`` (UFL 3-vector)."""
     return ufl.cos(theta) * identity() - ufl.sin(theta) * skew(a) + (1 - ufl.cos(theta)) * ufl.outer(a, a)
 
 
-def hinge_dcm_and_rate(axes: list[np.ndarray], angles, rates):
-    """``C(theta)`` and ``omega = D(theta) dtheta/dt`` (40) of a 1- or 2-axis hinge."""
+def hinge_dcm_and_rate(axes: list, angles, rates):
+    """``C(theta)`` and ``omega = D(theta) dtheta/dt`` (40) of a 1- or 2-axis hinge (axes: UFL 3-vectors)."""
     if len(axes) == 1:
-        return revolute_dcm(axes[0], angles[0]), ufl.as_vector([float(c) for c in axes[0]]) * rates[0]
-    c1 = revolute_dcm(axes[0], angles[0])
-    c2 = revolute_dcm(axes[1], angles[1])
-    a1 = ufl.as_vector([float(c) for c in axes[0]])
-    a2 = ufl.as_vector([float(c) for c in axes[1]])
+        return revolute_dcm(axes[0], angles[0]), axes[0] * rates[0]
+    a1, a2 = axes
+    c1 = revolute_dcm(a1, angles[0])
+    c2 = revolute_dcm(a2, angles[1])
     return ufl.dot(c2, c1), ufl.dot(c2, a1) * rates[0] + a2 * rates[1]
 
 

@@ -99,11 +99,21 @@ class System:
         self.inv_dt = fem.Constant(msh, 1.0)
         self.shift = fem.Constant(msh, 1.0)
         self.conservative = conservative
-        self.globals = Globals(self.layout, self.u.gq, self.u.gw, self.u.pert, self.u.gp)
+        self.globals = Globals(self.layout, self.u.gq, self.u.gw, self.u.pert, self.u.gp, const=self.const)
         self._build_loads()
         self._build_energies()
         self._build_residual()
         self.bcs = self._boundary_conditions()
+
+    def const(self, value) -> fem.Constant:
+        """Scene data as a ``fem.Constant``: new values need no new compiled forms."""
+        return fem.Constant(self.bm.mesh, np.asarray(value, dtype=np.float64))
+
+    def constant_section(self, sec: forms.Section) -> forms.Section:
+        c = self.const
+        return forms.Section(c(sec.mass_per_length), tuple(c(v) for v in sec.J), c(sec.torsion_rigidity),
+                             tuple(c(v) for v in sec.bending_rigidity), tuple(c(v) for v in sec.shear_rigidity),
+                             c(sec.length))
 
     # --- measures -------------------------------------------------------
     def dx(self, b: int, **kw):
@@ -124,7 +134,10 @@ class System:
         return f, df
 
     def axial(self, b: int):
-        return ufl.SpatialCoordinate(self.bm.mesh)[0] - self.bm.offsets[b]
+        """The body coordinate x_i of body ``b`` on the shared mesh."""
+        if not hasattr(self, "_offsets"):
+            self._offsets = {k: self.const(v) for k, v in self.bm.offsets.items()}
+        return ufl.SpatialCoordinate(self.bm.mesh)[0] - self._offsets[b]
 
     # --- loads ------------------------------------------------------------
     def _build_loads(self):
@@ -188,9 +201,11 @@ class System:
         for b, body in enumerate(self.scene.bodies):
             fr = self.frames[b]
             if isinstance(body, RigidBody):
-                T_terms.append((forms.rigid_kinetic_energy(body, fr.V_o, fr.Omega_r), self.ds_root))
+                rigid = forms.rigid_kinetic_energy(self.const(body.mass), self.const(body.com), self.const(body.inertia),
+                                                   fr.V_o, fr.Omega_r)
+                T_terms.append((rigid, self.ds_root))
                 continue
-            sec = forms.section(body, self.scene.model)
+            sec = self.constant_section(forms.section(body, self.scene.model))
             x = self.axial(b)
             f, df = self.body_fields(b, u.fq, g.tip_fields(b, g.gq))
             r, _ = self.body_fields(b, u.fw, g.tip_fields(b, g.gw))

@@ -49,7 +49,8 @@ error |omega_h/omega - 1| over both cases and planes, for the 1st and the
 * Slender square section l/h = 1000, P2 x 4: tip deflection within 5.5e-9
   of Timoshenko's value and 7.7e-7 of Euler-Bernoulli's (the true shear
   share is 7.8e-7): no locking.
-* shear = False: the penalty k G A = 1e8 E I/l^2 shifts the EB frequencies
+* shear = False (measured with an earlier penalty of 1e8; now 1e7, see dolfmb.forms):
+  the penalty k G A = 1e8 E I/l^2 shifts the EB frequencies
   by -2.3e-8, -1.6e-7, -3.9e-7, -7.1e-7 (modes 1-4; oracle with that shear
   rigidity) and the static deflection by +3e-8 (P2 x 1: 2.6e-8).  Its
   conditioning costs far more: round-off of 1e-7..2e-5 on the 1st frequency
@@ -135,7 +136,7 @@ def test_bending_frequencies_both_planes_against_huang(case):
 def test_bending_error_decreases_under_p_refinement():
     """At 4 cells each degree step P2 -> P3 -> P4 cuts every error by >= 10.
 
-    Measured factors (both planes, both r/l, modes 1-4): >= 22 (4th mode,
+    Measured factors (both planes, modes 1-4): >= 21.6 (4th mode,
     P2 -> P3) up to ~2000 (1st mode); 10 leaves a margin of two.
     """
     errs = [rel_errors("A", p, 4) for p in (2, 3, 4)]
@@ -244,27 +245,24 @@ def test_rotatory_inertia_off_is_the_shear_beam(case):
         assert (np.abs(ref / full[plane] - 1.0) > 1e-5).all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "dolfmb.forms.section pairs the penalty of plane x-y (k_y G A, term u_y' - psi_z) with "
-    "E I_y and that of plane x-z with E I_z: the x-y error is 3 I_z/(1e8 I_y) = 4.8e-7 here"))
 def test_shear_penalty_static_deflection_each_plane():
-    """shear = False: the static tip deflection is EB's + 3/1e8 (docs of dolfmb.forms).
+    """shear = False: the static tip deflection is EB's times 1 + 3/SHEAR_PENALTY in each plane.
 
-    P2 x 1 cell (exact at the tip, least round-off): both planes must stay
-    within 1e-7 of P l^3/(3EI) when I_z = 16 I_y.
+    The penalty k G A = SHEAR_PENALTY E I / l^2 of the plane's own E I adds
+    P l/(k G A), i.e. 3/SHEAR_PENALTY relative. P2 x 1 cell (exact at the tip,
+    least round-off), with I_z = 16 I_y so that mixing up the planes shows.
     """
+    from dolfmb.forms import SHEAR_PENALTY
+
     s = section("B")
     sys_ = cantilever(EB_MODEL, degree=2, cells=1, **s)
     P = 1.0e4
     for load, I in ((0, s["Iz"]), (1, s["Iy"])):
         tip = tip_response(sys_, load, P)
         err = tip[load] / (P * L ** 3 / (3 * E * I)) - 1.0
-        assert abs(err) <= 1e-7, (load, err)
+        assert abs(err - 3 / SHEAR_PENALTY) <= 1e-8, (load, err)
 
 
-@pytest.mark.xfail(strict=True, raises=np.linalg.LinAlgError, reason=(
-    "natural_frequencies calls scipy.linalg.eigh(K, M), which needs M positive definite; "
-    "rotatory_inertia = False makes M singular (no mass on psi_y, psi_z)"))
 def test_natural_frequencies_without_rotatory_inertia():
     """dolfmb.linear.natural_frequencies on a singular mass matrix (J_yy = J_zz = 0)."""
     sys_ = system("A", 4, 12, SHEAR_BEAM)
@@ -279,7 +277,7 @@ def test_p2_first_frequency_converges_as_h4():
     """P2, 4 -> 8 -> 16 cells: the rate of the 1st bending frequency is 4 +- 0.3.
 
     Expected: eigenvalue error O(h^(2p)) = O(h^4) for p = 2 (the reduced shear
-    rule keeps the optimal order); measured 4.01 and 3.99 in both planes.
+    rule keeps the optimal order); measured 3.99..4.03 in both planes.
     The errors (1e-4 .. 4e-7) are far above round-off (1e-11).
     """
     cells = np.array([4, 8, 16])

@@ -56,7 +56,7 @@ def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two
 
 def test_free_chain_alpha_invariants_small_and_decreasing():
     errors = np.array([invariant_errors(simulate(free_chain(dt, 1.0, "alpha", E=1e9), None, progress=False))
-                       for dt in (4e-3, 1e-3)])
+                       for dt in (4e-3, 2e-3)])
     assert np.all(errors < 5e-5), errors
     assert np.all(errors[1] < errors[0]), errors
 
@@ -208,3 +208,34 @@ def test_feedback_torque_callback_damped_oscillator():
     err = np.abs(r["joint_angles"][:, 0] - exact).max()
     # measured: 4.4e-6 (dt = 4e-3), 1.3e-6 (2e-3), 5.6e-7 (1e-3); below ~1e-6 the bar's own flexibility shows
     assert err < 3e-6, err
+
+
+@pytest.mark.parametrize("kind", ["spherical", "universal"])
+def test_ground_hinges_conserve_energy_at_order_two(kind):
+    """Unloaded chains on a spherical / universal ground hinge (midpoint, 1 s).
+
+    Measured relative energy errors: spherical 1.35e-7 (dt = 4e-3), 3.98e-8 (2e-3);
+    universal 1.72e-7, 4.52e-8. A spherical pivot transmits no torque, so the
+    angular momentum about it is conserved too: 3.9e-7, 9.0e-8 (rate 2.1).
+    """
+    from dolfmb.scene import Base, Joint, Scene, Solver
+
+    from tests.scenes import aluminium_bar
+
+    if kind == "spherical":
+        joint = Joint(kind="spherical", rotation=(0.3, -0.2, 0.5), angular_velocity=(0.4, 1.0, -0.7))
+    else:
+        joint = Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.2, 0.4), rates=(1.0, -0.6))
+    errors = []
+    for dt in (4e-3, 2e-3):
+        bodies = [aluminium_bar("a", 1.0, 2, 1e9, initial_velocity=(0.02, 0.01, 0.05, 0, 0)), aluminium_bar("b", 0.5, 2, 1e9)]
+        scene = Scene(name=kind, solver=Solver(t_end=1.0, dt=dt, method="midpoint"), base=Base(kind=kind, joint=joint),
+                      bodies=bodies, hinges=[Joint(kind="revolute", axes=((0, 1, 0),), rates=(0.5,))])
+        r = simulate(scene, None, progress=False)
+        E, H = r["kinetic"] + r["strain"], r["angular_momentum"]
+        errors.append((np.abs(E - E[0]).max() / E[0], np.abs(H - H[0]).max() / np.abs(H[0]).max()))
+        assert np.abs(r["C1"][-1] @ r["C1"][-1].T - np.eye(3)).max() < 1e-11  # attitude stays orthonormal
+    (e1, h1), (e2, h2) = errors
+    assert e1 < 3e-7 and e1 / e2 > 3.0, errors
+    if kind == "spherical":
+        assert h1 < 1e-6 and h1 / h2 > 3.0, errors
