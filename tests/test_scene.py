@@ -432,12 +432,12 @@ def test_file_errors(tmp_path):
     assert str(e.value).startswith(f"{bad}: TOML syntax error: ") and "\n" not in str(e.value)
 
 
-def test_docs_examples_load():
+def test_readme_scene_examples_load():
     import pathlib
     import re
     import tomllib
 
-    doc = pathlib.Path(__file__).resolve().parents[1] / "docs" / "scene-schema.md"
+    doc = pathlib.Path(__file__).resolve().parents[1] / "README.md"
     blocks = re.findall(r"```toml\n(.*?)```", doc.read_text(), re.S)
     full = scene_from_dict(tomllib.loads(blocks[0]))
     assert [b.name for b in full.bodies] == ["link1", "elbow", "link2"]
