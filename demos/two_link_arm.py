@@ -95,7 +95,7 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import dolfmb  # first: with the DOLFINx wheel it loads the right PETSc before dolfinx
+import dolfmb  # noqa: F401  first: with the DOLFINx wheel it loads the right PETSc before dolfinx
 
 import numpy as np
 from dolfmb import viz

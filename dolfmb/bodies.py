@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import basix.ufl
 import numpy as np
-import ufl
 from dolfinx import fem, mesh
 from mpi4py import MPI
 

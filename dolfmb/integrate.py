@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 from petsc4py import PETSc
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import ufl
 from dolfinx import fem
+from mpi4py import MPI
 
 from .bodies import N_FIELDS
 from .coupling import tip_offset
@@ -116,7 +117,7 @@ class Recorder:
 
     # -- evaluation --------------------------------------------------------------
     def _scalar(self, form) -> float:
-        return self.comm.allreduce(fem.assemble_scalar(form), op=__import__("mpi4py").MPI.SUM)
+        return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
 
     def power(self) -> float:
         return self._scalar(self.energy_forms[2])

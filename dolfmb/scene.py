@@ -235,7 +235,7 @@ class Base:
     torque: tuple[TimeLaw, TimeLaw, TimeLaw] | None = None
 
     def __post_init__(self) -> None:
-        kind = self.kind = check_choice(self.kind, "kind", BASE_KINDS)
+        self.kind = check_choice(self.kind, "kind", BASE_KINDS)
         self.position = check_vector(self.position, "position", unit="m")
         c = check_matrix3(self.attitude, "attitude")
         if (np.abs(c.T @ c - np.eye(3)).max() > _TOL or abs(np.linalg.det(c) - 1.0) > _TOL):

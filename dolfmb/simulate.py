@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .coupling import active_fields
-from .integrate import Integrator, SolverError
+from .integrate import Integrator
 from .results import Recorder
 from .scene import FlexibleBody, Scene, SceneError
 from .system import System

@@ -47,7 +47,7 @@ from .bodies import N_FIELDS, ROOT, BodyMesh, build_body_mesh, end_dofs
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
 from .laws import TimeLaw
 from .rotations import quaternion_rate
-from .scene import FlexibleBody, RigidBody, Scene
+from .scene import RigidBody, Scene
 
 
 # These forms are large and evaluated at a handful of quadrature points: the C
