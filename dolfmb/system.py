@@ -53,6 +53,9 @@ from .scene import RigidBody, Scene
 # These forms are large and evaluated at a handful of quadrature points: the C
 # compiler's optimiser costs far more at JIT time than it saves at run time.
 JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_CFLAGS", "-O0 -g0").split()}
+# The residual is evaluated several times per step, the Jacobian rarely (modified
+# Newton): the residual forms are smaller and worth the optimiser.
+RESIDUAL_JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_RESIDUAL_CFLAGS", "-O2 -g0").split()}
 
 
 @dataclass
@@ -323,7 +326,7 @@ class System:
         rows = [field_kinematics, field_dynamics, global_kinematics, global_dynamics]
         self.F_ufl = rows
         self.J_ufl = [[self._jacobian_block(F, j, trials[j]) for j in range(4)] for F in rows]
-        self.F_form = fem.form(self.F_ufl, jit_options=JIT_OPTIONS)
+        self.F_form = fem.form(self.F_ufl, jit_options=RESIDUAL_JIT_OPTIONS)
         self.J_form = fem.form(self.J_ufl, jit_options=JIT_OPTIONS)
 
     def _jacobian_block(self, F, j: int, trial):
