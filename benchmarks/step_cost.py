@@ -20,6 +20,9 @@ step: fresh LU + solve, numeric refactorisation, solve with a reused factor),
 and bare assembly calls outside TS.  Prints a table and writes
 results/step_cost.json.
 
+10 bodies are opt-in (--ten): their first System() build compiles ~160 MB of
+C (~13 min at -O0 on a 2-core Xeon) and a step of 10 x 20 P2 costs ~0.25 s.
+
 Run from the repo root:  python benchmarks/step_cost.py [--quick] [--ten] [--cold]
 """
 
@@ -52,34 +55,52 @@ LENGTH = 1.0
 
 
 # --------------------------------------------------------------------------- scene
+class SmoothTorque:
+    """T(t) = value ((1 - cos w t) / 2)^2: value, rate, 2nd and 3rd derivative vanish at t = 0,
+    so the onset hardly excites the high bending modes.  A callable f(t, state) joint torque."""
+
+    def __init__(self, value: float, frequency: float):
+        self.value, self.frequency = value, frequency
+
+    def __call__(self, t: float, state=None) -> float:
+        return self.value * (0.5 * (1.0 - math.cos(self.frequency * t))) ** 2
+
+    def __repr__(self) -> str:
+        return f"SmoothTorque({self.value!r}, {self.frequency!r})"
+
+
 def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "alpha", dt: float = 1e-3,
-                t_end: float = 1.0, torques: bool = False, base_rate: float = 0.5,
+                t_end: float = 1.0, torques: str | None = None, base_rate: float = 0.5,
                 hinge_rate: float = 0.3, tip_velocity: float = 0.02):
     """The benchmark chain: revolute base about z, hinges about y, z, y, ...
 
     Default: no torques, small initial hinge rates (base_rate, +-hinge_rate,
     rad/s) and elastic velocities (tip_velocity (x/l)^2, m/s, in u_y and u_z).
-    ``torques``: smooth hinge torques T (1 - cos w t) (zero value and rate at
-    t = 0, so few high modes are excited): base 10 N m at 20 rad/s, hinge 2
-    1 N m at 25 rad/s (work_precision.py, which also sets the rates to 0).
+    ``torques``: base 10 N m at 20 rad/s and hinge 2 1 N m at 25 rad/s, with the
+    profile "1-cos" (T (1 - cos w t), a TimeLaw: zero value and rate at t = 0)
+    or "smooth" (:class:`SmoothTorque`, a callable: zero up to the 3rd derivative).
     The forms do not depend on these values (they are constants or initial data).
     """
     import dolfmb  # noqa: F401  (loads the PETSc of the wheel before dolfinx)
     from dolfmb.scene import Base, FlexibleBody, Joint, Scene, Solver, TimeLaw
 
-    def one_minus_cos(value, frequency):
-        return TimeLaw("sinusoid", amplitude=value, frequency=frequency, phase=-math.pi / 2, offset=value)
+    def profile(value, frequency):
+        if torques == "1-cos":
+            return TimeLaw("sinusoid", amplitude=value, frequency=frequency, phase=-math.pi / 2, offset=value)
+        if torques == "smooth":
+            return SmoothTorque(value, frequency)
+        raise ValueError(f"torques = {torques!r}: use None, '1-cos' or 'smooth'")
 
     bodies = [FlexibleBody(name=f"link{k + 1}", length=LENGTH, cells=cells, degree=degree, **ALU, **TUBE,
                            initial_velocity=(tip_velocity, tip_velocity, 0.0, 0.0, 0.0))
               for k in range(n_bodies)]
     axes = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))  # hinge 2 about y, hinge 3 about z, ...
-    base_torque = (one_minus_cos(10.0, 20.0),) if torques else None
+    base_torque = (profile(10.0, 20.0),) if torques else None
     base = Base(kind="revolute", joint=Joint(kind="revolute", axes=((0.0, 0.0, 1.0),), rates=(base_rate,),
                                              torques=base_torque))
     hinges = []
     for k in range(n_bodies - 1):
-        tq = (one_minus_cos(1.0, 25.0),) if torques and k == 0 else None
+        tq = (profile(1.0, 25.0),) if torques and k == 0 else None
         hinges.append(Joint(kind="revolute", axes=(axes[k % 2],), rates=(hinge_rate * (-1) ** k,), torques=tq))
     return Scene(name=f"chain{n_bodies}-c{cells}-p{degree}", base=base, bodies=bodies, hinges=hinges,
                  solver=Solver(t_end=t_end, dt=dt, method=method))
@@ -529,7 +550,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="only alpha, 1 and 3 bodies x 20 cells x P1, P2, 20 timed steps")
     ap.add_argument("--ten", action="store_true",
-                    help="also run 10-body chains (opt-in: their cold JIT compile takes > 10 min)")
+                    help="also run 10-body chains (opt-in: their cold JIT build takes ~13 min)")
     ap.add_argument("--bodies", type=int, nargs="+", help="override the body counts (e.g. --bodies 1 3 10)")
     ap.add_argument("--cells", type=int, nargs="+", default=[20, 80], help="cells per body (default 20 80)")
     ap.add_argument("--degrees", type=int, nargs="+", default=[1, 2], help="element degrees (default 1 2)")
