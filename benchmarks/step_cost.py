@@ -264,6 +264,43 @@ def lu_floor(J, orderings: list[str], budget_s: float) -> dict:
     return out
 
 
+def timed_block(integ, n: int) -> dict:
+    """Time n steps: wall and CPU per step, callbacks, PETSc events, Newton iterations."""
+    snes = integ.ts.getSNES()
+    integ.reset_counters()
+    ev0 = _events()
+    step_times, iters = [], []
+    cpu0 = time.process_time()
+    for _ in range(n):
+        t0 = time.perf_counter()
+        integ.step()
+        step_times.append(time.perf_counter() - t0)
+        iters.append(snes.getIterationNumber())
+    cpu = time.process_time() - cpu0
+    ev = _event_diff(ev0, _events())
+    total = sum(step_times)
+    # PCSetUp (the LU refactorisation after a Jacobian refresh) runs outside KSPSolve in
+    # SNES with a lagged Jacobian; count it once either way
+    nested = ev["KSPSolve"]["time_s"] >= ev["MatSolve"]["time_s"] + 0.9 * ev["PCSetUp"]["time_s"]
+    lin = ev["KSPSolve"]["time_s"] + (0.0 if nested else ev["PCSetUp"]["time_s"])
+    ms = lambda s: 1e3 * s / n  # noqa: E731  (per step, ms)
+    return {
+        "step_ms": {"mean": ms(total), "median": 1e3 * statistics.median(step_times),
+                    "min": 1e3 * min(step_times), "max": 1e3 * max(step_times), "cpu": ms(cpu)},
+        "per_step_ms": {"residual_callback": ms(integ.t_res), "jacobian_callback": ms(integ.t_jac),
+                        "linear_solve": ms(lin),
+                        "lu_factor": ms(ev["MatLUFactorSym"]["time_s"] + ev["MatLUFactorNum"]["time_s"]),
+                        "triangular_solve": ms(ev["MatSolve"]["time_s"]),
+                        "rest": ms(total - integ.t_res - integ.t_jac - lin)},
+        "linear_solve_definition": "KSPSolve" + ("" if nested else " + PCSetUp (not nested)"),
+        "per_step": {"newton_iterations": sum(iters) / n, "residual_evaluations": integ.n_res / n,
+                     "jacobian_evaluations": integ.n_jac / n, "newton_min": min(iters), "newton_max": max(iters)},
+        "per_call_ms": {"residual_callback": 1e3 * integ.t_res / max(integ.n_res, 1),
+                        "jacobian_callback": 1e3 * integ.t_jac / max(integ.n_jac, 1)},
+        "petsc_events": ev,
+    }
+
+
 def worker(cfg: dict) -> dict:
     import dolfmb  # noqa: F401  (first: loads the PETSc of the wheel)
     from petsc4py import PETSc
@@ -281,46 +318,21 @@ def worker(cfg: dict) -> dict:
     t0 = time.perf_counter()
     integ = make_timed_integrator(system)
     build["integrator_s"] = time.perf_counter() - t0
-    snes = integ.ts.getSNES()
     for _ in range(cfg["warmup"]):
         integ.step()
 
-    integ.reset_counters()
-    ev0 = _events()
-    step_times, iters = [], []
-    cpu0 = time.process_time()
-    for _ in range(cfg["steps"]):
-        t0 = time.perf_counter()
-        integ.step()
-        step_times.append(time.perf_counter() - t0)
-        iters.append(snes.getIterationNumber())
-    cpu = time.process_time() - cpu0
-    ev = _event_diff(ev0, _events())
-    n = cfg["steps"]
-    total = sum(step_times)
-    # PCSetUp (the LU refactorisation after a Jacobian refresh) runs outside KSPSolve in
-    # SNES with a lagged Jacobian; count it once either way
-    nested = ev["KSPSolve"]["time_s"] >= ev["MatSolve"]["time_s"] + 0.9 * ev["PCSetUp"]["time_s"]
-    lin = ev["KSPSolve"]["time_s"] + (0.0 if nested else ev["PCSetUp"]["time_s"])
-    ms = lambda s: 1e3 * s / n  # noqa: E731  (per step, ms)
+    blocks = [timed_block(integ, cfg["steps"]) for _ in range(cfg.get("repeats", 1))]
+    best = min(blocks, key=lambda blk: blk["step_ms"]["mean"])
     res = {
         "config": cfg,
         "unknowns": integ.x.getSize(),
         "globals": system.layout.nq + system.layout.nw,
         "build": build,
-        "step_ms": {"mean": ms(total), "median": 1e3 * statistics.median(step_times),
-                    "min": 1e3 * min(step_times), "max": 1e3 * max(step_times), "cpu": ms(cpu)},
-        "per_step_ms": {"residual_callback": ms(integ.t_res), "jacobian_callback": ms(integ.t_jac),
-                        "linear_solve": ms(lin),
-                        "lu_factor": ms(ev["MatLUFactorSym"]["time_s"] + ev["MatLUFactorNum"]["time_s"]),
-                        "triangular_solve": ms(ev["MatSolve"]["time_s"]),
-                        "rest": ms(total - integ.t_res - integ.t_jac - lin)},
-        "linear_solve_definition": "KSPSolve" + ("" if nested else " + PCSetUp (not nested)"),
-        "per_step": {"newton_iterations": sum(iters) / n, "residual_evaluations": integ.n_res / n,
-                     "jacobian_evaluations": integ.n_jac / n, "newton_min": min(iters), "newton_max": max(iters)},
-        "per_call_ms": {"residual_callback": 1e3 * integ.t_res / max(integ.n_res, 1),
-                        "jacobian_callback": 1e3 * integ.t_jac / max(integ.n_jac, 1)},
-        "petsc_events": ev,
+        **best,
+        "reported_block": blocks.index(best),
+        "blocks": [{"step_ms_mean": blk["step_ms"]["mean"], "step_ms_median": blk["step_ms"]["median"],
+                    "cpu_ms": blk["step_ms"]["cpu"], "newton": blk["per_step"]["newton_iterations"]}
+                   for blk in blocks],
         "sim_time_reached_s": integ.ts.getTime(),
         "load_average": os.getloadavg(),
     }
@@ -392,10 +404,13 @@ def run_sub(cfg: dict, mode: str, env_extra: dict | None = None, timeout: float 
 def machine_info() -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
-    code = ("import dolfmb, dolfinx, ffcx, ufl; from petsc4py import PETSc; import json; "
+    code = ("import dolfmb, dolfinx, ffcx, ufl; import dolfmb.system as S; from petsc4py import PETSc; "
+            "import json; "
             "print(json.dumps({'dolfinx': dolfinx.__version__, 'ffcx': ffcx.__version__, "
             "'ufl': ufl.__version__, 'petsc': '.'.join(map(str, PETSc.Sys.getVersion())), "
-            "'dolfmb': dolfmb.__version__}))")
+            "'dolfmb': dolfmb.__version__, 'jit_flags': {'jacobian': ' '.join(S.JIT_OPTIONS["
+            "'cffi_extra_compile_args']), 'residual': ' '.join(getattr(S, 'RESIDUAL_JIT_OPTIONS', "
+            "S.JIT_OPTIONS)['cffi_extra_compile_args'])}}))")
     versions = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                                          text=True, check=True).stdout)
     cpu = platform.processor()
@@ -416,7 +431,8 @@ def machine_info() -> dict:
             "python": platform.python_version(), **versions,
             "git": git.stdout.strip() + ("+dirty(dolfmb/)" if dirty.stdout.strip() else ""),
             "load_average_at_start": os.getloadavg(),
-            "DOLFMB_CFLAGS": os.environ.get("DOLFMB_CFLAGS", "(default -O0 -g0)"),
+            "DOLFMB_CFLAGS": os.environ.get("DOLFMB_CFLAGS"),
+            "DOLFMB_RESIDUAL_CFLAGS": os.environ.get("DOLFMB_RESIDUAL_CFLAGS"),
             "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
 
 
@@ -531,11 +547,11 @@ def print_scaling(rows: list[dict]) -> None:
               f"{_fmt(lu, 7)} | {s['newton_ratio']:8.2f} {s['build_per_body_ratio']:6.2f}")
 
 
-def print_cold(cold: dict) -> None:
+def print_cold(cold: dict, flags: dict) -> None:
     if not cold:
         return
-    print(f"\nJIT build of System() with an empty cache (s), flags {os.environ.get('DOLFMB_CFLAGS', '-O0 -g0')}:"
-          " UFL construction, fem.form = FFCx code generation + C compiler")
+    print(f"\nJIT build of System() with an empty cache (s), flags: residual {flags['residual']}, Jacobian "
+          f"{flags['jacobian']}; ufl = UFL construction, fem.form = FFCx code generation + C compiler")
     for key, r in cold.items():
         if "error" in r:
             print(f"  {key:>22}: ERROR {r['error']}")
@@ -557,12 +573,14 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", nargs="+", choices=("alpha", "midpoint"), default=["alpha", "midpoint"],
                     help="time integrators (default both; alpha is the scene default; --quick: alpha)")
     ap.add_argument("--dt", type=float, default=1e-3, help="time step (s), default 1e-3")
-    ap.add_argument("--steps", type=int, default=50, help="timed steps (default 50)")
+    ap.add_argument("--steps", type=int, default=50, help="timed steps per block (default 50)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="timed blocks per configuration; the fastest is reported (default 3; --quick 1)")
     ap.add_argument("--warmup", type=int, default=5, help="warm-up steps (default 5)")
     ap.add_argument("--budget", type=float, default=2.0,
                     help="seconds per bare-call / LU measurement group (default 2)")
-    ap.add_argument("--orderings", default="nd,qmd,rcm,natural",
-                    help="PETSc LU orderings for the floor measurement (default nd,qmd,rcm,natural)")
+    ap.add_argument("--orderings", default="nd,qmd",
+                    help="PETSc LU orderings for the floor measurement (default nd,qmd; also rcm, natural, 1wd)")
     ap.add_argument("--cold", action="store_true",
                     help="also time System() with an empty JIT cache (XDG_CACHE_HOME = temp dir), "
                          "once per (method, bodies, degree): the forms do not depend on the cell count")
@@ -570,7 +588,9 @@ def main(argv=None) -> int:
     ap.add_argument("--snes-rtol", type=float, help="override solver.snes_rtol (scene default 1e-10)")
     ap.add_argument("--jacobian-lag", type=int,
                     help="override the Jacobian lag of the modified Newton (dolfmb default 20; 1 = full Newton)")
-    ap.add_argument("--cflags", help="C flags for the form JIT (sets DOLFMB_CFLAGS, e.g. '-O2 -g0')")
+    ap.add_argument("--cflags", help="C flags for the Jacobian (and other) form JIT (sets DOLFMB_CFLAGS, "
+                                     "e.g. '-O2 -g0')")
+    ap.add_argument("--residual-cflags", help="C flags for the residual forms (sets DOLFMB_RESIDUAL_CFLAGS)")
     ap.add_argument("--output", type=Path, default=ROOT / "results" / "step_cost.json")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--cold-worker", help=argparse.SUPPRESS)
@@ -584,12 +604,16 @@ def main(argv=None) -> int:
 
     if args.cflags is not None:
         os.environ["DOLFMB_CFLAGS"] = args.cflags
+    if args.residual_cflags is not None:
+        os.environ["DOLFMB_RESIDUAL_CFLAGS"] = args.residual_cflags
     bodies = args.bodies or ([1, 3] + ([10] if args.ten else []))
     cells = [20] if args.quick and args.cells == ap.get_default("cells") else args.cells
     steps = min(args.steps, 20) if args.quick else args.steps
     methods = ["alpha"] if args.quick and args.methods == ap.get_default("methods") else args.methods
     orderings = [o.strip() for o in args.orderings.split(",") if o.strip()]
+    repeats = 1 if args.quick and args.repeats == ap.get_default("repeats") else args.repeats
     configs = [dict(bodies=nb, cells=c, degree=p, method=m, dt=args.dt, steps=steps, warmup=args.warmup,
+                    repeats=repeats,
                     budget_s=args.budget / (2 if args.quick else 1), orderings=orderings,
                     snes_rtol=args.snes_rtol, jacobian_lag=args.jacobian_lag)
                for m in methods for nb in bodies for p in args.degrees for c in cells]
@@ -598,7 +622,8 @@ def main(argv=None) -> int:
     info = machine_info()
     print(f"machine: {info['cores']} cores, {info['cpu']}, python {info['python']}, PETSc {info['petsc']}, "
           f"DOLFINx {info['dolfinx']}, load avg {info['load_average_at_start'][0]:.2f}, "
-          f"JIT flags {info['DOLFMB_CFLAGS']}, dolfmb {info['git']}")
+          f"JIT flags: residual {info['jit_flags']['residual']}, Jacobian {info['jit_flags']['jacobian']}, "
+          f"dolfmb {info['git']}")
 
     cold = {}
     if args.cold:
@@ -629,7 +654,7 @@ def main(argv=None) -> int:
     print_breakdown(results)
     rows = scaling(results)
     print_scaling(rows)
-    print_cold(cold)
+    print_cold(cold, info["jit_flags"])
 
     targets = []
     for r in results:
