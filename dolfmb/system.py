@@ -103,6 +103,7 @@ class System:
         self.shift = fem.Constant(msh, 1.0)
         self.conservative = conservative
         self.globals = Globals(self.layout, self.u.gq, self.u.gw, self.u.pert, self.u.gp, const=self.const)
+        self._offsets = {b: self.const(x0) for b, x0 in self.bm.offsets.items()}  # body roots on the mesh
         self._build_loads()
         self._build_energies()
         self._build_residual()
@@ -138,8 +139,6 @@ class System:
 
     def axial(self, b: int):
         """The body coordinate x_i of body ``b`` on the shared mesh."""
-        if not hasattr(self, "_offsets"):
-            self._offsets = {k: self.const(v) for k, v in self.bm.offsets.items()}
         return ufl.SpatialCoordinate(self.bm.mesh)[0] - self._offsets[b]
 
     # --- loads ------------------------------------------------------------
