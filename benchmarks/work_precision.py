@@ -186,7 +186,8 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     info = machine_info()
     print(f"machine: {info['cores']} cores, {info['cpu']}, PETSc {info['petsc']}, load avg "
-          f"{info['load_average_at_start'][0]:.2f}, JIT flags {info['DOLFMB_CFLAGS']}")
+          f"{info['load_average_at_start'][0]:.2f}, JIT flags: residual {info['jit_flags']['residual']}, "
+          f"Jacobian {info['jit_flags']['jacobian']}, dolfmb {info['git']}")
     ref = reference(args)
     d_ref = ref["reference"]["tip"]
     if args.reference_only:
