@@ -168,6 +168,7 @@ class Integrator:
         self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         ts.setSolution(self.x)
         ts.setUp()
+        self._saved = self.x.duplicate()
 
     # -- callbacks -------------------------------------------------------------
     def _load_state(self, Y, Ydot):
@@ -219,7 +220,8 @@ class Integrator:
         """Advance one step; the state functions then hold the new state."""
         ts = self.ts
         t0 = ts.getTime()
-        saved = ts.getSolution().copy()
+        saved = self._saved  # the step start, to retry from after a failed step
+        ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
         ts.step()
         snes = ts.getSNES()
@@ -234,7 +236,6 @@ class Integrator:
             self._set_lag(JACOBIAN_LAG)
             reason = snes.getConvergedReason()
             t = ts.getTime()
-        saved.destroy()
         if reason < 0 or t <= t0:
             fnorm = snes.getFunctionNorm()
             why = "residual is not finite (NaN/Inf)" if not math.isfinite(fnorm) else (
@@ -265,7 +266,7 @@ class Integrator:
         return self.ts.getSNES().getIterationNumber()
 
     def destroy(self) -> None:
-        for obj in (self.ts, self.J, self.F, self.x):
+        for obj in (self.ts, self.J, self.F, self.x, self._saved):
             obj.destroy()
 
 
