@@ -8,7 +8,9 @@ unknowns. Cells carry the tag ``b + 1``; the root and tip vertices of body
 cells.
 
 Each flexible body carries five elastic fields in body axes, in the order
-``(u_y, u_z, psi_x, psi_y, psi_z)`` (2b, 4), and their rates. A field is split
+``(u_y, u_z, psi_x, psi_y, psi_z)`` (2b, 4), and their rates; with
+``model.axial`` or ``model.geometric_stiffening`` a sixth, the axial
+displacement ``u_x`` (index ``U_X``). A field is split
 into an interior part, which vanishes at both ends, and the tip basis
 function times the tip value: ``u = u0 + phi_tip * u(l)``. The tip values are
 global unknowns, so outboard bodies can use them in their kinematics (3, 7,
@@ -28,8 +30,14 @@ from .scene import FlexibleBody, Scene
 
 ROOT = 1000
 TIP = 2000
-N_FIELDS = 5
-FIELD_NAMES = ("u_y", "u_z", "psi_x", "psi_y", "psi_z")
+N_FIELDS = 5  # the paper's fields
+U_X = 5  # index of the axial displacement, when present
+FIELD_NAMES = ("u_y", "u_z", "psi_x", "psi_y", "psi_z", "u_x")
+
+
+def field_count(model) -> int:
+    """5 fields, or 6 when the model carries the axial displacement u_x."""
+    return N_FIELDS + 1 if (model.axial or model.geometric_stiffening) else N_FIELDS
 
 
 @dataclass
@@ -41,6 +49,7 @@ class BodyMesh:
     facet_tags: mesh.MeshTags
     offsets: dict[int, float]  # body index -> mesh coordinate of its root
     degree: int
+    n_fields: int  # 5, or 6 with u_x
     field_space: fem.FunctionSpace  # 5-component Lagrange space of the fields
     rate_space: fem.FunctionSpace  # a clone, for the rates (separate block)
     tip_basis: fem.Function  # 1 at every tip vertex, 0 at every other node
@@ -95,7 +104,8 @@ def build_body_mesh(scene: Scene, comm: MPI.Intracomm = MPI.COMM_WORLD) -> BodyM
         msh, 0, np.asarray(facet_ids, dtype=np.int32)[order], np.asarray(facet_values, dtype=np.int32)[order]
     )
 
-    element = basix.ufl.element("Lagrange", "interval", degree, shape=(N_FIELDS,))
+    n_fields = field_count(scene.model)
+    element = basix.ufl.element("Lagrange", "interval", degree, shape=(n_fields,))
     field_space = fem.functionspace(msh, element)
     rate_space = field_space.clone()
     scalar = fem.functionspace(msh, ("Lagrange", degree))
@@ -104,7 +114,7 @@ def build_body_mesh(scene: Scene, comm: MPI.Intracomm = MPI.COMM_WORLD) -> BodyM
     tip_dofs = fem.locate_dofs_geometrical(scalar, lambda x: np.isin(np.round(x[0], 12), np.round(tips, 12)))
     tip_basis.x.array[tip_dofs] = 1.0
     tip_basis.x.scatter_forward()
-    return BodyMesh(msh, cell_tags, facet_tags, offsets, degree, field_space, rate_space, tip_basis, body_cells)
+    return BodyMesh(msh, cell_tags, facet_tags, offsets, degree, n_fields, field_space, rate_space, tip_basis, body_cells)
 
 
 def end_dofs(space: fem.FunctionSpace, body_mesh: BodyMesh, scene: Scene) -> np.ndarray:

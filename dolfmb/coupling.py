@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import ufl
 
 from . import rotations as rot
-from .bodies import N_FIELDS
+from .bodies import U_X, field_count
 from .scene import FlexibleBody, Joint, RigidBody, Scene
 
 
@@ -76,8 +76,8 @@ class Layout:
 
 
 def active_fields(scene: Scene) -> tuple[int, ...]:
-    """Field components present in the model (torsion off drops psi_x)."""
-    return tuple(k for k in range(N_FIELDS) if scene.model.torsion or k != 2)
+    """Field components present in the model (torsion off drops psi_x; u_x when axial)."""
+    return tuple(k for k in range(field_count(scene.model)) if scene.model.torsion or k != 2)
 
 
 def build_layout(scene: Scene) -> Layout:
@@ -120,9 +120,9 @@ class Globals:
     const: object = None  # value -> fem.Constant on the mesh (scene data enter the forms as constants)
 
     def tip_fields(self, b: int, f):
-        """5 tip values of body ``b`` from ``f`` (= gq or gw), zero if inactive."""
+        """The tip values of body ``b`` from ``f`` (= gq or gw), zero if inactive (6 with u_x)."""
         slot = self.layout.get(f"tip{b + 1}")
-        values = [0] * N_FIELDS
+        values = [0] * (U_X + 1 if U_X in slot.components else U_X)
         for i, comp in enumerate(slot.components):
             values[comp] = f[slot.q.start + i] if f is self.gq else f[slot.w.start + i]
         return values
@@ -190,7 +190,8 @@ def tip_offset(body, g: Globals, b: int):
     if isinstance(body, RigidBody):
         return g.const(body.next_hinge)
     u = g.tip_fields(b, g.gq)
-    return ufl.as_vector([g.const(body.length), u[0], u[1]])
+    axial = g.const(body.length) + u[U_X] if len(u) > U_X else g.const(body.length)
+    return ufl.as_vector([axial, u[0], u[1]])
 
 
 def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
@@ -200,6 +201,7 @@ def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
     ``V_oi = C*_i [V_o,i-1 + Omega_r,i-1 x (r + u)(l) + v(l)]`` (10);
     ``Omega_ri = C*_i [Omega_r,i-1 + Omega_e(l)] + omega_i`` (13);
     ``R_oi = R_o,i-1 + A_{i-1}^T (r + u)(l)`` (3, inertial components).
+    With the axial field, ``(r + u)(l) = (l + u_x(l), u_y(l), u_z(l))``.
     """
     frames = [base_frame(scene, g)]
     for i in range(1, len(scene.bodies)):
@@ -209,7 +211,7 @@ def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
             psi = g.tip_fields(i - 1, g.gq)
             rate = g.tip_fields(i - 1, g.gw)
             E = rot.identity() - rot.skew(ufl.as_vector([psi[2], psi[3], psi[4]]))
-            v_tip = ufl.as_vector([0, rate[0], rate[1]])
+            v_tip = ufl.as_vector([rate[U_X] if len(rate) > U_X else 0, rate[0], rate[1]])
             Omega_e = ufl.as_vector([rate[2], rate[3], rate[4]])
         else:
             E = rot.identity()

@@ -8,6 +8,36 @@ from these densities by differentiation, so these functions are the single
 source of the physics. Add a new term here and it enters the equations, the
 energy outputs and the Jacobian at once.
 
+Beyond the paper (issue 3), each behind its own switch so that a scene
+carries only what it needs, and all off by default:
+
+* ``axial``: an axial displacement u_x with E A, ``r + u = (x + u_x, u_y, u_z)``
+  in the kinetic energy (17) and the hinge offsets (3, 10), strain energy
+  ``1/2 E A eps^2``;
+* ``geometric_stiffening``: the axial strain of the centreline keeps its
+  second-order part, ``eps = u_x' + (u_y'^2 + u_z'^2) / 2`` (von Karman).
+  Then ``N = E A eps`` is the axial force, and the variation of
+  ``1/2 E A eps^2`` contains ``N u_y' du_y' + N u_z' du_z'``: the ``(N u')'``
+  terms of both bending equations, with the strain energy they belong to.
+  N is not prescribed: it is whatever the axial equation gives, so it holds
+  the body's own axial inertia ``rho a_x`` in its moving frame (the
+  centrifugal load of a spin, the axial acceleration of slewing or of a
+  floating chain), distributed axial loads and the axial force of the
+  outboard bodies at the tip (the tip value u_x(l) is a global unknown like
+  the others). Without ``axial`` the centreline is inextensible: E A is
+  replaced by the penalty ``AXIAL_PENALTY * max(E I) / l^2`` (as for shear),
+  u_x is then the foreshortening ``-1/2 int_0^x u'^2`` and N the constraint
+  force - Kane, Ryan & Banerjee's (1987) stiffening, derived, not added.
+  The membrane term is integrated on the p-point Gauss rule, like the shear
+  term: the constraint ``u_x' = -u'^2 / 2`` is then met at the Gauss points
+  and nothing locks;
+* ``gravity``: potential ``-rho A g . R(x)`` with the inertial position
+  ``R = R_o + A^T (r + u)`` (3), and ``-m g . R_c`` for rigid bodies;
+* Rayleigh damping per body (``mass_damping`` alpha, ``stiffness_damping``
+  beta): the dissipation function ``alpha T_e + beta V(strain rates)`` whose
+  velocity derivative is the damping force; ``C = alpha M + beta K`` about
+  rest, so mode n has the damping ratio ``alpha / (2 w_n) + beta w_n / 2``.
+
 Model switches (``scene.model``): ``shear`` off replaces the shear rigidities
 by a penalty ``SHEAR_PENALTY * E I / l^2`` of the same plane (the Euler-Bernoulli
 limit to a relative error of order ``3 / SHEAR_PENALTY``; larger penalties lose
@@ -22,9 +52,11 @@ from dataclasses import dataclass
 
 import ufl
 
+from .bodies import U_X
 from .scene import FlexibleBody, Model
 
 SHEAR_PENALTY = 1e7
+AXIAL_PENALTY = 1e7
 
 
 @dataclass
@@ -41,6 +73,9 @@ class Section:
     bending_rigidity: tuple[float, float]  # (E I_y, E I_z) [N m^2]
     shear_rigidity: tuple[float, float]  # (k_y G A, k_z G A) [N]
     length: float
+    axial_rigidity: float = 0.0  # E A, or the inextensibility penalty [N]; 0 = no u_x
+    mass_damping: float = 0.0  # alpha [1/s]
+    stiffness_damping: float = 0.0  # beta [s]
 
 
 def section(body: FlexibleBody, model: Model) -> Section:
@@ -54,12 +89,20 @@ def section(body: FlexibleBody, model: Model) -> Section:
     else:
         # (u_y' - psi_z) shears the x-y plane, which bends with E I_z; (u_z' + psi_y) the x-z plane, E I_y
         kGA = tuple(SHEAR_PENALTY * ei / body.length**2 for ei in EI[::-1])
-    return Section(body.rho * body.A, J, body.kx * body.G * body.J if model.torsion else 0.0, EI, kGA, body.length)
+    if model.axial:
+        EA = body.E * body.A
+    elif model.geometric_stiffening:
+        EA = AXIAL_PENALTY * max(EI) / body.length**2
+    else:
+        EA = 0.0
+    return Section(body.rho * body.A, J, body.kx * body.G * body.J if model.torsion else 0.0, EI, kGA, body.length,
+                   EA, body.mass_damping, body.stiffness_damping)
 
 
 def elastic_vectors(fields):
-    """``u = (0, u_y, u_z)`` and ``psi = (psi_x, psi_y, psi_z)`` from the 5 fields."""
-    return ufl.as_vector([0, fields[0], fields[1]]), ufl.as_vector([fields[2], fields[3], fields[4]])
+    """``u = (u_x, u_y, u_z)`` and ``psi = (psi_x, psi_y, psi_z)`` from the fields (u_x = 0 if absent)."""
+    axial = fields[U_X] if len(fields) > U_X else 0
+    return ufl.as_vector([axial, fields[0], fields[1]]), ufl.as_vector([fields[2], fields[3], fields[4]])
 
 
 def kinetic_energy_density(sec: Section, x, V_o, Omega_r, fields, rates):
@@ -88,6 +131,41 @@ def shear_energy_density(sec: Section, fields, dfields):
     """Shear part of (26): ``k_y G A (u_y' - psi_z)^2 + k_z G A (u_z' + psi_y)^2``, halved."""
     return 0.5 * (sec.shear_rigidity[0] * (dfields[0] - fields[4]) ** 2
                   + sec.shear_rigidity[1] * (dfields[1] + fields[3]) ** 2)
+
+
+def axial_strain(dfields, stiffening: bool):
+    """Axial strain of the centreline: ``u_x'``, plus ``(u_y'^2 + u_z'^2) / 2`` with stiffening."""
+    eps = dfields[U_X]
+    return eps + 0.5 * (dfields[0] ** 2 + dfields[1] ** 2) if stiffening else eps
+
+
+def axial_strain_rate(dfields, drates, stiffening: bool):
+    """Time rate of :func:`axial_strain`."""
+    rate = drates[U_X]
+    return rate + dfields[0] * drates[0] + dfields[1] * drates[1] if stiffening else rate
+
+
+def axial_energy_density(sec: Section, eps):
+    """Membrane strain energy ``1/2 E A eps^2`` (axial stretch and geometric stiffening)."""
+    return 0.5 * sec.axial_rigidity * eps**2
+
+
+def elastic_kinetic_energy_density(sec: Section, rates):
+    """``1/2 (rho A v.v + Omega_e.J_c Omega_e)``: the kinetic energy of the elastic rates alone."""
+    v, Omega_e = elastic_vectors(rates)
+    return 0.5 * sec.mass_per_length * ufl.dot(v, v) + 0.5 * sum(sec.J[k] * Omega_e[k] ** 2 for k in range(3))
+
+
+def gravity_potential_density(mass_per_length, gravity, R_o, A, x, fields):
+    """``-rho A g . (R_o + A^T (r + u))`` (3): gravity (inertial ``g``) on a flexible body."""
+    u, _ = elastic_vectors(fields)
+    r = ufl.as_vector([x, 0, 0])
+    return -mass_per_length * ufl.dot(gravity, R_o + ufl.dot(A.T, r + u))
+
+
+def rigid_gravity_potential(m, c, gravity, R_o, A):
+    """``-m g . (R_o + A^T c)``: gravity on a rigid body with centre of mass ``c`` (body axes)."""
+    return -m * ufl.dot(gravity, R_o + ufl.dot(A.T, c))
 
 
 def distributed_power_density(force, torque, x, V_o, Omega_r, rates):

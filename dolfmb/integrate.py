@@ -78,15 +78,15 @@ def set_initial_state(system: System) -> None:
         slot = lay.get(f"tip{b + 1}")
         for func, amplitudes, coords in ((u.fq, body.initial_displacement, slot.q),
                                          (u.fw, body.initial_velocity, slot.w)):
-            values = func.x.array.reshape(-1, N_FIELDS)
-            for k in range(N_FIELDS):
+            values = func.x.array.reshape(-1, system.bm.n_fields)
+            for k in range(N_FIELDS):  # the paper's five; u_x starts at zero
                 values[inside, k] = amplitudes[k] * (xi**2 - phi)
             target = u.gq if func is u.fq else u.gw
             for i, comp in enumerate(slot.components):
-                target.x.array[coords.start + i] = amplitudes[comp]
+                target.x.array[coords.start + i] = amplitudes[comp] if comp < N_FIELDS else 0.0
     if 2 not in active_fields(scene):
-        u.fq.x.array.reshape(-1, N_FIELDS)[:, 2] = 0.0
-        u.fw.x.array.reshape(-1, N_FIELDS)[:, 2] = 0.0
+        u.fq.x.array.reshape(-1, system.bm.n_fields)[:, 2] = 0.0
+        u.fw.x.array.reshape(-1, system.bm.n_fields)[:, 2] = 0.0
     joints = [("joint1", scene.base.joint)] if lay.has("joint1") else []
     joints += [(f"joint{k + 2}", j) for k, j in enumerate(scene.hinges)]
     for name, joint in joints:

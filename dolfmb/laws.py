@@ -22,6 +22,7 @@ __all__ = ["TimeLaw", "as_law", "LAW_KEYS", "LAW_REQUIRED", "SceneError"]
 #: Keys a TOML law table may hold, per law (besides ``law``).
 LAW_KEYS: dict[str, tuple[str, ...]] = {
     "constant": ("value",),
+    "rate": ("rate", "value"),
     "ramp": ("value", "ramp_time"),
     "sinusoid": ("amplitude", "frequency", "phase", "offset"),
     "spinup": ("rate", "ramp_time"),
@@ -29,6 +30,7 @@ LAW_KEYS: dict[str, tuple[str, ...]] = {
 #: Keys a TOML law table must hold, per law.
 LAW_REQUIRED: dict[str, tuple[str, ...]] = {
     "constant": ("value",),
+    "rate": ("rate",),
     "ramp": ("value", "ramp_time"),
     "sinusoid": ("amplitude", "frequency"),
     "spinup": ("rate", "ramp_time"),
@@ -135,6 +137,7 @@ class TimeLaw:
     """A named law f(t); t in s.
 
     - ``constant``: f = value
+    - ``rate``: f = value + rate*t (a steady spin when f is an angle)
     - ``ramp``: f = value * min(t/ramp_time, 1)
     - ``sinusoid``: f = offset + amplitude*sin(frequency*t + phase)
       (frequency in rad/s, phase in rad)
@@ -194,6 +197,8 @@ class TimeLaw:
         t = np.asarray(t, dtype=float)
         if self.law == "constant":
             return _out(np.full_like(t, self.value))
+        if self.law == "rate":
+            return _out(self.value + self.rate * t)
         if self.law == "ramp":
             return _out(self.value * np.minimum(t / self.ramp_time, 1.0))
         if self.law == "sinusoid":
@@ -208,6 +213,8 @@ class TimeLaw:
         t = np.asarray(t, dtype=float)
         if self.law == "constant":
             return _out(np.zeros_like(t))
+        if self.law == "rate":
+            return _out(np.full_like(t, self.rate))
         if self.law == "ramp":
             return _out(np.where(t < self.ramp_time, self.value / self.ramp_time, 0.0))
         if self.law == "sinusoid":
@@ -219,7 +226,7 @@ class TimeLaw:
     def accel_at(self, t):
         """d2f/dt2 at t."""
         t = np.asarray(t, dtype=float)
-        if self.law in ("constant", "ramp"):
+        if self.law in ("constant", "rate", "ramp"):
             return _out(np.zeros_like(t))
         if self.law == "sinusoid":
             w = self.frequency

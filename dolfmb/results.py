@@ -3,14 +3,16 @@
 Channels (SI units; shapes with ``n_t`` output times and ``N`` bodies):
 
 ``t`` (n_t) s; ``tip_u``, ``tip_psi`` (n_t, N, 3) m / rad, tip elastic
-displacement (0, u_y, u_z) and rotation in body axes (zero for rigid
-bodies); ``tip_position`` (n_t, N, 3) m, inertial position of each body's
+displacement (u_x, u_y, u_z) (u_x = 0 unless the model has the axial field)
+and rotation in body axes (zero for rigid bodies); ``tip_position`` (n_t, N, 3) m, inertial position of each body's
 far end (next hinge for a rigid body); ``joint_angles``, ``joint_rates``
 (n_t, n) rad and rad/s with ``joint_names`` and ``joint_rate_names``
 (Euler parameters q0..q3 and body-axis angular velocity for spherical hinges); ``base_position`` (n_t, 3)
 m, ``base_velocity`` (n_t, 3) m/s in body-1 axes (V_o1), ``base_angular_velocity``
 (n_t, 3) rad/s (omega_1 body axes), ``C1`` (n_t, 3, 3) direction cosines of
-body-1 axes; ``kinetic``, ``strain``, ``work`` (n_t) J; ``linear_momentum``
+body-1 axes; ``kinetic``, ``strain`` (elastic), ``potential`` (gravity and hinge
+springs), ``work`` (of the applied loads), ``dissipated`` (by damping) (n_t) J:
+kinetic + strain + potential - work + dissipated is conserved; ``linear_momentum``
 (n_t, 3) N s and ``angular_momentum`` (n_t, 3) N m s, inertial, about the
 origin; ``centreline`` (n_t, n_pts, 3) m with ``centreline_body`` (n_pts).
 The file is rewritten atomically as the run goes, so a killed or failed run
@@ -28,7 +30,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from .bodies import N_FIELDS
+from .bodies import U_X
 from .coupling import tip_offset
 from .scene import FlexibleBody, RigidBody
 from .system import System
@@ -46,10 +48,15 @@ class Recorder:
         self.data: dict[str, list] = {}
         self.meta: dict[str, np.ndarray] = {}
         self.work = 0.0
+        self.dissipated = 0.0
+        self._dissipation_prev = 0.0
         self._power_prev: float | None = None
         self._t_prev: float | None = None
         scene, msh = system.scene, system.bm.mesh
         self.energy_forms = [fem.form(f) for f in (system.T, system.V, system.power)]
+        self.potential_form = None if system.potential is None else fem.form(system.potential)
+        # the dissipation function R is half the dissipated power
+        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
         self.momentum_forms = [fem.form(f) for f in system.momentum_forms]
 
         # globals-only outputs: hinge points, end point, C1, base velocities
@@ -74,7 +81,8 @@ class Recorder:
             if isinstance(body, FlexibleBody):
                 g = system.globals
                 f, _ = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
-                pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([system.axial(b), f[0], f[1]]))
+                along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
+                pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
                 self.centre_exprs.append((fem.Expression(pos, Vx.element.interpolation_points), system.bm.cells[b]))
         n_owned = Vx.dofmap.index_map.size_local
         X = Vx.tabulate_dof_coordinates()[:n_owned, 0]
@@ -123,16 +131,19 @@ class Recorder:
         return self._scalar(self.energy_forms[2])
 
     def accumulate_work(self, t: float) -> None:
-        """Trapezoidal rule for the work of the applied loads (call after each step)."""
+        """Trapezoidal rule for the work of the loads and the dissipated energy (call after each step)."""
         p = self.power()
+        d = 0.0 if self.dissipation_form is None else self._scalar(self.dissipation_form)
         if self._power_prev is not None:
             self.work += 0.5 * (t - self._t_prev) * (p + self._power_prev)
-        self._power_prev, self._t_prev = p, t
+            self.dissipated += 0.5 * (t - self._t_prev) * (d + self._dissipation_prev)
+        self._power_prev, self._dissipation_prev, self._t_prev = p, d, t
 
     def record(self, t: float) -> None:
         system, scene = self.system, self.system.scene
         u, lay = system.u, system.layout
         kinetic, strain = self._scalar(self.energy_forms[0]), self._scalar(self.energy_forms[1])
+        potential = 0.0 if self.potential_form is None else self._scalar(self.potential_form)
         momenta = np.array([self._scalar(f) for f in self.momentum_forms])
         if len(self._eval_cells):
             gvals = self.global_expr.eval(system.bm.mesh, self._eval_cells).ravel()
@@ -159,10 +170,10 @@ class Recorder:
         for b, body in enumerate(scene.bodies):
             if isinstance(body, FlexibleBody):
                 slot = lay.get(f"tip{b + 1}")
-                vals = np.zeros(N_FIELDS)
+                vals = np.zeros(U_X + 1)
                 vals[list(slot.components)] = u.gq.x.array[slot.q]
-                tip_u[b] = [0.0, vals[0], vals[1]]
-                tip_psi[b] = vals[2:]
+                tip_u[b] = [vals[U_X], vals[0], vals[1]]
+                tip_psi[b] = vals[2:U_X]
         angles, rates = [], []
         for slot in lay.slots:
             if slot.kind in ("hinge", "spherical"):
@@ -172,7 +183,8 @@ class Recorder:
             "t": t, "tip_u": tip_u, "tip_psi": tip_psi, "tip_position": points[1:],
             "joint_angles": np.array(angles), "joint_rates": np.array(rates),
             "base_position": points[0], "base_velocity": V1, "base_angular_velocity": W1, "C1": A1,
-            "kinetic": kinetic, "strain": strain, "work": self.work,
+            "kinetic": kinetic, "strain": strain, "potential": potential, "work": self.work,
+            "dissipated": self.dissipated,
             "linear_momentum": momenta[:3], "angular_momentum": momenta[3:],
             "centreline": np.concatenate(pts),
         }

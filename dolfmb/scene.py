@@ -74,6 +74,14 @@ def _laws(value: Any, path: str, n: int, unit: str, callables: bool = False) -> 
     return tuple(out)
 
 
+def _nonnegative(value: Any, path: str, n: int, unit: str) -> tuple[float, ...]:
+    """n numbers >= 0 (default zeros)."""
+    seq = check_vector((0,) * n if value is None else value, path, n, unit)
+    for i, v in enumerate(seq):
+        check_real(v, f"{path}[{i}]", ge=0, unit=unit)
+    return seq
+
+
 def _zero_laws(n: int) -> tuple[TimeLaw, ...]:
     return tuple(TimeLaw("constant") for _ in range(n))
 
@@ -95,15 +103,32 @@ def rotation_matrix(axis: Vec3, angle: float) -> np.ndarray:
 # ------------------------------------------------------------------ model
 @dataclass(kw_only=True)
 class Model:
-    """Which beam effects are kept (all True = full Timoshenko beam with torsion)."""
+    """Which physical effects are kept.
+
+    The paper's model is the default: full Timoshenko beams with torsion
+    (shear, rotatory_inertia, torsion on), no axial deformation, no geometric
+    stiffening, no gravity.  geometric_stiffening: the axial force of the
+    motion stiffens bending (centreline inextensible unless axial is on too);
+    axial: an axial displacement field u_x with E A; gravity (m/s^2): a
+    uniform field in inertial axes, (0, 0, 0) = none.
+    """
 
     shear: bool = True
     rotatory_inertia: bool = True
     torsion: bool = True
+    geometric_stiffening: bool = False
+    axial: bool = False
+    gravity: Vec3 = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            setattr(self, f.name, check_bool(getattr(self, f.name), f.name))
+            if f.name != "gravity":
+                setattr(self, f.name, check_bool(getattr(self, f.name), f.name))
+        self.gravity = check_vector(self.gravity, "gravity", unit="m/s^2")
+
+    @property
+    def has_gravity(self) -> bool:
+        return any(g != 0.0 for g in self.gravity)
 
 
 @dataclass(kw_only=True)
@@ -147,6 +172,10 @@ class Joint:
     axes): initial relative motion, spherical only (None otherwise).
     torques (N m): one TimeLaw or callable f(t, state) per DOF, about the axes
     (spherical: about the outboard body axes); default zero.
+    stiffness (N m/rad) and neutral_angles (rad): a linear spring per DOF,
+    torque -stiffness (angle - neutral); revolute/universal only.
+    damping (N m s/rad): a viscous damper per DOF, torque -damping * rate
+    (spherical: on the body-axis components of the relative angular velocity).
     """
 
     kind: str
@@ -156,6 +185,9 @@ class Joint:
     rotation: Vec3 | None = None
     angular_velocity: Vec3 | None = None
     torques: tuple[Torque, ...] | None = None
+    stiffness: tuple[float, ...] | None = None
+    neutral_angles: tuple[float, ...] | None = None
+    damping: tuple[float, ...] | None = None
 
     @property
     def dof(self) -> int:
@@ -187,6 +219,15 @@ class Joint:
                                       "rates", n, "rad/s")
         self.torques = (_zero_laws(n) if self.torques is None
                         else _laws(self.torques, "torques", n, "N m", callables=True))
+        if self.kind == "spherical":
+            for name in ("stiffness", "neutral_angles"):
+                if getattr(self, name) is not None:
+                    raise _not_for(name, ("revolute", "universal"))
+        else:
+            self.stiffness = _nonnegative(self.stiffness, "stiffness", n, "N m/rad")
+            self.neutral_angles = check_vector((0,) * n if self.neutral_angles is None else self.neutral_angles,
+                                               "neutral_angles", n, "rad")
+        self.damping = _nonnegative(self.damping, "damping", n, "N m s/rad")
 
     def _check_axes(self, n: int) -> None:
         raw = self.axes
@@ -326,6 +367,9 @@ class FlexibleBody:
     initial_displacement / initial_velocity: amplitudes a of
     (u_y, u_z, psi_x, psi_y, psi_z) with shape a*(x/length)^2
     ((m, m, rad, rad, rad) and per second).
+    mass_damping alpha (1/s) and stiffness_damping beta (s): Rayleigh
+    structural damping of the elastic motion, C = alpha M + beta K, modal
+    damping ratio zeta_n = alpha / (2 omega_n) + beta omega_n / 2.
     """
 
     name: str | None = None
@@ -347,6 +391,8 @@ class FlexibleBody:
     Jzz: float | None = None
     initial_displacement: tuple[float, ...] = (0.0,) * 5
     initial_velocity: tuple[float, ...] = (0.0,) * 5
+    mass_damping: float = 0.0
+    stiffness_damping: float = 0.0
 
     @property
     def mass_per_length(self) -> float:
@@ -377,6 +423,8 @@ class FlexibleBody:
                                                  5, "m, m, rad, rad, rad")
         self.initial_velocity = check_vector(self.initial_velocity, "initial_velocity",
                                              5, "m/s, m/s, rad/s, rad/s, rad/s")
+        self.mass_damping = check_real(self.mass_damping, "mass_damping", ge=0, unit="1/s")
+        self.stiffness_damping = check_real(self.stiffness_damping, "stiffness_damping", ge=0, unit="s")
 
 
 @dataclass(kw_only=True)
@@ -511,10 +559,11 @@ class Scene:
 
 # ------------------------------------------------------------------ loading
 _TOP_KEYS = ("name", "model", "solver", "base", "bodies", "hinges", "loads")
-_JOINT_KEYS = ("axes", "angles", "rates", "rotation", "angular_velocity", "torques")
+_JOINT_KEYS = ("axes", "angles", "rates", "rotation", "angular_velocity", "torques", "stiffness",
+               "neutral_angles", "damping")
 _BASE_KEYS = ("kind", "position", "attitude", "axes", "angles", "rates", "rotation",
-              "angular_velocity", "torques", "attitude_axis", "attitude_law", "position_laws",
-              "velocity", "force", "torque")
+              "angular_velocity", "torques", "stiffness", "neutral_angles", "damping", "attitude_axis",
+              "attitude_law", "position_laws", "velocity", "force", "torque")
 
 
 def _table(d: Any, path: str, known: tuple[str, ...] | list[str]) -> dict:
@@ -643,8 +692,10 @@ def scene_to_dict(scene: Scene) -> dict:
         if j.kind == "spherical":
             d.update(rotation=list(j.rotation), angular_velocity=list(j.angular_velocity))
         else:
-            d.update(axes=_plain(j.axes), angles=list(j.angles), rates=list(j.rates))
+            d.update(axes=_plain(j.axes), angles=list(j.angles), rates=list(j.rates),
+                     stiffness=list(j.stiffness), neutral_angles=list(j.neutral_angles))
         d["torques"] = laws(j.torques, f"{path}.torques")
+        d["damping"] = list(j.damping)
         return d
 
     b = scene.base
@@ -666,7 +717,7 @@ def scene_to_dict(scene: Scene) -> dict:
         bodies.append({"kind": kind, **{f.name: _plain(getattr(body, f.name)) for f in fields(body)}})
     return {
         "name": scene.name,
-        "model": {f.name: getattr(scene.model, f.name) for f in fields(Model)},
+        "model": {f.name: _plain(getattr(scene.model, f.name)) for f in fields(Model)},
         "solver": {f.name: getattr(scene.solver, f.name) for f in fields(Solver)},
         "base": base,
         "bodies": bodies,

@@ -43,7 +43,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from . import forms
-from .bodies import N_FIELDS, ROOT, BodyMesh, build_body_mesh, end_dofs
+from .bodies import ROOT, BodyMesh, build_body_mesh, end_dofs
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
 from .laws import TimeLaw
 from .rotations import quaternion_rate
@@ -117,7 +117,7 @@ class System:
         c = self.const
         return forms.Section(c(sec.mass_per_length), tuple(c(v) for v in sec.J), c(sec.torsion_rigidity),
                              tuple(c(v) for v in sec.bending_rigidity), tuple(c(v) for v in sec.shear_rigidity),
-                             c(sec.length))
+                             c(sec.length), c(sec.axial_rigidity), c(sec.mass_damping), c(sec.stiffness_damping))
 
     # --- measures -------------------------------------------------------
     def dx(self, b: int, **kw):
@@ -131,10 +131,11 @@ class System:
 
     # --- fields of a flexible body ----------------------------------------
     def body_fields(self, b: int, interior, tip_values):
-        """The 5 fields of body ``b`` and their x-derivatives: interior + phi * tip."""
+        """The fields of body ``b`` and their x-derivatives: interior + phi * tip."""
         phi = self.bm.tip_basis
-        f = [interior[k] + phi * tip_values[k] for k in range(N_FIELDS)]
-        df = [interior[k].dx(0) + phi.dx(0) * tip_values[k] for k in range(N_FIELDS)]
+        n = self.bm.n_fields
+        f = [interior[k] + phi * tip_values[k] for k in range(n)]
+        df = [interior[k].dx(0) + phi.dx(0) * tip_values[k] for k in range(n)]
         return f, df
 
     def axial(self, b: int):
@@ -147,9 +148,7 @@ class System:
         msh = self.bm.mesh
         self.torque_constants: list[tuple[fem.Constant, object]] = []  # (constant, law or callable)
         self.joint_torques: dict[str, list[fem.Constant]] = {}
-        joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
-        joints += [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges)]
-        for name, joint in joints:
+        for name, joint in self._joints():
             consts = []
             for law in joint.torques:
                 c = fem.Constant(msh, 0.0)
@@ -164,6 +163,11 @@ class System:
                 self.torque_constants.append((c, law))
                 consts.append(c)
             self.base_loads = consts
+
+    def _joints(self) -> list[tuple[str, object]]:
+        """(slot name, Joint) of the ground hinge and the hinges between bodies."""
+        joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
+        return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges)]
 
     def update_loads(self, t: float, state_callback=None):
         """Evaluate time laws at ``t``; callables get ``(t, state)``."""
@@ -192,37 +196,75 @@ class System:
 
     # --- energies -----------------------------------------------------------
     def _build_energies(self):
-        """T (16, 17, rigid bodies), V (25, 26) and the power of the loads (27)."""
+        """T (16, 17, rigid bodies), V (25, 26), the power of the loads (27) and the optional terms.
+
+        ``self.potential`` (gravity, hinge springs) and ``self.dissipation`` (the
+        Rayleigh function of structural damping and hinge dampers) are None when
+        the scene has none: a switch that is off adds nothing to the forms.
+        """
         g, u = self.globals, self.u
+        model = self.scene.model
         self.frames = chain_frames(self.scene, g)
         base = self.frames[0]
         self.base_V, self.base_Omega = base.V_o, base.Omega_r
+        gravity = self.const(model.gravity) if model.has_gravity else None
 
-        T_terms, V_form, power = [], 0, 0
+        T_terms, V_form, power, potential, dissipation = [], 0, 0, [], []
         q_degree = 2 * self.bm.degree - 1  # p-point Gauss rule for the shear term (no locking)
         for b, body in enumerate(self.scene.bodies):
             fr = self.frames[b]
             if isinstance(body, RigidBody):
-                rigid = forms.rigid_kinetic_energy(self.const(body.mass), self.const(body.com), self.const(body.inertia),
-                                                   fr.V_o, fr.Omega_r)
+                mass, com = self.const(body.mass), self.const(body.com)
+                rigid = forms.rigid_kinetic_energy(mass, com, self.const(body.inertia), fr.V_o, fr.Omega_r)
                 T_terms.append((rigid, self.ds_root))
+                if gravity is not None:
+                    potential.append(forms.rigid_gravity_potential(mass, com, gravity, fr.R_o, fr.A) * self.ds_root)
                 continue
-            sec = self.constant_section(forms.section(body, self.scene.model))
+            raw = forms.section(body, model)
+            sec = self.constant_section(raw)
             x = self.axial(b)
+            dx_reduced = self.dx(b, metadata={"quadrature_degree": q_degree})
             f, df = self.body_fields(b, u.fq, g.tip_fields(b, g.gq))
-            r, _ = self.body_fields(b, u.fw, g.tip_fields(b, g.gw))
+            r, dr = self.body_fields(b, u.fw, g.tip_fields(b, g.gw))
             T_terms.append((forms.kinetic_energy_density(sec, x, fr.V_o, fr.Omega_r, f, r), self.dx(b)))
             V_form += forms.bending_torsion_energy_density(sec, df) * self.dx(b)
-            V_form += forms.shear_energy_density(sec, f, df) * self.dx(b, metadata={"quadrature_degree": q_degree})
+            V_form += forms.shear_energy_density(sec, f, df) * dx_reduced
+            if raw.axial_rigidity > 0:
+                eps = forms.axial_strain(df, model.geometric_stiffening)
+                V_form += forms.axial_energy_density(sec, eps) * dx_reduced
             force, torque = self._distributed_load(b)
             power += forms.distributed_power_density(force, torque, x, fr.V_o, fr.Omega_r, r) * self.dx(b)
+            if gravity is not None:
+                potential.append(forms.gravity_potential_density(sec.mass_per_length, gravity, fr.R_o, fr.A, x, f)
+                                 * self.dx(b))
+            if raw.mass_damping > 0:
+                dissipation.append(sec.mass_damping * forms.elastic_kinetic_energy_density(sec, r) * self.dx(b))
+            if raw.stiffness_damping > 0:  # beta V evaluated at the strain rates
+                rate_energy = forms.bending_torsion_energy_density(sec, dr) * self.dx(b)
+                rate_energy += forms.shear_energy_density(sec, r, dr) * dx_reduced
+                if raw.axial_rigidity > 0:
+                    eps_rate = forms.axial_strain_rate(df, dr, model.geometric_stiffening)
+                    rate_energy += forms.axial_energy_density(sec, eps_rate) * dx_reduced
+                dissipation.append(sec.stiffness_damping * rate_energy)
         for name, consts in self.joint_torques.items():
             slot = self.layout.get(name)
             omega = vec(g.gw, slot.w)
             power += sum(c * omega[k] for k, c in enumerate(consts)) * self.ds_root
+        for name, joint in self._joints():
+            slot = self.layout.get(name)
+            omega = vec(g.gw, slot.w)
+            for k, c in enumerate(joint.damping):
+                if c > 0:  # hinge damper: Rayleigh function 1/2 c rate^2
+                    dissipation.append(0.5 * self.const(c) * omega[k] ** 2 * self.ds_root)
+            for k, (stiffness, neutral) in enumerate(zip(joint.stiffness or (), joint.neutral_angles or ())):
+                if stiffness > 0:  # hinge spring: 1/2 k (theta - theta_0)^2
+                    angle = g.gq[slot.q.start + k]
+                    potential.append(0.5 * self.const(stiffness) * (angle - self.const(neutral)) ** 2 * self.ds_root)
         if self.base_loads is not None:
             F, M = ufl.as_vector(self.base_loads[:3]), ufl.as_vector(self.base_loads[3:])
             power += (ufl.dot(F, base.V_o) + ufl.dot(M, base.Omega_r)) * self.ds_root
+        self.potential = sum(potential[1:], potential[0]) if potential else None
+        self.dissipation = sum(dissipation[1:], dissipation[0]) if dissipation else None
         self.T_terms = T_terms
         self.T = sum(e * m for e, m in T_terms)
         self.V = V_form
@@ -313,15 +355,18 @@ class System:
         tests = ufl.TestFunctions(W)
         trials = ufl.TrialFunctions(W)
         t_fw = tests[1]
-        t_fw_vec = ufl.as_vector([t_fw[k] for k in range(N_FIELDS)])
+        t_fw_vec = ufl.as_vector([t_fw[k] for k in range(self.bm.n_fields)])
         D, Dh, Dq, Dpi = self._directions(tests)
-        L = self.T - self.V
+        L = self.T - self.V if self.potential is None else self.T - self.V - self.potential
+        # generalized forces: the power of the loads (27, 78) and, with damping, minus the
+        # dissipation function (its speed derivative is the damping force)
+        forcing = self.power if self.dissipation is None else self.power - self.dissipation
         field_kinematics, global_kinematics = self._kinematic_rows(tests)
         field_dynamics = (self._rate(ufl.derivative(self.T, u.fw, t_fw))
-                          - ufl.derivative(L, u.fq, t_fw_vec) - ufl.derivative(self.power, u.fw, t_fw))
+                          - ufl.derivative(L, u.fq, t_fw_vec) - ufl.derivative(forcing, u.fw, t_fw))
         global_dynamics = (self._rate(ufl.derivative(self.T, u.gw, D)) + ufl.derivative(self.T, u.gw, Dh)
                            - ufl.derivative(L, u.gq, Dq) - ufl.derivative(L, u.pert, Dpi)
-                           - ufl.derivative(self.power, u.gw, D))
+                           - ufl.derivative(forcing, u.gw, D))
         rows = [field_kinematics, field_dynamics, global_kinematics, global_dynamics]
         self.F_ufl = rows
         self.J_ufl = [[self._jacobian_block(F, j, trials[j]) for j in range(4)] for F in rows]
@@ -338,11 +383,14 @@ class System:
     def _boundary_conditions(self) -> list[fem.DirichletBC]:
         """Interior parts vanish at roots (36a, b) and tips (tip values are globals)."""
         bcs = []
-        for V in self.spaces[:2]:
+        self.bc_blocks = []  # the block (0 = fq, 1 = fw) of each condition
+        for block, V in enumerate(self.spaces[:2]):
             dofs = end_dofs(V, self.bm, self.scene)
-            bcs.append(fem.dirichletbc(np.zeros(N_FIELDS), dofs, V))
+            bcs.append(fem.dirichletbc(np.zeros(self.bm.n_fields), dofs, V))
+            self.bc_blocks.append(block)
             if 2 not in active_fields(self.scene):
                 sub, _ = V.sub(2).collapse()
                 all_dofs = fem.locate_dofs_geometrical((V.sub(2), sub), lambda x: np.full(x.shape[1], True))
                 bcs.append(fem.dirichletbc(0.0, all_dofs[0], V.sub(2)))
+                self.bc_blocks.append(block)
         return bcs
