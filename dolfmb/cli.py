@@ -17,6 +17,7 @@ import argparse
 import pathlib
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 
 PROG = "dolfmb"
@@ -127,10 +128,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     scene = _load(args.scene)
-    from dolfmb.simulate import describe
+    from dolfmb.simulate import describe, physics_warnings
 
     print(describe(scene))
+    for message in physics_warnings(scene):
+        print(f"{PROG}: warning: {message}", file=sys.stderr)
     return EXIT_OK
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one line, ``dolfmb: warning: ...``, on stderr."""
+    print(f"{PROG}: warning: {message}", file=sys.stderr)
 
 
 # -------------------------------------------------------------- errors
@@ -171,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (code 2)
         return exc.code if isinstance(exc.code, int) else EXIT_FAILURE
+    shown = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
         return args.handler(args)
     except _Handled as exc:
@@ -185,6 +195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         _error(exc)
         return code
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -125,6 +125,7 @@ class Integrator:
         system.inv_dt.value = 1.0 / self.solver.dt
         # feedback torques f(t, state) see the state being solved for (the stage state)
         self.callback_state = lambda: self.joint_state(float(system.time.value))
+        self._data_time: float | None = None  # the time the laws and prescribed motion were evaluated at
 
         ts = PETSc.TS().create(comm)
         ts.setOptionsPrefix(prefix)
@@ -159,7 +160,10 @@ class Integrator:
         ksp.setType("preonly")
         pc = ksp.getPC()
         pc.setType("lu")
-        pc.setFactorSolverType("mumps" if comm.size > 1 else "petsc")
+        # PETSc's own LU (fastest in serial) does not pivot: massless section rotations
+        # (rotatory inertia off) leave zeros on the diagonal of their rate rows; MUMPS pivots
+        pivoting = comm.size > 1 or not scene.model.rotatory_inertia
+        pc.setFactorSolverType("mumps" if pivoting else "petsc")
         ts.setFromOptions()
         self.ts = ts
 
@@ -179,17 +183,25 @@ class Integrator:
         fem_petsc.assign(Ydot, u.rates)
 
     def set_time(self, t: float) -> None:
-        """Time-dependent data at the evaluation time ``t``."""
+        """Time-dependent data at the evaluation time ``t``.
+
+        Newton evaluates the residual several times at one stage time: the
+        time laws and the prescribed motion are recomputed only when ``t``
+        changes; state feedback callbacks every time.
+        """
         system = self.system
+        new_time = t != self._data_time
+        self._data_time = t
         system.time.value = t
-        system.update_loads(t, self.callback_state)
-        if system.scene.base.kind == "prescribed":
-            h = 0.5 * self.solver.dt
+        system.update_loads(t, self.callback_state, laws=new_time)
+        if system.scene.base.kind == "prescribed" and new_time:
             u = system.u
             value, rate = prescribed_motion(system.scene, t)
             u.gp.x.array[:], u.gp_rate.x.array[:] = value, rate
-            u.gp_minus.x.array[:] = prescribed_motion(system.scene, t - h)[0]
-            u.gp_plus.x.array[:] = prescribed_motion(system.scene, t + h)[0]
+            if system.conservative:  # the midpoint rule's momentum difference needs t -+ dt/2
+                h = 0.5 * self.solver.dt
+                u.gp_minus.x.array[:] = prescribed_motion(system.scene, t - h)[0]
+                u.gp_plus.x.array[:] = prescribed_motion(system.scene, t + h)[0]
 
     def _ifunction(self, ts, t, Y, Ydot, F):
         self._load_state(Y, Ydot)

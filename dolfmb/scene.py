@@ -628,6 +628,9 @@ def _body_from_dict(d: Any, path: str) -> Body:
 
 def scene_from_dict(d: dict) -> Scene:
     """Build and validate a :class:`Scene` from a dict with the TOML layout."""
+    if isinstance(d, dict) and "gravity" in d:
+        raise SceneError("gravity", "unknown key; gravity belongs in [model]: model.gravity = [gx, gy, gz] "
+                         "(m/s^2, inertial axes)")
     _table(d, "", _TOP_KEYS)
     if "base" not in d:
         raise SceneError("base", "required table missing")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +54,8 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
 
     comm = comm or MPI.COMM_WORLD
     check_runnable(scene)
+    for message in physics_warnings(scene):
+        warnings.warn(message, PhysicsWarning, stacklevel=2)
     system = System(scene, comm, conservative=scene.solver.method == "midpoint")
     integrator = Integrator(system)
     recorder = Recorder(system, Path(output) if output is not None else None)
@@ -72,6 +76,59 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
         recorder.flush()
         integrator.destroy()
     return recorder.arrays()
+
+
+class PhysicsWarning(UserWarning):
+    """A scene that runs but whose model misses a term the motion needs."""
+
+
+CLAMPED_FREE_ROOT = 1.8751040687  # first root of cos(b) cosh(b) = -1
+
+
+def first_bending_frequency(body: FlexibleBody) -> float:
+    """Clamped-free Euler-Bernoulli estimate of the lowest bending frequency (rad/s)."""
+    stiffness = body.E * min(body.Iy, body.Iz)
+    return CLAMPED_FREE_ROOT**2 * math.sqrt(stiffness / (body.rho * body.A * body.length**4))
+
+
+def base_rotation_rate(scene: Scene) -> float:
+    """The largest rate (rad/s) at which body 1 is turned about an axis normal to it, as far as the
+    scene says: the prescribed law over [0, t_end], or the initial rates of a hinge or free base."""
+    base, e_x = scene.base, np.array([1.0, 0.0, 0.0])
+    if base.kind == "prescribed" and base.attitude_law is not None:
+        times = np.linspace(0.0, scene.solver.t_end, 2001)
+        rate = float(np.max(np.abs(base.attitude_law.rate_at(times))))
+        omega = rate * np.array(base.attitude_axis)
+    elif base.kind in ("revolute", "universal"):
+        omega = sum(r * np.array(a) for r, a in zip(base.joint.rates, base.joint.axes))
+    elif base.kind == "spherical":
+        omega = np.array(base.joint.angular_velocity)
+    elif base.kind == "free":
+        omega = np.array(base.angular_velocity)
+    else:
+        return 0.0
+    return float(np.linalg.norm(np.cross(omega, e_x)))
+
+
+def physics_warnings(scene: Scene) -> list[str]:
+    """Terms the scene's motion needs but its model has switched off.
+
+    Without geometric stiffening, a beam turned at a rate Omega about an axis
+    normal to it bends in the plane of rotation with omega^2 = omega_0^2 -
+    Omega^2 (Kane, Ryan & Banerjee 1987): the model diverges once Omega passes
+    omega_0, the real beam does not. Warn from 10 % below.
+    """
+    out = []
+    body = scene.bodies[0]
+    if not scene.model.geometric_stiffening and isinstance(body, FlexibleBody):
+        rate, omega_0 = base_rotation_rate(scene), first_bending_frequency(body)
+        if rate >= 0.9 * omega_0:
+            out.append(
+                f"the base turns body 1 '{body.name}' at up to {rate:.4g} rad/s, within 10 % of or above its first "
+                f"bending frequency (about {omega_0:.4g} rad/s, clamped Euler-Bernoulli estimate): without geometric "
+                "stiffening its bending in the plane of rotation softens as omega^2 - Omega^2 and diverges once "
+                "Omega passes omega_0; set model.geometric_stiffening = true")
+    return out
 
 
 def check_runnable(scene: Scene) -> None:
@@ -98,7 +155,8 @@ def describe(scene: Scene) -> str:
     lay = build_layout(scene)
     lines = [f"scene: {scene.name}"]
     m = scene.model
-    lines.append(f"model: shear={m.shear} rotatory_inertia={m.rotatory_inertia} torsion={m.torsion}")
+    lines.append(f"model: shear={m.shear} rotatory_inertia={m.rotatory_inertia} torsion={m.torsion} "
+                 f"axial={m.axial} geometric_stiffening={m.geometric_stiffening} gravity={list(m.gravity)} m/s^2")
     s = scene.solver
     lines.append(f"solver: method={s.method} dt={s.dt:g} s t_end={s.t_end:g} s "
                  f"({int(round(s.t_end / s.dt))} steps)" + (f" rho_inf={s.rho_inf:g}" if s.method == "alpha" else ""))

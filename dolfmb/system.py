@@ -169,11 +169,12 @@ class System:
         joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
         return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges)]
 
-    def update_loads(self, t: float, state_callback=None):
-        """Evaluate time laws at ``t``; callables get ``(t, state)``."""
+    def update_loads(self, t: float, state_callback=None, laws: bool = True):
+        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``."""
         for const, law in self.torque_constants:
             if isinstance(law, TimeLaw):
-                const.value = law.value_at(t)
+                if laws:
+                    const.value = law.value_at(t)
             elif callable(law) and state_callback is not None:
                 const.value = float(law(t, state_callback()))
 

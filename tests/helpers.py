@@ -20,8 +20,9 @@ from dolfmb.linear import rest_matrices, static_response
 from dolfmb.scene import Base, FlexibleBody, Model, Scene
 from dolfmb.system import System
 
-#: fields of each motion group: bending in x-y (u_y, psi_z), in x-z (u_z, psi_y), torsion (psi_x)
-GROUPS = {"xy": (0, 4), "xz": (1, 3), "torsion": (2,)}
+#: fields of each motion group: bending in x-y (u_y, psi_z), in x-z (u_z, psi_y), torsion (psi_x),
+#: axial (u_x, when the model has it)
+GROUPS = {"xy": (0, 4), "xz": (1, 3), "torsion": (2,), "axial": (5,)}
 
 
 def cantilever(model: Model | None = None, **body) -> System:
@@ -32,9 +33,9 @@ def cantilever(model: Model | None = None, **body) -> System:
 
 
 def components(system: System) -> np.ndarray:
-    """Field component (0..4) of every elastic dof."""
+    """Field component (0..4, 5 = u_x) of every elastic dof."""
     n_nodes = system.spaces[0].dofmap.index_map.size_local
-    return np.concatenate([np.tile(np.arange(5), n_nodes), active_fields(system.scene)])
+    return np.concatenate([np.tile(np.arange(system.bm.n_fields), n_nodes), active_fields(system.scene)])
 
 
 def modes(system: System, n: int = 24, share: float = 1.0 - 1e-9) -> dict[str, np.ndarray]:
