@@ -167,11 +167,17 @@ def describe(scene: Scene) -> str:
             nodes = body.cells * body.degree - 1
             n_field += 2 * nodes * len(active_fields(scene))
             lines.append(f"  body {b + 1} '{body.name}': flexible, l={body.length:g} m, {body.cells} cells P{body.degree}, "
-                         f"rho A={body.rho * body.A:g} kg/m, EI=({body.E * body.Iy:g}, {body.E * body.Iz:g}) N m^2")
+                         f"rho A={body.rho * body.A:g} kg/m, EI=({body.E * body.Iy:g}, {body.E * body.Iz:g}) N m^2, "
+                         f"first bending ~{first_bending_frequency(body):.4g} rad/s"
+                         + (f", damping alpha={body.mass_damping:g} 1/s beta={body.stiffness_damping:g} s"
+                            if body.mass_damping or body.stiffness_damping else ""))
         else:
             lines.append(f"  body {b + 1} '{body.name}': rigid, m={body.mass:g} kg")
         if b < len(scene.hinges):
-            lines.append(f"  hinge {b + 2}: {scene.hinges[b].kind}")
+            joint = scene.hinges[b]
+            extras = [f"{name}={list(getattr(joint, name))}" for name in ("stiffness", "damping")
+                      if any(getattr(joint, name) or ())]
+            lines.append(f"  hinge {b + 2}: {joint.kind}" + (" " + " ".join(extras) if extras else ""))
     lines.append(f"unknowns: {n_field} interior field values + {lay.nq} global coordinates + {lay.nw} global speeds")
     for slot in lay.slots:
         lines.append(f"  {slot.name}: {slot.kind}, {slot.q.stop - slot.q.start} coordinates, {slot.w.stop - slot.w.start} speeds")

@@ -73,8 +73,9 @@ def plot_tips(npz_path: PathLike, png_path: PathLike) -> pathlib.Path:
     Top panel: for every flexible body, the elastic tip deflections u_y (solid)
     and u_z (dashed) in its body axes, in mm. Bodies whose tip deflection is
     identically zero (rigid bodies) are left out, unless all are. Bottom panel:
-    kinetic energy T, strain energy U and the balance T + U - W (W: work done on
-    the system), in J; for a conservative system the balance is constant.
+    kinetic energy T, strain energy U, the potential P (gravity, hinge springs)
+    and dissipated energy D when present, and the balance T + U + P - W + D
+    (W: work done on the system), in J; it is constant up to the time error.
 
     Returns:
         The path of the written PNG.
@@ -108,9 +109,19 @@ def plot_tips(npz_path: PathLike, png_path: PathLike) -> pathlib.Path:
     kinetic = np.asarray(r["kinetic"], dtype=float)
     strain = np.asarray(r["strain"], dtype=float)
     work = np.asarray(r["work"], dtype=float)
+    # gravity / hinge springs and damping (files without them: zero)
+    potential = np.asarray(r.get("potential", np.zeros_like(t)), dtype=float)
+    dissipated = np.asarray(r.get("dissipated", np.zeros_like(t)), dtype=float)
     ax_e.plot(t, kinetic, label="kinetic $T$")
     ax_e.plot(t, strain, label="strain $U$")
-    ax_e.plot(t, kinetic + strain - work, color="k", lw=1.5, label="$T + U - W$")
+    balance = "$T + U - W$"
+    if np.any(potential != 0.0):
+        ax_e.plot(t, potential, label="potential $P$")
+        balance = "$T + U + P - W$"
+    if np.any(dissipated != 0.0):
+        ax_e.plot(t, dissipated, label="dissipated $D$")
+        balance = balance[:-1] + " + D$"
+    ax_e.plot(t, kinetic + strain + potential - work + dissipated, color="k", lw=1.5, label=balance)
     ax_e.set_xlabel("time $t$ [s]")
     ax_e.set_ylabel("energy [J]")
     ax_e.set_title("Energies")

@@ -223,3 +223,65 @@ def test_warning_when_spin_approaches_first_bending_frequency():
     with pytest.warns(PhysicsWarning, match="geometric_stiffening"):
         simulate(spinning(0.95 * EB_ROOTS[0], False, Solver(t_end=0.01, dt=0.01, method="alpha"), cells=2, degree=2),
                  progress=False)
+
+
+def _energy_errors(make, dts, t_end):
+    """max |kinetic + strain - work - (its initial value)| and the runs, per step size (midpoint)."""
+    import scenes
+
+    out = []
+    for dt in dts:
+        scene = getattr(scenes, make)(dt=dt, t_end=t_end, method="midpoint")
+        scene.model = Model(geometric_stiffening=True)
+        result = simulate(scene, progress=False)
+        balance = result["kinetic"] + result["strain"] - result["work"]
+        out.append((np.abs(balance - balance[0]).max(), result))
+    return out
+
+
+def test_stiffened_floating_chain_conserves_momenta_and_closes_energy():
+    """Free chain of tests/scenes.py with stiffening (inextensible), no load, implicit midpoint.
+
+    The stiffening enters the Lagrangian, so linear and angular momentum stay
+    constant to solver tolerance (measured 6e-11 and 1e-10, relative 1e-9 here) and the
+    energy error falls at the method's order: measured 3.2e-7 -> 5.7e-8 (rate 2.5) over
+    0.3 s and 4.3e-7 -> 1.1e-7 (rate 1.9) over 0.4 s as dt = 1e-3 -> 5e-4 (pre-asymptotic
+    scatter around 2; dt = 2e-3 is too coarse for the stiff inextensibility and fails).
+    Asserted: rate >= 1.8 and error < 1e-6 of the energy at dt = 1e-3.
+    """
+    (coarse, r1), (fine, _) = _energy_errors("free_chain", (1e-3, 5e-4), 0.3)
+    for key in ("linear_momentum", "angular_momentum"):
+        p = r1[key]
+        assert np.abs(p - p[0]).max() <= 1e-9 * max(np.abs(p[0]).max(), 1.0), key
+    assert coarse < 1e-6 * r1["kinetic"][0]
+    assert np.log2(coarse / fine) >= 1.8
+    assert np.abs(r1["tip_u"][..., 0]).max() > 1e-3  # the foreshortening u_x is really there
+
+
+def test_stiffened_slewing_arm_energy_balance_with_loads():
+    """Loaded two-link arm of tests/scenes.py (hinge torques, distributed loads), stiffening on.
+
+    kinetic + strain - work: measured 3.4e-6 -> 9.2e-7 as dt = 2e-3 -> 1e-3 (rate 1.89,
+    peak kinetic energy 0.21 J): the balance closes at the method's order; asserted
+    |rate - 2| < 0.2.
+    """
+    (coarse, _), (fine, _) = _energy_errors("loaded_arm", (2e-3, 1e-3), 0.5)
+    assert abs(np.log2(coarse / fine) - 2.0) < 0.2, (coarse, fine)
+
+
+def test_command_line_shows_the_warning(tmp_path):
+    """`dolfmb info` names the switch on one line of stderr, and exits 0."""
+    import os
+    import subprocess
+
+    scene = tmp_path / "fast_spin.toml"
+    scene.write_text(
+        '[base]\nkind = "prescribed"\nattitude_law = {law = "rate", rate = 4.0}\n'
+        '[[bodies]]\nkind = "flexible"\nlength = 1.0\ncells = 2\nrho = 100.0\nA = 0.01\nE = 1e6\nG = 4e5\n'
+        "Iy = 1e-6\nIz = 1e-6\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")]))
+    res = subprocess.run([sys.executable, "-m", "dolfmb", "info", str(scene)], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    (line,) = [ln for ln in res.stderr.splitlines() if ln.startswith("dolfmb: warning:")]
+    assert "set model.geometric_stiffening = true" in line
