@@ -73,3 +73,18 @@ def hub_with_appendage(dt: float, t_end: float) -> Scene:
     hinges = [Joint(kind="revolute", axes=((0, 0, 1),), rates=(0.3,))]
     return Scene(name="hub", solver=Solver(t_end=t_end, dt=dt, method="midpoint"), base=base, bodies=[hub, boom],
                  hinges=hinges)
+
+
+def loaded_arm_all_terms(dt: float, t_end: float, method: str = "midpoint") -> Scene:
+    """loaded_arm with every term beyond the paper: geometric stiffening with the axial field,
+    gravity, Rayleigh damping on both links, a hinge spring and dampers."""
+    import dataclasses
+
+    from dolfmb.scene import Model
+
+    scene = loaded_arm(dt, t_end, method)
+    scene.model = Model(geometric_stiffening=True, axial=True, gravity=(0.0, -9.81, -2.0))
+    scene.bodies = [dataclasses.replace(b, mass_damping=0.5, stiffness_damping=1e-4) for b in scene.bodies]
+    scene.hinges = [dataclasses.replace(scene.hinges[0], stiffness=(2.0,), neutral_angles=(0.1,), damping=(0.05,))]
+    scene.base = dataclasses.replace(scene.base, joint=dataclasses.replace(scene.base.joint, damping=(0.02,)))
+    return scene

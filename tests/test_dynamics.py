@@ -135,15 +135,17 @@ def test_galilean_invariance_of_prescribed_translation():
 
 
 @pytest.mark.mpi
-def test_mpi_two_ranks_match_serial(tmp_path):
-    """The same scene under mpirun -n 2 gives the serial results to 1e-10."""
+@pytest.mark.parametrize("scene", ["loaded_arm", "loaded_arm_all_terms"])
+def test_mpi_two_ranks_match_serial(tmp_path, scene):
+    """The same scene under mpirun -n 2 gives the serial results to 1e-10 (the paper's model, and
+    with stiffening, the axial field, gravity and damping all on)."""
     script = tmp_path / "run.py"
     script.write_text(
         "import sys\n"
         f"sys.path.insert(0, {str(ROOT)!r})\n"
         "from dolfmb.simulate import simulate\n"
-        "from tests.scenes import loaded_arm\n"
-        "simulate(loaded_arm(2e-3, 0.1), sys.argv[1], progress=False)\n"
+        f"from tests.scenes import {scene}\n"
+        f"simulate({scene}(2e-3, 0.1), sys.argv[1], progress=False)\n"
     )
     mpirun = Path(sys.executable).with_name("mpirun")
     if not mpirun.exists():
@@ -153,7 +155,7 @@ def test_mpi_two_ranks_match_serial(tmp_path):
         subprocess.run(cmd, check=True, timeout=600, cwd=ROOT)
     serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
     for key in ("joint_angles", "joint_rates", "tip_u", "tip_psi", "tip_position", "kinetic", "strain", "work",
-                "linear_momentum", "angular_momentum", "centreline"):
+                "potential", "dissipated", "linear_momentum", "angular_momentum", "centreline"):
         scale = max(np.abs(serial[key]).max(), 1e-30)
         assert np.abs(serial[key] - parallel[key]).max() <= 1e-10 * scale, key
 

@@ -162,6 +162,7 @@ def fakes(monkeypatch):
 
     simulate_mod.simulate = simulate
     simulate_mod.describe = lambda scene: f"scene: {scene['name']}\n  body 1: flexible"
+    simulate_mod.physics_warnings = lambda scene: []
 
     integrate_mod = types.ModuleType("dolfmb.integrate")
     integrate_mod.SolverError = FakeSolverError
