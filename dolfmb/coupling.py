@@ -92,6 +92,8 @@ def build_layout(scene: Scene) -> Layout:
         layout.add("joint1", "spherical", 4, 3, 3)
     for k, joint in enumerate(scene.hinges):
         name = f"joint{k + 2}"
+        if joint.kind == "fixed":  # no unknowns
+            continue
         if joint.kind == "spherical":
             layout.add(name, "spherical", 4, 3, 3)
         else:
@@ -138,8 +140,10 @@ class Frame:
     Omega_r: ufl.core.expr.Expr  # angular velocity of the axes, body axes (13)
 
 
-def _joint_dcm_and_rate(joint: Joint, slot: Slot, g: Globals):
-    """``C_i`` and ``omega_i`` of hinge ``i`` from its coordinates and speeds."""
+def _joint_dcm_and_rate(joint: Joint, slot: Slot | None, g: Globals):
+    """``C_i`` and ``omega_i`` of hinge ``i`` from its coordinates and speeds (fixed: constant C, no rate)."""
+    if joint.kind == "fixed":
+        return g.const(joint.mounting_dcm()), ufl.as_vector([0.0, 0.0, 0.0])
     if slot.kind == "spherical":
         quat = vec(g.gq, slot.q)
         pi = vec(g.pert, slot.pert)
@@ -217,7 +221,9 @@ def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
             E = rot.identity()
             v_tip = ufl.as_vector([0.0, 0.0, 0.0])
             Omega_e = ufl.as_vector([0.0, 0.0, 0.0])
-        dcm, omega = _joint_dcm_and_rate(scene.hinges[i - 1], g.layout.get(f"joint{i + 1}"), g)
+        name = f"joint{i + 1}"
+        slot = g.layout.get(name) if g.layout.has(name) else None
+        dcm, omega = _joint_dcm_and_rate(scene.hinges[i - 1], slot, g)
         cstar = ufl.dot(dcm, E)
         V_o = ufl.dot(cstar, prev.V_o + ufl.cross(prev.Omega_r, offset) + v_tip)
         Omega_r = ufl.dot(cstar, prev.Omega_r + Omega_e) + omega

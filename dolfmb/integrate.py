@@ -88,7 +88,7 @@ def set_initial_state(system: System) -> None:
         u.fq.x.array.reshape(-1, system.bm.n_fields)[:, 2] = 0.0
         u.fw.x.array.reshape(-1, system.bm.n_fields)[:, 2] = 0.0
     joints = [("joint1", scene.base.joint)] if lay.has("joint1") else []
-    joints += [(f"joint{k + 2}", j) for k, j in enumerate(scene.hinges)]
+    joints += [(f"joint{k + 2}", j) for k, j in enumerate(scene.hinges) if j.kind != "fixed"]
     for name, joint in joints:
         slot = lay.get(name)
         if slot.kind == "spherical":
@@ -261,6 +261,24 @@ class Integrator:
         if not all(np.all(np.isfinite(f.x.array)) for f in u.state):
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
         return t
+
+    def at_midpoint(self, evaluate):
+        """``evaluate()`` with the state at the last step's midpoint (y_n + y_n+1)/2, then restore.
+
+        That is the state at which the implicit midpoint rule evaluates its forces.
+        """
+        u, X = self.system.u, self.ts.getSolution()
+        ends = [f.x.array.copy() for f in u.state]
+        mid = X.copy()
+        mid.axpby(0.5, 0.5, self._saved)  # mid = (X + saved) / 2
+        mid.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        fem_petsc.assign(mid, u.state)
+        mid.destroy()
+        try:
+            return evaluate()
+        finally:
+            for f, values in zip(u.state, ends):
+                f.x.array[:] = values
 
     def joint_state(self, t: float) -> dict[str, np.ndarray]:
         """What a feedback torque ``f(t, state)`` sees: hinge coordinates and speeds by hinge."""

@@ -130,13 +130,26 @@ class Recorder:
     def power(self) -> float:
         return self._scalar(self.energy_forms[2])
 
-    def accumulate_work(self, t: float) -> None:
-        """Trapezoidal rule for the work of the loads and the dissipated energy (call after each step)."""
+    def dissipation_rate(self) -> float:
+        """2 R: the power taken by the dampers at the current state (W)."""
+        return 0.0 if self.dissipation_form is None else self._scalar(self.dissipation_form)
+
+    def accumulate_work(self, t: float, midpoint_dissipation: float | None = None) -> None:
+        """Work of the loads (trapezoidal rule) and dissipated energy since the last call (after each step).
+
+        ``midpoint_dissipation``: 2 R at the step's midpoint state, where the
+        implicit midpoint rule applies the damping forces; the step then
+        dissipates exactly ``dt 2 R(y_mid)`` for linear damping (end-point
+        rates carry a step-to-step oscillation of unresolved modes that the
+        scheme does not damp, and a trapezoidal rule would count it).
+        """
         p = self.power()
-        d = 0.0 if self.dissipation_form is None else self._scalar(self.dissipation_form)
+        d = self.dissipation_rate()
         if self._power_prev is not None:
-            self.work += 0.5 * (t - self._t_prev) * (p + self._power_prev)
-            self.dissipated += 0.5 * (t - self._t_prev) * (d + self._dissipation_prev)
+            dt = t - self._t_prev
+            self.work += 0.5 * dt * (p + self._power_prev)
+            self.dissipated += dt * (0.5 * (d + self._dissipation_prev) if midpoint_dissipation is None
+                                     else midpoint_dissipation)
         self._power_prev, self._dissipation_prev, self._t_prev = p, d, t
 
     def record(self, t: float) -> None:

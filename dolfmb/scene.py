@@ -42,9 +42,10 @@ Torque = Union[TimeLaw, Callable[[float, Any], float]]
 Body = Union["FlexibleBody", "RigidBody"]
 
 JOINT_KINDS = ("revolute", "universal", "spherical")
+HINGE_KINDS = JOINT_KINDS + ("fixed",)  # between bodies; "fixed" clamps the body to the inboard tip
 BASE_KINDS = ("clamped", "revolute", "universal", "spherical", "prescribed", "free")
 BODY_KINDS = ("flexible", "rigid")
-_DOF = {"revolute": 1, "universal": 2, "spherical": 3}
+_DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
@@ -160,7 +161,7 @@ class Solver:
 # ------------------------------------------------------------------ joints
 @dataclass(kw_only=True)
 class Joint:
-    """A hinge: revolute (1 DOF), universal (2) or spherical (3).
+    """A hinge: revolute (1 DOF), universal (2), spherical (3) or fixed (0, between bodies only).
 
     axes: unit axes in the inboard frame (revolute default ((0,0,1),);
     universal: 2 orthogonal axes, required; spherical: ()).  The outboard
@@ -169,7 +170,8 @@ class Joint:
     angles (rad), rates (rad/s): initial joint coordinates, one per DOF
     (revolute/universal; () for spherical).
     rotation (rad, rotation vector) and angular_velocity (rad/s, outboard body
-    axes): initial relative motion, spherical only (None otherwise).
+    axes): initial relative motion, spherical only (None otherwise); for fixed,
+    rotation is the constant mounting rotation of the outboard body (default none).
     torques (N m): one TimeLaw or callable f(t, state) per DOF, about the axes
     (spherical: about the outboard body axes); default zero.
     stiffness (N m/rad) and neutral_angles (rad): a linear spring per DOF,
@@ -191,12 +193,15 @@ class Joint:
 
     @property
     def dof(self) -> int:
-        """Number of joint degrees of freedom (1, 2 or 3)."""
+        """Number of joint degrees of freedom (0, 1, 2 or 3)."""
         return _DOF[self.kind]
 
     def __post_init__(self) -> None:
-        self.kind = check_choice(self.kind, "kind", JOINT_KINDS)
+        self.kind = check_choice(self.kind, "kind", HINGE_KINDS)
         n = self.dof
+        if self.kind == "fixed":
+            self._check_fixed()
+            return
         if self.kind == "spherical":
             for name in ("axes", "angles", "rates"):
                 value = getattr(self, name)
@@ -228,6 +233,22 @@ class Joint:
             self.neutral_angles = check_vector((0,) * n if self.neutral_angles is None else self.neutral_angles,
                                                "neutral_angles", n, "rad")
         self.damping = _nonnegative(self.damping, "damping", n, "N m s/rad")
+
+    def _check_fixed(self) -> None:
+        for name in ("axes", "angles", "rates", "angular_velocity", "torques", "stiffness", "neutral_angles",
+                     "damping"):
+            value = getattr(self, name)
+            if value is not None and len(value) > 0:
+                raise SceneError(name, "not allowed for kind fixed (a fixed joint has no degrees of freedom)", value)
+        self.axes, self.angles, self.rates, self.torques, self.damping = (), (), (), (), ()
+        self.rotation = check_vector((0, 0, 0) if self.rotation is None else self.rotation, "rotation", unit="rad")
+
+    def mounting_dcm(self) -> np.ndarray:
+        """C of a fixed joint's rotation vector (r_outboard = C r_inboard)."""
+        angle = float(np.linalg.norm(self.rotation))
+        if angle == 0.0:
+            return np.eye(3)
+        return rotation_matrix(np.asarray(self.rotation) / angle, angle).T
 
     def _check_axes(self, n: int) -> None:
         raw = self.axes
@@ -692,6 +713,8 @@ def scene_to_dict(scene: Scene) -> dict:
 
     def joint(j: Joint, path: str) -> dict:
         d: dict[str, Any] = {"kind": j.kind}
+        if j.kind == "fixed":
+            return {"kind": "fixed", "rotation": list(j.rotation)}
         if j.kind == "spherical":
             d.update(rotation=list(j.rotation), angular_velocity=list(j.angular_velocity))
         else:

@@ -56,7 +56,8 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     check_runnable(scene)
     for message in physics_warnings(scene):
         warnings.warn(message, PhysicsWarning, stacklevel=2)
-    system = System(scene, comm, conservative=scene.solver.method == "midpoint")
+    midpoint = scene.solver.method == "midpoint"
+    system = System(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
     recorder = Recorder(system, Path(output) if output is not None else None)
     integrator.set_time(0.0)
@@ -66,8 +67,11 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     try:
         for n in range(1, integrator.n_steps + 1):
             t = integrator.step()
+            # damping forces act at the midpoint state in the midpoint rule: count the dissipation there
+            mid = (integrator.at_midpoint(recorder.dissipation_rate)
+                   if midpoint and system.dissipation is not None else None)
             integrator.set_time(t)
-            recorder.accumulate_work(t)
+            recorder.accumulate_work(t, mid)
             if n % scene.solver.output_every == 0 or n == integrator.n_steps:
                 recorder.record(t)
             bar.update(n)

@@ -165,9 +165,9 @@ class System:
             self.base_loads = consts
 
     def _joints(self) -> list[tuple[str, object]]:
-        """(slot name, Joint) of the ground hinge and the hinges between bodies."""
+        """(slot name, Joint) of the ground hinge and the hinges between bodies with degrees of freedom."""
         joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
-        return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges)]
+        return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges) if j.kind != "fixed"]
 
     def update_loads(self, t: float, state_callback=None, laws: bool = True):
         """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``."""

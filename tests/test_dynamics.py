@@ -241,3 +241,33 @@ def test_ground_hinges_conserve_energy_at_order_two(kind):
     assert e1 < 3e-7 and e1 / e2 > 3.0, errors
     if kind == "spherical":
         assert h1 < 1e-6 and h1 / h2 > 3.0, errors
+
+
+def test_fixed_joint_is_the_limit_of_a_stiff_hinge_spring():
+    """A rigid hub carrying a boom through a fixed joint, hub turned by a torque on a ground hinge:
+    the same as a revolute hinge with a spring k, up to a difference that falls as 1/k
+    (measured: tip deflection 3.24e-7 -> 3.24e-8 m, hub angle 1.99e-7 -> 1.99e-8 rad as
+    k = 1e6 -> 1e7 N m/rad; asserted: ratio 10 +- 2, and both below 1e-7 at k = 1e7).
+    """
+    from dolfmb.laws import TimeLaw
+    from dolfmb.scene import Base, Joint, RigidBody, Scene, Solver
+
+    from tests.scenes import aluminium_bar
+
+    def run(hinge):
+        hub = RigidBody(name="hub", mass=5.0, inertia=((0.1, 0, 0), (0, 0.1, 0), (0, 0, 0.2)), next_hinge=(0.2, 0, 0))
+        ground = Joint(kind="revolute", torques=(TimeLaw(law="constant", value=1.0),))
+        scene = Scene(name="hub", solver=Solver(t_end=0.2, dt=2e-3, method="midpoint"),
+                      base=Base(kind="revolute", joint=ground), bodies=[hub, aluminium_bar("boom", 1.0, 4, 1e9)],
+                      hinges=[hinge])
+        return simulate(scene, None, progress=False)
+
+    fixed = run(Joint(kind="fixed"))
+    assert fixed["joint_angles"].shape[1] == 1  # the fixed joint has no coordinates
+    tip, hub = [], []
+    for k in (1e6, 1e7):
+        spring = run(Joint(kind="revolute", stiffness=(k,)))
+        tip.append(np.abs(spring["tip_u"] - fixed["tip_u"]).max())
+        hub.append(np.abs(spring["joint_angles"][:, 0] - fixed["joint_angles"][:, 0]).max())
+    assert 8.0 < tip[0] / tip[1] < 12.0 and 8.0 < hub[0] / hub[1] < 12.0, (tip, hub)
+    assert tip[1] < 1e-7 and hub[1] < 1e-7
