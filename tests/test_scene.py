@@ -402,6 +402,8 @@ BROKEN = [
      "hinges[0].stiffness: only allowed for kinds revolute, universal"),
     (_set(["hinges", 0], {"kind": "revolute", "damping": [-1]}),
      "hinges[0].damping[0] = -1.0: must be a number >= 0 (N m s/rad)"),
+    (_set(["hinges", 0], {"kind": "fixed", "axes": [[0, 0, 1]]}),
+     "hinges[0].axes = [[0, 0, 1]]: not allowed for kind fixed (a fixed joint has no degrees of freedom)"),
     (_set(["base"], {"kind": "clamped", "damping": [1]}),
      "base.damping: only allowed for kinds revolute, universal, spherical"),
     (_set(["base"], {"kind": "prescribed", "attitude_law": {"law": "rate"}}),
