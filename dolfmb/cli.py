@@ -14,6 +14,7 @@ Exit codes: 0 success, 1 other handled error (e.g. the viz extra missing for
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 import time
@@ -79,7 +80,49 @@ def build_parser() -> argparse.ArgumentParser:
     )
     info.add_argument("scene", type=pathlib.Path, metavar="SCENE.toml", help="scene file")
     info.set_defaults(handler=_cmd_info)
+
+    modes = sub.add_parser(
+        "modes",
+        help="natural frequencies, damping ratios and mode shapes about the operating point",
+        description="Linearise SCENE.toml about its initial state (rest, or the steady motion its rates and "
+                    "prescribed laws define) and print the lowest modes; zero roots (rigid-body modes) apart.",
+    )
+    modes.add_argument("scene", type=pathlib.Path, metavar="SCENE.toml", help="scene file")
+    modes.add_argument("-n", "--count", type=_positive_int, default=10, metavar="K", help="number of modes (10)")
+    modes.add_argument("--target", type=float, default=0.0, metavar="SIGMA",
+                       help="shift-and-invert target in 1/s: the modes nearest to it (0)")
+    modes.add_argument("--dense", action="store_true", help="all roots by LAPACK instead of SLEPc")
+    modes.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    modes.add_argument("--png", type=pathlib.Path, metavar="DIR", help="render each mode shape to DIR/mode_K.png")
+    modes.set_defaults(handler=_cmd_modes)
+
+    lin = sub.add_parser(
+        "linearize",
+        help="write the linear state-space model x' = A x + B u, y = C x + D u",
+        description="Linearise SCENE.toml about its operating point and write A, B, C, D (and the descriptor "
+                    "form E x' = A_d x + B_d u) with input, output and state names to SS.npz.",
+    )
+    lin.add_argument("scene", type=pathlib.Path, metavar="SCENE.toml", help="scene file")
+    lin.add_argument("-o", "--output", type=pathlib.Path, required=True, metavar="SS.npz", help="file to write")
+    lin.add_argument("--modes", type=_nonnegative_int, metavar="K",
+                     help="also a reduced model with the zero roots and the K lowest vibration modes")
+    lin.add_argument("--sparse", action="store_true", help="descriptor matrices as CSR, no dense state form")
+    lin.set_defaults(handler=_cmd_linearize)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: must be >= 1")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value}: must be >= 0")
+    return value
 
 
 # -------------------------------------------------------------- commands
@@ -133,6 +176,64 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(describe(scene))
     for message in physics_warnings(scene):
         print(f"{PROG}: warning: {message}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _cmd_modes(args: argparse.Namespace) -> int:
+    import json
+
+    scene = _load(args.scene)
+    from dolfmb import statespace
+
+    model = statespace.linearize(scene)
+    result = statespace.modes(model, args.count, args.target, "dense" if args.dense else "slepc")
+    rows = [{"mode": k + 1, "omega_rad_s": float(w), "frequency_hz": float(w / (2 * math.pi)),
+             "damping_ratio": float(z), "eigenvalue": [float(lam.real), float(lam.imag)],
+             "kind": "unstable" if u else ("vibration" if lam.imag > 0 else "real")}
+            for k, (w, z, lam, u) in enumerate(zip(result.frequency, result.damping_ratio, result.eigenvalues,
+                                                    result.unstable))]
+    holding = {k: v for k, v in model.hold_forces.items() if abs(v) > 1e-9}
+    if args.json:
+        print(json.dumps({"scene": scene.name, "zero_roots": result.zero_roots, "modes": rows,
+                          "hold_forces": holding}, indent=2))
+    else:
+        print(f"{scene.name}: {len(model.state_names)} states; zero roots (rigid-body modes, cyclic "
+              f"coordinates): {result.zero_roots}")
+        for name, value in holding.items():
+            print(f"  holding the motion takes {value:.6g} (row {name}): not a free steady motion")
+        print(f"{'mode':>4} {'omega [rad/s]':>15} {'f [Hz]':>13} {'zeta':>11}  kind")
+        for r in rows:
+            print(f"{r['mode']:>4} {r['omega_rad_s']:>15.8g} {r['frequency_hz']:>13.7g} {r['damping_ratio']:>11.3e}  "
+                  f"{r['kind']}")
+    if args.png is not None:
+        from dolfmb import viz
+
+        args.png.mkdir(parents=True, exist_ok=True)
+        channels = statespace.mode_shape_results(model, result.vectors)
+        npz = args.png / "modes.npz"
+        import numpy as np
+
+        np.savez(npz, **channels)
+        for r in rows:
+            title = f"mode {r['mode']}: {r['frequency_hz']:.5g} Hz, zeta {r['damping_ratio']:.2g}"
+            out = viz.render_chain(npz, args.png / f"mode_{r['mode']}.png", step=r["mode"], title=title)
+            print(f"{PROG}: wrote {out}", file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+def _cmd_linearize(args: argparse.Namespace) -> int:
+    scene = _load(args.scene)
+    from dolfmb import statespace
+
+    model = statespace.linearize(scene)
+    reduced = statespace.truncate(model, args.modes) if args.modes is not None else None
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    statespace.save(model, args.output, sparse=args.sparse, reduced=reduced)
+    form = "descriptor form only (E singular)" if model.A is None else "state form and descriptor form"
+    print(f"{PROG}: wrote {args.output}: {len(model.state_names)} states, {len(model.input_names)} inputs, "
+          f"{len(model.output_names)} outputs, {form}")
+    if reduced is not None:
+        print(f"{PROG}: reduced model {reduced[0].A.shape[0]} states, static error bound {reduced[1]:.3e}")
     return EXIT_OK
 
 

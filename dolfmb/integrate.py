@@ -23,7 +23,7 @@ import numpy as np
 from dolfinx.fem import petsc as fem_petsc
 from petsc4py import PETSc
 
-from .bodies import N_FIELDS
+from .bodies import FIELD_NAMES, N_FIELDS
 from .coupling import active_fields
 from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector
 from .scene import FlexibleBody, Scene
@@ -206,6 +206,10 @@ class Integrator:
     def _ifunction(self, ts, t, Y, Ydot, F):
         self._load_state(Y, Ydot)
         self.set_time(t)
+        self.assemble_residual(Y, F)
+
+    def assemble_residual(self, Y, F) -> None:
+        """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
         F.setAttr("_blocks", self.blocks)
         Y.setAttr("_blocks", self.blocks)
         with F.localForm() as local:
@@ -218,6 +222,10 @@ class Integrator:
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
         self._load_state(Y, Ydot)
         self.set_time(t)
+        self.assemble_jacobian(shift, J)
+
+    def assemble_jacobian(self, shift: float, J) -> None:
+        """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""
         self.system.shift.value = shift
         J.zeroEntries()
         fem_petsc.assemble_matrix(J, self.system.J_form, self.system.bcs, diag=1.0)
@@ -281,11 +289,21 @@ class Integrator:
                 f.x.array[:] = values
 
     def joint_state(self, t: float) -> dict[str, np.ndarray]:
-        """What a feedback torque ``f(t, state)`` sees: hinge coordinates and speeds by hinge."""
+        """What a feedback torque ``f(t, state)`` sees, by slot name.
+
+        ``state["jointK"] = {"angles", "rates"}`` for the hinges (Euler parameters
+        and body-axis angular velocity for spherical ones), ``state["tipK"] =
+        {"values", "rates"}`` for the tip of flexible body K: the active fields
+        in the order (u_y, u_z, psi_x, psi_y, psi_z[, u_x]) of ``state["tipK"]["fields"]``
+        (m, rad; per second), body axes - what sensors at the tips would measure.
+        """
         u, state = self.system.u, {"t": t}
         for slot in self.system.layout.slots:
             if slot.kind in ("hinge", "spherical"):
                 state[slot.name] = {"angles": u.gq.x.array[slot.q].copy(), "rates": u.gw.x.array[slot.w].copy()}
+            elif slot.kind == "tip":
+                state[slot.name] = {"values": u.gq.x.array[slot.q].copy(), "rates": u.gw.x.array[slot.w].copy(),
+                                    "fields": tuple(FIELD_NAMES[c] for c in slot.components)}
         return state
 
     def _set_lag(self, lag: int) -> None:

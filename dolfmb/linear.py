@@ -115,11 +115,13 @@ def _residual_and_jacobians(integrator: Integrator, t: float) -> tuple[np.ndarra
     Ydot = Y.duplicate()
     Ydot.set(0.0)
     F = Y.duplicate()
-    integrator._ifunction(None, t, Y, Ydot, F)
+    integrator._load_state(Y, Ydot)
+    integrator.set_time(t)
+    integrator.assemble_residual(Y, F)
     J = integrator.J
-    integrator._ijacobian(None, t, Y, Ydot, 0.0, J, J)
+    integrator.assemble_jacobian(0.0, J)
     A = _dense(J)
-    integrator._ijacobian(None, t, Y, Ydot, 1.0, J, J)
+    integrator.assemble_jacobian(1.0, J)
     B = _dense(J) - A
     f = F.getArray().copy()
     for v in (Ydot, F):

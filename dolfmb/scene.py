@@ -33,7 +33,7 @@ from .laws import (LAW_KEYS, TimeLaw, as_law, check_bool, check_choice, check_in
                    check_matrix3, check_real, check_str, check_vector, is_real)
 
 __all__ = ["SceneError", "Model", "Solver", "Joint", "Base", "FlexibleBody", "RigidBody",
-           "DistributedLoad", "Scene", "load_scene", "scene_from_dict", "scene_to_dict",
+           "DistributedLoad", "Actuator", "Sensor", "Scene", "load_scene", "scene_from_dict", "scene_to_dict",
            "JOINT_KINDS", "BASE_KINDS", "BODY_KINDS", "TimeLaw", "Expr"]
 
 Vec3 = tuple[float, float, float]
@@ -518,6 +518,59 @@ def _components(value: Any, path: str, unit: str) -> tuple:
     return tuple(out)
 
 
+# ------------------------------------------------------------------ inputs and outputs
+@dataclass(kw_only=True)
+class Actuator:
+    """A named input u: a distributed load shape on flexible body ``body``, scaled by u.
+
+    force (N/m per unit u) and torque (N m/m per unit u): 3 entries in body
+    axes, numbers or expression strings in x (m) and t (s), as for loads.
+    signal: the value of u in simulations, a TimeLaw or (Python) a callable
+    f(t, state); default 0. Linear models take u as an input.
+    """
+
+    name: str
+    body: str
+    force: tuple[float | Expr, float | Expr, float | Expr] = (0.0, 0.0, 0.0)
+    torque: tuple[float | Expr, float | Expr, float | Expr] = (0.0, 0.0, 0.0)
+    signal: Torque | None = None
+
+    def __post_init__(self) -> None:
+        self.name = check_str(self.name, "name")
+        self.body = check_str(self.body, "body")
+        self.force = _components(self.force, "force", "N/m")
+        self.torque = _components(self.torque, "torque", "N m/m")
+        if self.signal is None:
+            self.signal = TimeLaw("constant", value=0.0)
+        elif not (callable(self.signal) and not isinstance(self.signal, TimeLaw)):
+            self.signal = as_law(self.signal, "signal")
+
+
+SENSOR_QUANTITIES = ("u_x", "u_y", "u_z", "psi_x", "psi_y", "psi_z")
+
+
+@dataclass(kw_only=True)
+class Sensor:
+    """A named output: one elastic field of flexible body ``body`` at ``x`` (m from its root), body axes.
+
+    quantity: u_x, u_y, u_z (m) or psi_x, psi_y, psi_z (rad); rate: its time
+    rate instead (m/s, rad/s). u_x needs model.axial or model.geometric_stiffening.
+    """
+
+    name: str
+    body: str
+    x: float
+    quantity: str
+    rate: bool = False
+
+    def __post_init__(self) -> None:
+        self.name = check_str(self.name, "name")
+        self.body = check_str(self.body, "body")
+        self.x = check_real(self.x, "x", ge=0, unit="m")
+        self.quantity = check_choice(self.quantity, "quantity", SENSOR_QUANTITIES)
+        self.rate = check_bool(self.rate, "rate")
+
+
 # ------------------------------------------------------------------ scene
 @dataclass(kw_only=True)
 class Scene:
@@ -530,6 +583,8 @@ class Scene:
     bodies: list[Body]
     hinges: list[Joint] = field(default_factory=list)
     loads: list[DistributedLoad] = field(default_factory=list)
+    actuators: list[Actuator] = field(default_factory=list)
+    sensors: list[Sensor] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.name = check_str(self.name, "name")
@@ -555,10 +610,27 @@ class Scene:
             raise SceneError("hinges", f"{len(self.hinges)} given but {len(self.bodies)} bodies need "
                              f"exactly {need} (hinge k joins body k to body k+1)")
         flexible = [b.name for b in self.bodies if isinstance(b, FlexibleBody)]
-        for k, load in enumerate(self.loads):
-            if load.body not in flexible:
-                raise SceneError(f"loads[{k}].body", "must name a flexible body; flexible bodies: "
-                                 + ", ".join(flexible), load.body)
+        self.actuators = self._items("actuators", (Actuator,))
+        self.sensors = self._items("sensors", (Sensor,))
+        for name in ("loads", "actuators", "sensors"):
+            for k, item in enumerate(getattr(self, name)):
+                if item.body not in flexible:
+                    raise SceneError(f"{name}[{k}].body", "must name a flexible body; flexible bodies: "
+                                     + ", ".join(flexible), item.body)
+        for name in ("actuators", "sensors"):
+            seen = set()
+            for k, item in enumerate(getattr(self, name)):
+                if item.name in seen:
+                    raise SceneError(f"{name}[{k}].name", "duplicate name; names must be unique", item.name)
+                seen.add(item.name)
+        for k, sensor in enumerate(self.sensors):
+            length = self.body(sensor.body).length
+            if sensor.x > length:
+                raise SceneError(f"sensors[{k}].x", f"must be in [0, {length:g}] (m, the length of "
+                                 f"body '{sensor.body}')", sensor.x)
+            if sensor.quantity == "u_x" and not (self.model.axial or self.model.geometric_stiffening):
+                raise SceneError(f"sensors[{k}].quantity", "u_x needs model.axial or model.geometric_stiffening",
+                                 sensor.quantity)
 
     def _items(self, name: str, classes: tuple[type, ...]) -> list:
         items = getattr(self, name)
@@ -579,7 +651,7 @@ class Scene:
 
 
 # ------------------------------------------------------------------ loading
-_TOP_KEYS = ("name", "model", "solver", "base", "bodies", "hinges", "loads")
+_TOP_KEYS = ("name", "model", "solver", "base", "bodies", "hinges", "loads", "actuators", "sensors")
 _JOINT_KEYS = ("axes", "angles", "rates", "rotation", "angular_velocity", "torques", "stiffness",
                "neutral_angles", "damping")
 _BASE_KEYS = ("kind", "position", "attitude", "axes", "angles", "rates", "rotation",
@@ -668,6 +740,9 @@ def scene_from_dict(d: dict) -> Scene:
                         for k, h in enumerate(_array(d, "hinges"))]
     kwargs["loads"] = [_make(DistributedLoad, _table(ld, f"loads[{k}]", _keys(DistributedLoad)),
                              f"loads[{k}]") for k, ld in enumerate(_array(d, "loads"))]
+    for key, cls in (("actuators", Actuator), ("sensors", Sensor)):
+        kwargs[key] = [_make(cls, _table(item, f"{key}[{k}]", _keys(cls)), f"{key}[{k}]")
+                       for k, item in enumerate(_array(d, key))]
     return Scene(**kwargs)
 
 
@@ -750,4 +825,7 @@ def scene_to_dict(scene: Scene) -> dict:
         "hinges": [joint(h, f"hinges[{k}]") for k, h in enumerate(scene.hinges)],
         "loads": [{"body": ld.body, "force": _plain(ld.force), "torque": _plain(ld.torque)}
                   for ld in scene.loads],
+        "actuators": [{"name": a.name, "body": a.body, "force": _plain(a.force), "torque": _plain(a.torque),
+                       "signal": _law_dict(a.signal, f"actuators[{k}].signal")} for k, a in enumerate(scene.actuators)],
+        "sensors": [{f.name: getattr(sn, f.name) for f in fields(Sensor)} for sn in scene.sensors],
     }

@@ -155,6 +155,11 @@ class System:
                 self.torque_constants.append((c, law))
                 consts.append(c)
             self.joint_torques[name] = consts
+        self.actuator_signals: list[tuple[str, fem.Constant]] = []  # (name, the input u)
+        for actuator in self.scene.actuators:
+            c = fem.Constant(msh, 0.0)
+            self.torque_constants.append((c, actuator.signal))
+            self.actuator_signals.append((actuator.name, c))
         self.base_loads = None
         if self.scene.base.kind == "free":
             consts = []
@@ -179,21 +184,33 @@ class System:
                 const.value = float(law(t, state_callback()))
 
     def _distributed_load(self, b: int):
-        """Sum of the distributed force and torque vectors acting on body ``b``."""
+        """Sum of the distributed force and torque vectors acting on body ``b`` (loads and actuators)."""
         x = self.axial(b)
         name = self.scene.bodies[b].name
         force = ufl.as_vector([0.0, 0.0, 0.0])
         torque = ufl.as_vector([0.0, 0.0, 0.0])
+
+        def to_ufl(v):
+            return float(v) if isinstance(v, (int, float)) else v.evaluate(x, self.time, ufl)
+
         for load in self.scene.loads:
-            if load.body != name:
-                continue
-
-            def to_ufl(v):
-                return float(v) if isinstance(v, (int, float)) else v.evaluate(x, self.time, ufl)
-
-            force = force + ufl.as_vector([to_ufl(v) for v in load.force])
-            torque = torque + ufl.as_vector([to_ufl(v) for v in load.torque])
+            if load.body == name:
+                force = force + ufl.as_vector([to_ufl(v) for v in load.force])
+                torque = torque + ufl.as_vector([to_ufl(v) for v in load.torque])
+        for actuator, (_, signal) in zip(self.scene.actuators, self.actuator_signals):
+            if actuator.body == name:  # shape times the input u
+                force = force + signal * ufl.as_vector([to_ufl(v) for v in actuator.force])
+                torque = torque + signal * ufl.as_vector([to_ufl(v) for v in actuator.torque])
         return force, torque
+
+    def inputs(self) -> list[tuple[str, fem.Constant]]:
+        """The named inputs of the linear models: hinge torques, base loads, actuator signals."""
+        out = [(f"{name}.torque{k + 1}", c) for name, consts in self.joint_torques.items()
+               for k, c in enumerate(consts)]
+        if self.base_loads is not None:
+            out += [(f"base.{kind}_{axis}", c) for (kind, axis), c in
+                    zip([(k, a) for k in ("force", "torque") for a in "xyz"], self.base_loads)]
+        return out + [(f"actuator.{name}", c) for name, c in self.actuator_signals]
 
     # --- energies -----------------------------------------------------------
     def _build_energies(self):

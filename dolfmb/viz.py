@@ -267,6 +267,7 @@ def render_chain(
     scale: float = 1.0,
     window_size: tuple[int, int] = (1200, 800),
     color_by: str = "body",
+    title: str | None = None,
 ) -> pathlib.Path:
     """Render the deformed chain at time index ``step`` off screen to a PNG.
 
@@ -275,7 +276,8 @@ def render_chain(
     deflection magnitude in mm (``color_by="deflection"``, see
     :func:`elastic_offsets`). The chain at t = 0 is drawn as a thin grey line,
     the base hinge as a small dark cube, and the title gives the time.
-    ``scale`` exaggerates the elastic deflections (1: true geometry).
+    ``scale`` exaggerates the elastic deflections (1: true geometry);
+    ``title`` replaces the default title (the time).
 
     Returns:
         The path of the written PNG, of exactly ``window_size`` pixels.
@@ -368,7 +370,7 @@ def render_chain(
             box.SetPosition(1.0 - size[0] - 0.02, 1.0 - size[1] - 0.08)
             box.SetPosition2(*size)
         plotter.add_axes(color="black")
-        title = f"t = {t[step]:.4g} s"
+        title = f"t = {t[step]:.4g} s" if title is None else title
         if scale != 1.0:
             title += f"   (deflection x{scale:g})"
         plotter.add_text(title, position="upper_edge", font_size=14, color="black")

@@ -394,7 +394,7 @@ BROKEN = [
      "loads[0].torque[1] = [1]: must be a number or an expression string (N m/m)"),
     (_set(["gravity"], 9.81),
      "gravity: unknown key; gravity belongs in [model]: model.gravity = [gx, gy, gz] (m/s^2, inertial axes)"),
-    (_set(["solver_"], {}), "solver_: unknown key; allowed: name, model, solver, base, bodies, hinges, loads"),
+    (_set(["solver_"], {}), "solver_: unknown key; allowed: name, model, solver, base, bodies, hinges, loads, actuators, sensors"),
     (_set(["model"], {"gravity": [0, -9.81]}), "model.gravity = [0, -9.81]: must be a list of 3 numbers (m/s^2)"),
     (_set(["model"], {"axial": "yes"}), "model.axial = 'yes': must be true or false"),
     (_set(["bodies", 0, "mass_damping"], -0.1), "bodies[0].mass_damping = -0.1: must be a number >= 0 (1/s)"),
