@@ -1,4 +1,4 @@
-"""Linear models from the same forms: rest matrices and steady-motion spectra.
+"""Rest matrices of clamped chains from the same energies: natural frequencies, statics.
 
 ``M = d^2 T / dv^2`` and ``K = d^2 V / du^2`` over the elastic unknowns (the
 interior fields and the tip values), taken by UFL from the energies of
@@ -6,18 +6,11 @@ interior fields and the tip values), taken by UFL from the energies of
 frequencies of a chain whose base is clamped and whose hinges are locked,
 and its static response.
 
-About a steady motion - a base that turns at a constant rate, seen in body
-axes - the full residual ``F(dy/dt, y) = 0`` of :mod:`dolfmb.system` has an
-equilibrium ``F(0, y0) = 0`` (:func:`operating_point`), and its linearisation
-``B dy/dt + A y = 0`` with ``A = dF/dy``, ``B = dF/d(dy/dt)`` (the assembled
-Jacobian at shifts 0 and 1) holds the gyroscopic, centrifugal and, when
-switched on, geometric-stiffening terms exactly: :func:`steady_spectrum`.
-Serial only; dense (the systems are small).
+Linear models about general operating points (steady motions, inputs,
+outputs) are :mod:`dolfmb.statespace`. Serial only; dense (the systems are small).
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
@@ -29,8 +22,6 @@ from .bodies import end_dofs
 from .coupling import active_fields
 from .system import System
 
-if TYPE_CHECKING:
-    from .integrate import Integrator
 
 
 def rest_matrices(system: System) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -87,83 +78,3 @@ def static_response(system: System, load: np.ndarray) -> np.ndarray:
     x = np.zeros(K.shape[0])
     x[free] = np.linalg.solve(K[np.ix_(free, free)], load[free])
     return x
-
-
-# --- steady motion ---------------------------------------------------------------
-
-
-def _dense(mat) -> np.ndarray:
-    """A dense copy (``Mat.convert`` without ``out`` converts ``mat`` itself)."""
-    dense = mat.copy()
-    dense.convert("dense")
-    array = dense.getDenseArray().copy()
-    dense.destroy()
-    return array
-
-
-def _free_indices(system: System) -> np.ndarray:
-    """Indices of the blocked state that are not Dirichlet dofs (serial)."""
-    sizes = [V.dofmap.index_map.size_local * V.dofmap.index_map_bs for V in system.spaces]
-    offsets = np.concatenate([[0], np.cumsum(sizes)])
-    fixed = [offsets[block] + bc.dof_indices()[0] for bc, block in zip(system.bcs, system.bc_blocks)]
-    return np.setdiff1d(np.arange(offsets[-1]), np.concatenate(fixed) if fixed else [])
-
-
-def _residual_and_jacobians(integrator: Integrator, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``F(0, y)``, ``A = dF/dy`` and ``B = dF/d(dy/dt)`` at the integrator's state, dense."""
-    Y = integrator.ts.getSolution()
-    Ydot = Y.duplicate()
-    Ydot.set(0.0)
-    F = Y.duplicate()
-    integrator._load_state(Y, Ydot)
-    integrator.set_time(t)
-    integrator.assemble_residual(Y, F)
-    J = integrator.J
-    integrator.assemble_jacobian(0.0, J)
-    A = _dense(J)
-    integrator.assemble_jacobian(1.0, J)
-    B = _dense(J) - A
-    f = F.getArray().copy()
-    for v in (Ydot, F):
-        v.destroy()
-    return f, A, B
-
-
-def operating_point(integrator: Integrator, t: float = 0.0, tol: float = 1e-11, max_it: int = 30) -> int:
-    """Newton on ``F(0, y) = 0`` at time ``t``: the steady state of a motion seen in body axes.
-
-    Starts from the integrator's state (the scene's initial state) and leaves
-    the solution there; returns the number of iterations.  ``tol`` is relative
-    to the largest entry of the first residual (or absolute below 1).
-    """
-    Y = integrator.ts.getSolution()
-    free = _free_indices(integrator.system)
-    scale = None
-    for it in range(max_it):
-        f, A, _ = _residual_and_jacobians(integrator, t)
-        norm = np.abs(f[free]).max()
-        scale = max(norm, 1.0) if scale is None else scale
-        if norm <= tol * scale:
-            return it
-        step = np.linalg.solve(A[np.ix_(free, free)], f[free])
-        y = Y.getArray()
-        y[free] -= step
-        Y.setArray(y)
-    raise RuntimeError(f"operating_point: Newton did not converge in {max_it} iterations (residual {norm:.3e})")
-
-
-def steady_spectrum(integrator: Integrator, t: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Eigenvalues ``lambda`` (1/s) and eigenvectors of ``(A + lambda B) y = 0`` at the current state.
-
-    Returns ``(lambdas, vectors, free)``: the finite eigenvalues sorted by
-    ``|lambda|``, their eigenvectors over the free (non-Dirichlet) unknowns
-    ``free`` of the blocked state. A vibration mode is a pair ``+-i omega``;
-    an unstable one has ``Re lambda > 0``.
-    """
-    _, A, B = _residual_and_jacobians(integrator, t)
-    free = _free_indices(integrator.system)
-    lam, vec = scipy.linalg.eig(A[np.ix_(free, free)], -B[np.ix_(free, free)])
-    finite = np.isfinite(lam)
-    lam, vec = lam[finite], vec[:, finite]
-    order = np.argsort(np.abs(lam))
-    return lam[order], vec[:, order], free

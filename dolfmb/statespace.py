@@ -52,7 +52,6 @@ from dolfinx import fem
 from .bodies import FIELD_NAMES
 from .coupling import tip_offset
 from .integrate import Integrator
-from .linear import _dense, _free_indices
 from .scene import Scene, SceneError
 from .system import System
 
@@ -89,6 +88,22 @@ class LinearModel:
 def _block_offsets(system: System) -> np.ndarray:
     sizes = [V.dofmap.index_map.size_local * V.dofmap.index_map_bs for V in system.spaces]
     return np.concatenate([[0], np.cumsum(sizes)])
+
+
+def _free_indices(system: System) -> np.ndarray:
+    """Indices of the blocked state that are not Dirichlet dofs."""
+    off = _block_offsets(system)
+    fixed = [off[block] + bc.dof_indices()[0] for bc, block in zip(system.bcs, system.bc_blocks)]
+    return np.setdiff1d(np.arange(off[-1]), np.concatenate(fixed) if fixed else [])
+
+
+def _dense(mat) -> np.ndarray:
+    """A dense copy (``Mat.convert`` without ``out`` converts ``mat`` itself)."""
+    dense = mat.copy()
+    dense.convert("dense")
+    array = dense.getDenseArray().copy()
+    dense.destroy()
+    return array
 
 
 def _state_names(system: System) -> list[str]:
@@ -449,15 +464,15 @@ def mode_shape_results(model: LinearModel, mode_vectors: np.ndarray, fraction: f
         vector = mode_vectors[:, k]
         largest = vector[position][np.argmax(np.abs(vector[position]))]
         shape = (vector * np.conj(largest) / abs(largest)).real  # the phase in which the displacements peak
-        for attempt in range(2):  # scale from a first, small probe (the kinematics are nonlinear)
-            probe = 1e-3 / max(np.abs(shape).max(), 1e-300) if attempt == 0 else amplitude
-            load(model.x0 + probe * shape)
-            recorder.record(float(k + 1))
-            moved = np.abs(recorder.data["centreline"][-1] - rest).max()
-            for key in recorder.data:
-                if attempt == 0:
-                    recorder.data[key].pop()
-            amplitude = probe * fraction * extent / max(moved, 1e-300)
+        # scale from a small probe (the kinematics are nonlinear, the probe keeps them near linear)
+        probe = 1e-3 / max(np.abs(shape).max(), 1e-300)
+        load(model.x0 + probe * shape)
+        recorder.record(float(k + 1))
+        moved = np.abs(recorder.data["centreline"][-1] - rest).max()
+        for channel in recorder.data.values():
+            channel.pop()
+        load(model.x0 + probe * fraction * extent / max(moved, 1e-300) * shape)
+        recorder.record(float(k + 1))
     load(model.x0)
     return recorder.arrays()
 

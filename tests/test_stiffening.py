@@ -4,7 +4,8 @@ A uniform Euler-Bernoulli cantilever (shear and rotatory inertia off) with
 its root on the spin axis, spun at a constant rate Omega about z (normal to
 the beam): in units rho A = E I = L = 1, gamma = Omega. The spectrum comes
 from the linearisation of the full residual about the steady spin
-(:func:`dolfmb.linear.steady_spectrum`, eigenvalues +-i omega) and, as a
+(:func:`dolfmb.statespace.linearize`, all roots of A_d phi = lambda E phi,
+eigenvalues +-i omega) and, as a
 cross-check of the nonlinear equations themselves, from a time integration.
 Flapwise = out of the plane of rotation (u_z), chordwise = in it (u_y);
 modes are assigned by their eigenvectors.
@@ -47,12 +48,10 @@ import numpy as np
 import pytest
 
 import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
-from dolfmb.integrate import Integrator
 from dolfmb.laws import TimeLaw
-from dolfmb.linear import operating_point, steady_spectrum
+from dolfmb.statespace import linearize
 from dolfmb.scene import Base, FlexibleBody, Model, Scene, Solver
 from dolfmb.simulate import PhysicsWarning, physics_warnings, simulate
-from dolfmb.system import System
 
 sys.path.insert(0, str(Path(__file__).parent / "reference"))
 from rotating_beam import flapwise_frequencies  # noqa: E402
@@ -76,19 +75,15 @@ def spinning(rate: float, stiffening: bool, solver: Solver | None = None, **kw) 
 
 def spectrum(scene: Scene, limit: float = 150.0) -> dict[str, np.ndarray]:
     """Steady-spin spectrum: {"flap": omega, "chord": omega, "unstable": Re lambda > 0 roots}."""
-    system = System(scene, conservative=False)
-    integrator = Integrator(system)
-    try:
-        operating_point(integrator)
-        lam, vec, free = steady_spectrum(integrator)
-    finally:
-        integrator.destroy()
-    n = system.bm.n_fields
-    size = sum(V.dofmap.index_map.size_local * V.dofmap.index_map_bs for V in system.spaces)
-    full = np.zeros((size, vec.shape[1]), dtype=complex)
-    full[free] = vec
-    fq = full[: system.spaces[0].dofmap.index_map.size_local * n].reshape(-1, n, vec.shape[1])
-    u_y, u_z = np.linalg.norm(fq[:, 0], axis=0), np.linalg.norm(fq[:, 1], axis=0)
+    import scipy.linalg
+
+    model = linearize(scene)
+    lam, vec = scipy.linalg.eig(model.A_d, model.E)
+    keep = np.isfinite(lam)
+    lam, vec = lam[keep], vec[:, keep]
+    rows = {f: np.array([f"beam.{f}(" in name and "_rate" not in name for name in model.state_names])
+            for f in ("u_y", "u_z")}
+    u_y, u_z = (np.linalg.norm(vec[rows[f]], axis=0) for f in ("u_y", "u_z"))
     scale = np.abs(lam).max()
     out: dict[str, list[float]] = {"flap": [], "chord": [], "unstable": []}
     for k, value in enumerate(lam):
@@ -179,15 +174,9 @@ def test_axial_field_centrifugal_stretch_is_exact():
     scene = Scene(name="rod", model=Model(axial=True, shear=False, rotatory_inertia=False),
                   solver=Solver(method="alpha"), base=Base(kind="prescribed", attitude_law=TimeLaw(law="rate", rate=GAMMA)),
                   bodies=[unit_beam(cells=3, degree=3)])
-    system = System(scene, conservative=False)
-    integrator = Integrator(system)
-    try:
-        operating_point(integrator)
-    finally:
-        integrator.destroy()
+    model = linearize(scene)  # solves the steady state on the way
     beam = scene.bodies[0]
-    tip = system.layout.get("tip1")
-    u_x_tip = system.u.gq.x.array[tip.q][list(tip.components).index(5)]
+    u_x_tip = model.x0[model.state_names.index("beam.tip.u_x")]
     k = np.sqrt(beam.rho * GAMMA**2 / beam.E)
     exact = np.tan(k * beam.length) / k - beam.length
     assert u_x_tip == pytest.approx(exact, rel=1e-11)
