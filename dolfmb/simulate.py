@@ -64,6 +64,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     recorder.accumulate_work(0.0)
     recorder.record(0.0)
     bar = Progress(integrator.n_steps, progress and comm.rank == 0)
+    too_large = False
     try:
         for n in range(1, integrator.n_steps + 1):
             t = integrator.step()
@@ -74,6 +75,8 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
             recorder.accumulate_work(t, mid)
             if n % scene.solver.output_every == 0 or n == integrator.n_steps:
                 recorder.record(t)
+                if not too_large:
+                    too_large = _deflection_beyond_length(scene, recorder, t)
             bar.update(n)
     finally:
         bar.close()
@@ -133,6 +136,23 @@ def physics_warnings(scene: Scene) -> list[str]:
                 "stiffening its bending in the plane of rotation softens as omega^2 - Omega^2 and diverges once "
                 "Omega passes omega_0; set model.geometric_stiffening = true")
     return out
+
+
+def _deflection_beyond_length(scene: Scene, recorder: Recorder, t: float) -> bool:
+    """Warn (once) when an elastic tip displacement exceeds its body's length: the small-deflection
+    model is then far outside its range (typically a divergence, e.g. a spin above the first
+    bending frequency without geometric stiffening). True if it warned."""
+    if "tip_u" not in recorder.data:  # ranks other than 0 hold no channels
+        return False
+    tips = recorder.data["tip_u"][-1]
+    for b, body in enumerate(scene.bodies):
+        if isinstance(body, FlexibleBody) and np.linalg.norm(tips[b]) > body.length:
+            warnings.warn(f"at t = {t:.6g} s the elastic tip displacement of body '{body.name}' is "
+                          f"{np.linalg.norm(tips[b]):.3g} m, more than its length {body.length:g} m: far outside the "
+                          "small-deflection model (a divergence?); the results from here on are not physical",
+                          PhysicsWarning, stacklevel=3)
+            return True
+    return False
 
 
 def check_runnable(scene: Scene) -> None:

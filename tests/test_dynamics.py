@@ -162,11 +162,11 @@ def test_mpi_two_ranks_match_serial(tmp_path, scene):
 
 def test_prescribed_spinup_gives_quasi_static_lag_deflection():
     """Kane-Ryan-Banerjee spin-up law on a slow ramp: the beam lags like a cantilever
-    under the inertial load -rho A alpha x, tip deflection 11 rho A alpha L^4 / (120 E I).
+    under the inertial load -rho A alpha x, tip deflection 11 rho A alpha L^5 / (120 E I).
 
-    Ts = 2 s is 30 first-mode periods, so the dynamic part is of relative order
-    (2 pi / (omega_1 Ts))^2 ~ 1e-3 and the centrifugal softening (Omega/omega_1)^2 ~ 3e-5:
-    the test allows 1 %.
+    Ts = 2 s is 18 first-mode periods of the 1.3 m bar, so the dynamic part is of relative
+    order (2 pi / (omega_1 Ts))^2 ~ 3e-3 and the centrifugal softening (Omega/omega_1)^2 ~ 1e-4
+    (measured 2.0e-3 in all): the test allows 1 %.
     """
     from dolfmb.laws import TimeLaw
     from dolfmb.scene import Base, Scene, Solver
@@ -174,13 +174,14 @@ def test_prescribed_spinup_gives_quasi_static_lag_deflection():
     from tests.scenes import aluminium_bar
 
     Ts, ws = 2.0, 1.0
-    body = aluminium_bar("beam", 1.0, 4, 7e10)
+    body = aluminium_bar("beam", 1.3, 4, 7e10)  # not 1 m: a wrong power of the length must show
     base = Base(kind="prescribed", attitude_axis=(0.0, 0.0, 1.0),
                 attitude_law=TimeLaw(law="spinup", rate=ws, ramp_time=Ts))
     r = simulate(Scene(name="spin", solver=Solver(t_end=Ts / 2, dt=2e-3, output_every=50), base=base, bodies=[body]),
                  None, progress=False)
     alpha = 2 * ws / Ts  # angular acceleration at t = Ts/2
-    expected = -body.rho * body.A * alpha * 11 * body.length**4 / (120 * body.E * body.Iz)
+    # load intensity rho A alpha x, q0 = rho A alpha l at the tip: 11 q0 l^4 / (120 E I)
+    expected = -body.rho * body.A * alpha * 11 * body.length**5 / (120 * body.E * body.Iz)
     assert abs(r["t"][-1] - Ts / 2) < 1e-9
     assert abs(r["tip_u"][-1, 0, 1] / expected - 1) < 1e-2, (r["tip_u"][-1, 0], expected)
     assert abs(r["tip_u"][-1, 0, 2]) < 1e-3 * abs(expected)

@@ -274,3 +274,16 @@ def test_command_line_shows_the_warning(tmp_path):
     assert res.returncode == 0, res.stderr
     (line,) = [ln for ln in res.stderr.splitlines() if ln.startswith("dolfmb: warning:")]
     assert "set model.geometric_stiffening = true" in line
+
+
+def test_divergence_is_reported_not_silent():
+    """Stiffening off above the critical speed: once the tip deflection exceeds the beam's length,
+    simulate warns that the results are not physical (growth rate sqrt(Omega^2 - omega_0^2) = 6.1/s
+    here: from 1e-3 m to 1 m in about 1.1 s)."""
+    scene = spinning(2 * EB_ROOTS[0], False, Solver(t_end=2.5, dt=0.01, method="alpha"), cells=4, degree=2,
+                     initial_displacement=(1e-3, 0.0, 0.0, 0.0, 0.0))
+    with pytest.warns(PhysicsWarning) as caught:
+        result = simulate(scene, progress=False)
+    messages = [str(w.message) for w in caught]
+    assert any("more than its length 1 m" in m for m in messages), messages
+    assert np.abs(result["tip_u"][-1, 0, 1]) > 1.0
