@@ -419,3 +419,23 @@ def test_zero_coefficients_are_bit_for_bit_no_term(scenes):
     for key in plain:
         assert np.array_equal(plain[key], zeros[key]), key
     assert np.all(zeros["potential"] == 0.0) and np.all(zeros["dissipated"] == 0.0)
+
+
+# ------------------------------------------------------------------ 6. a free body falls
+def test_free_floating_system_falls_with_its_total_weight():
+    """Gravity on a free base: the inertial linear momentum grows by (total mass) g t exactly.
+
+    tests/scenes.py hub_with_appendage (free rigid hub + flexible boom, midpoint rule) with
+    g = (0.3, -9.81, 1.2): uniform gravity is the only external force, so P(t) - P(0) = M g t;
+    the midpoint rule's momentum difference form makes that hold per step to the Newton
+    tolerance (measured 1.5e-11 relative to M g t_end), whatever the elastic motion.
+    """
+    gravity = np.array([0.3, -G, 1.2])
+    scene = scenes.hub_with_appendage(5e-3, 0.25)
+    scene.model = Model(gravity=tuple(gravity))
+    r = simulate(scene, None, progress=False)
+    hub, boom = scene.bodies
+    mass = hub.mass + boom.rho * boom.A * boom.length
+    expected = r["linear_momentum"][0] + mass * np.outer(r["t"], gravity)
+    assert np.abs(r["linear_momentum"] - expected).max() <= 1e-9 * mass * G * r["t"][-1]
+    assert np.ptp(r["potential"]) > 0.1 * mass * G * 0.5 * G * r["t"][-1] ** 2  # it really fell
