@@ -94,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
     modes.add_argument("--dense", action="store_true", help="all roots by LAPACK instead of SLEPc")
     modes.add_argument("--json", action="store_true", help="print JSON instead of a table")
     modes.add_argument("--png", type=pathlib.Path, metavar="DIR", help="render each mode shape to DIR/mode_K.png")
+    modes.add_argument("--npz", type=pathlib.Path, metavar="MODES.npz",
+                       help="write eigenvalues, eigenvectors (complex, over the named states) and mode-shape "
+                            "centrelines")
     modes.set_defaults(handler=_cmd_modes)
 
     lin = sub.add_parser(
@@ -205,14 +208,21 @@ def _cmd_modes(args: argparse.Namespace) -> int:
         for r in rows:
             print(f"{r['mode']:>4} {r['omega_rad_s']:>15.8g} {r['frequency_hz']:>13.7g} {r['damping_ratio']:>11.3e}  "
                   f"{r['kind']}")
+    if args.npz is not None or args.png is not None:
+        import numpy as np
+
+        channels = statespace.mode_shape_results(model, result.vectors)
+    if args.npz is not None:
+        args.npz.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(args.npz, eigenvalues=result.eigenvalues, eigenvectors=result.vectors,
+                 state_names=np.array(model.state_names), operating_point=model.x0,
+                 zero_roots=result.zero_roots, **{f"shape_{k}": v for k, v in channels.items()})
+        print(f"{PROG}: wrote {args.npz}", file=sys.stderr if args.json else sys.stdout)
     if args.png is not None:
         from dolfmb import viz
 
         args.png.mkdir(parents=True, exist_ok=True)
-        channels = statespace.mode_shape_results(model, result.vectors)
         npz = args.png / "modes.npz"
-        import numpy as np
-
         np.savez(npz, **channels)
         for r in rows:
             title = f"mode {r['mode']}: {r['frequency_hz']:.5g} Hz, zeta {r['damping_ratio']:.2g}"
