@@ -23,6 +23,9 @@ PYTEST_ARGS ?=
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
 export PYVISTA_OFF_SCREEN ?= true
 export MPLBACKEND ?= Agg
+# One BLAS thread: the dense linear-model algebra is small, and on 2 cores threaded BLAS
+# competes with PETSc and the other test process (measured 0.025 s -> 4.6 s for a truncation).
+export OPENBLAS_NUM_THREADS ?= 1
 
 # The venv's bin/ first, so that e.g. the mpirun of the mpich wheel is found.
 RUN := PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VPY)

@@ -89,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     modes.add_argument("scene", type=pathlib.Path, metavar="SCENE.toml", help="scene file")
     modes.add_argument("-n", "--count", type=_positive_int, default=10, metavar="K", help="number of modes (10)")
-    modes.add_argument("--target", type=float, default=0.0, metavar="SIGMA",
+    modes.add_argument("--target", type=_finite_float, default=0.0, metavar="SIGMA",
                        help="shift-and-invert target in 1/s: the modes nearest to it (0)")
     modes.add_argument("--dense", action="store_true", help="all roots by LAPACK instead of SLEPc")
     modes.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -112,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
     lin.add_argument("--sparse", action="store_true", help="descriptor matrices as CSR, no dense state form")
     lin.set_defaults(handler=_cmd_linearize)
     return parser
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text}: must be a finite number")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -236,10 +243,20 @@ def _cmd_linearize(args: argparse.Namespace) -> int:
     from dolfmb import statespace
 
     model = statespace.linearize(scene)
-    reduced = statespace.truncate(model, args.modes) if args.modes is not None else None
+    reduced = None
+    if args.modes is not None:
+        try:
+            reduced = statespace.truncate(model, args.modes)
+        except ValueError as exc:
+            raise _Handled(f"--modes {args.modes}: {exc}", EXIT_SCENE) from None
     args.output.parent.mkdir(parents=True, exist_ok=True)
     statespace.save(model, args.output, sparse=args.sparse, reduced=reduced)
-    form = "descriptor form only (E singular)" if model.A is None else "state form and descriptor form"
+    if args.sparse:
+        form = "descriptor form as CSR"
+    elif model.A is None:
+        form = "descriptor form only (E singular: massless unknowns)"
+    else:
+        form = f"state form and descriptor form (cond(E) = {model.E_condition:.1e})"
     print(f"{PROG}: wrote {args.output}: {len(model.state_names)} states, {len(model.input_names)} inputs, "
           f"{len(model.output_names)} outputs, {form}")
     if reduced is not None:

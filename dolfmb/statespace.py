@@ -56,6 +56,7 @@ from .scene import Scene, SceneError
 from .system import System
 
 ZERO_ROOT = 1e-7  # |lambda| below ZERO_ROOT * (typical |lambda|) counts as a zero root
+NEUTRAL = 1e-6  # |Re lambda| below NEUTRAL * |lambda| counts as undamped (the roots' round-off is ~1e-9 |lambda|)
 
 
 @dataclass
@@ -74,6 +75,7 @@ class LinearModel:
     hold_forces: dict[str, float]  # residual of the rigid rows at the operating point
     A: np.ndarray | None = None  # state form (None if E is singular)
     B: np.ndarray | None = None
+    E_condition: float = 1.0  # 2-norm condition number of E: A = E^-1 A_d loses about log10 of it in digits
     system: System | None = field(default=None, repr=False)  # kept for mode pictures
     free: np.ndarray | None = field(default=None, repr=False)  # free indices of the blocked state
 
@@ -195,19 +197,24 @@ def operating_point(ev: _Evaluator, system: System, tol: float = 1e-11, max_it: 
     ydot = ev.Ydot.getArray()
     ydot[rigid_q] = -f0[rigid_q]
     ev.Ydot.setArray(ydot)
-    scale = None
+    scale, step = None, np.inf
     for _ in range(max_it):
         f = ev.residual()
         norm = np.abs(f[elastic]).max() if elastic.size else 0.0
         scale = max(norm, 1.0) if scale is None else scale
-        if norm <= tol * scale:
+        y = ev.Y.getArray()
+        # converged: residual small, or the Newton step at the round-off of the state
+        # (penalty terms leave a residual floor above tol * scale)
+        if norm <= tol * scale or step <= 1e-13 * np.abs(y[elastic]).max(initial=0.0) + 1e-300:
             break
         dy, _ = ev.jacobians()
-        y = ev.Y.getArray()
-        y[elastic] -= np.linalg.solve(dy[np.ix_(elastic, elastic)], f[elastic])
+        delta = np.linalg.solve(dy[np.ix_(elastic, elastic)], f[elastic])
+        y[elastic] -= delta
+        step = np.abs(delta).max()
         ev.Y.setArray(y)
     else:
-        raise RuntimeError(f"operating point: Newton did not converge in {max_it} iterations (residual {norm:.3e})")
+        raise RuntimeError(f"operating point: Newton did not converge in {max_it} iterations (residual {norm:.3e}, "
+                           f"last step {step:.3e})")
     names = _state_names(system)
     return {names[i]: float(f[i]) for i in rigid_w}
 
@@ -282,7 +289,7 @@ def _sensor_row(system: System, sensor, off: np.ndarray) -> np.ndarray:
     geom = msh.geometry
     row = np.zeros(off[-1])
     for cell in cells:
-        nodes = geom.x[geom.dofmap[cell], 0]
+        nodes = geom.x[geom.dofmaps[0][cell], 0]
         lo, hi = nodes.min(), nodes.max()
         if lo - 1e-12 <= X <= hi + 1e-12:
             break
@@ -336,7 +343,8 @@ def linearize(scene: Scene, t: float = 0.0) -> LinearModel:
     model = LinearModel(E=E, A_d=A_d, B_d=-F_u[free], C=C_full[:, free], state_names=[names[i] for i in free],
                         input_names=[n for n, _ in inputs], output_names=output_names, x0=y0[free], u0=u0,
                         hold_forces=hold, system=system, free=free)
-    if np.linalg.cond(E) < 1e13:
+    model.E_condition = float(np.linalg.cond(E))
+    if model.E_condition < 1e13:
         model.A = np.linalg.solve(E, A_d)
         model.B = np.linalg.solve(E, model.B_d)
     return model
@@ -364,7 +372,41 @@ class Modes:
 
     @property
     def unstable(self) -> np.ndarray:
-        return self.eigenvalues.real > 1e-9 * np.abs(self.eigenvalues)
+        """Roots with Re lambda > NEUTRAL |lambda| (growth faster than round-off can explain)."""
+        return self.eigenvalues.real > NEUTRAL * np.abs(self.eigenvalues)
+
+
+def _balanced(A: np.ndarray, E: np.ndarray, sweeps: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row and column scaling by powers of 2 of the pencil (A, E): same roots, better QZ accuracy.
+
+    Returns ``(Dr A Dc, Dr E Dc, diag(Dc))``; eigenvectors of the scaled pencil times Dc
+    are those of the original (penalty terms leave entries spread over many decades).
+    """
+    rows, cols = np.ones(A.shape[0]), np.ones(A.shape[1])
+    size = np.abs(A) + np.abs(E)
+    for _ in range(sweeps):
+        scaled = rows[:, None] * size * cols[None, :]
+        rows *= 2.0 ** -np.round(np.log2(np.maximum(scaled.max(axis=1), 1e-300)))
+        scaled = rows[:, None] * size * cols[None, :]
+        cols *= 2.0 ** -np.round(np.log2(np.maximum(scaled.max(axis=0), 1e-300)))
+    return rows[:, None] * A * cols[None, :], rows[:, None] * E * cols[None, :], cols
+
+
+def _refined(model: LinearModel, found: Modes, steps: int = 3) -> Modes:
+    """Shifted inverse iteration on each root: QZ of a penalised pencil leaves absolute errors
+    of ~1e-6 that would make slow roots look damped or unstable; three steps of
+    (A_d - lambda E)^-1 E and the residual-minimising quotient recover them to ~1e-9."""
+    lam, vec = found.eigenvalues.copy(), found.vectors.copy()
+    for k, sigma in enumerate(found.eigenvalues):
+        lu = scipy.linalg.lu_factor(model.A_d - sigma * model.E)
+        x = vec[:, k] / np.linalg.norm(vec[:, k])
+        for _ in range(steps):
+            x = scipy.linalg.lu_solve(lu, model.E @ x)
+            x /= np.linalg.norm(x)
+        Ex = model.E @ x
+        lam[k] = np.vdot(Ex, model.A_d @ x) / np.vdot(Ex, Ex)
+        vec[:, k] = x
+    return Modes(lam, vec, found.zero_roots)
 
 
 def _classify(lam: np.ndarray, vec: np.ndarray, count: int) -> Modes:
@@ -383,15 +425,18 @@ def modes(model: LinearModel, count: int = 10, target: float = 0.0, solver: str 
     Krylov-Schur with shift-and-invert about ``target`` (1/s), which finds
     the roots nearest to it (a target of exactly 0 is moved to -1e-6 of the
     system's largest frequency scale, so that zero roots do not make the
-    shifted operator singular); "dense": all roots by LAPACK (QZ).
+    shifted operator singular); "dense": all roots by LAPACK (QZ on the pencil
+    balanced by powers of 2), the ``count`` returned ones refined by inverse iteration.
     """
     if count < 1:
         raise ValueError(f"count = {count}: must be >= 1")
     n = model.E.shape[0]
     if solver == "dense" or n < 12:
-        lam, vec = scipy.linalg.eig(model.A_d, model.E)
+        A, E, right = _balanced(model.A_d, model.E)
+        lam, vec = scipy.linalg.eig(A, E)
         finite = np.isfinite(lam)
-        return _classify(lam[finite], vec[:, finite], count)
+        found = _classify(lam[finite], right[:, None] * vec[:, finite], count)
+        return _refined(model, found)
     if solver != "slepc":
         raise ValueError(f"solver = {solver!r}: must be 'slepc' or 'dense'")
     from petsc4py import PETSc
@@ -481,7 +526,10 @@ def mode_shape_results(model: LinearModel, mode_vectors: np.ndarray, fraction: f
 
 
 def truncate(model: LinearModel, k: int) -> tuple[LinearModel, float]:
-    """Keep the zero roots and the ``k`` lowest vibration modes; return the reduced model and its error bound.
+    """Keep the zero roots and the ``k`` lowest modes; return the reduced model and its error bound.
+
+    Modes of equal frequency (to 1e-6) are kept or dropped together, so the
+    reduced model may hold more than k modes.
 
     Spectral projection: V spans the right invariant subspace of the kept
     roots, W the left one, ``A_r = (W^T V)^-1 W^T A V`` etc. The bound is
@@ -493,10 +541,17 @@ def truncate(model: LinearModel, k: int) -> tuple[LinearModel, float]:
     lam = np.linalg.eigvals(model.A)
     scale = max(np.median(np.abs(lam)), 1.0)
     zero = np.abs(lam) <= ZERO_ROOT * scale
-    moving = np.sort(np.unique(np.round(np.abs(lam[~zero]), 12)))
+    # one entry per mode: a conjugate pair counts once, a real root once
+    moving = np.sort(np.abs(lam[~zero & (lam.imag >= -ZERO_ROOT * np.abs(lam))]))
     if k < 0 or k > moving.size:
-        raise ValueError(f"k = {k}: must be in [0, {moving.size}] (vibration modes of the model)")
-    cutoff = ZERO_ROOT * scale if k == 0 else 0.5 * (moving[k - 1] + (moving[k] if k < moving.size else 2 * moving[k - 1]))
+        raise ValueError(f"k = {k}: must be in [0, {moving.size}] (the modes of the model)")
+    if k == 0:
+        cutoff = ZERO_ROOT * scale
+    else:
+        # never split a group of equal frequencies (symmetric sections): keep the whole group
+        last = moving[k - 1]
+        above = moving[moving > last * (1 + 1e-6)]
+        cutoff = 0.5 * (last + above[0]) if above.size else 2 * last
 
     def kept(re, im=0.0):
         return abs(complex(re, im)) <= cutoff
@@ -537,7 +592,7 @@ def save(model: LinearModel, path, sparse: bool = False, reduced: tuple[LinearMo
 
     out = {"C": model.C, "D": model.D, "state_names": np.array(model.state_names),
            "input_names": np.array(model.input_names), "output_names": np.array(model.output_names),
-           "x0": model.x0, "u0": model.u0,
+           "x0": model.x0, "u0": model.u0, "E_condition": model.E_condition,
            "hold_names": np.array(list(model.hold_forces)), "hold_forces": np.array(list(model.hold_forces.values()))}
     if sparse:
         for key in ("E", "A_d", "B_d"):
