@@ -13,8 +13,6 @@ cache (the first run JIT-compiles the forms, another 20-40 s).
 from __future__ import annotations
 
 import math
-import os
-import pathlib
 import subprocess
 import sys
 import tomllib
@@ -22,24 +20,14 @@ import tomllib
 import numpy as np
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests.demo_support import ROOT, TIMEOUT
+from tests.demo_support import assert_png as _assert_png
+from tests.demo_support import env as _env
+from tests.demo_support import explain as _explain
+
 DEMO = ROOT / "demos" / "spinup.py"
 SCENE = ROOT / "demos" / "spinup.toml"
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-TIMEOUT = 600  # s; generous for a cold JIT cache on a slow machine
 WS, T_END = 10.0, 9.0
-
-
-def _env() -> dict[str, str]:
-    """The test session's environment with the source tree importable and off-screen plotting."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    env.setdefault("MPLBACKEND", "Agg")
-    return env
-
-
-def _explain(res: subprocess.CompletedProcess) -> str:
-    return f"exit {res.returncode}\n--- stdout ---\n{res.stdout[-6000:]}\n--- stderr ---\n{res.stderr[-4000:]}"
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +55,6 @@ def test_demo_runs_and_its_checks_pass(demo_run):
 
 
 def test_demo_writes_npz_and_a_plot(demo_run):
-    from matplotlib.image import imread
-
     res, out = demo_run
     assert res.returncode == 0, _explain(res)
     for tag in ("on", "off"):
@@ -77,14 +63,7 @@ def test_demo_writes_npz_and_a_plot(demo_run):
         with np.load(npz, allow_pickle=False) as data:
             assert abs(data["t"][-1] - T_END) < 1e-9
             assert data["tip_u"].shape == (data["t"].size, 1, 3)
-    png = out / "spinup.png"
-    assert png.is_file(), f"{png} was not written"
-    data = png.read_bytes()
-    assert data[:8] == PNG_MAGIC and len(data) > 20_000, f"{png}: not a PNG or only {len(data)} bytes"
-    rgb = imread(png)[..., :3].astype(float)
-    background = np.median(rgb.reshape(-1, 3), axis=0)
-    drawn = np.any(np.abs(rgb - background) > 0.1, axis=-1)
-    assert drawn.mean() > 0.01, f"{png}: only {drawn.mean():.2%} of the pixels differ from the background"
+    rgb = _assert_png(out / "spinup.png", min_bytes=20_000, min_drawn=0.01)
     # both curves are there: some red (stiffening off) and some blue (on) pixels
     red = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.35) & (rgb[..., 2] < 0.35)
     blue = (rgb[..., 2] > 0.6) & (rgb[..., 0] < 0.3)

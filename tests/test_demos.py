@@ -10,7 +10,6 @@ JIT-compiles the forms (another 30-40 s).
 
 from __future__ import annotations
 
-import os
 import pathlib
 import re
 import subprocess
@@ -19,42 +18,18 @@ import sys
 import numpy as np
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests.demo_support import ROOT, TIMEOUT
+from tests.demo_support import assert_png as _assert_png
+from tests.demo_support import env as _env
+from tests.demo_support import explain as _explain
+
 DEMO = ROOT / "demos" / "two_link_arm.py"
 SCENE = ROOT / "demos" / "two_link_arm.toml"
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-TIMEOUT = 600  # s; generous for a cold JIT cache on a slow machine
-
-
-def _env() -> dict[str, str]:
-    """The test session's environment (off-screen settings from conftest) with the source tree importable."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    return env
 
 
 def _run(args: list[str], cwd: pathlib.Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], cwd=cwd, env=_env(), capture_output=True, text=True,
                           timeout=TIMEOUT)
-
-
-def _explain(res: subprocess.CompletedProcess) -> str:
-    return f"exit {res.returncode}\n--- stdout ---\n{res.stdout[-4000:]}\n--- stderr ---\n{res.stderr[-4000:]}"
-
-
-def _assert_png(path: pathlib.Path, min_bytes: int = 10_000, min_drawn: float = 0.005) -> np.ndarray:
-    from matplotlib.image import imread
-
-    assert path.is_file(), f"{path} was not written"
-    data = path.read_bytes()
-    assert data[:8] == PNG_MAGIC, f"{path} is not a PNG"
-    assert len(data) > min_bytes, f"{path} is only {len(data)} bytes"
-    rgb = imread(path)[..., :3].astype(float)
-    assert rgb.var() > 0.0, f"{path} is uniform"
-    background = np.median(rgb.reshape(-1, 3), axis=0)
-    drawn = np.any(np.abs(rgb - background) > 0.1, axis=-1)
-    assert drawn.mean() > min_drawn, f"{path}: only {drawn.mean():.2%} of the pixels differ from the background"
-    return rgb
 
 
 @pytest.fixture(scope="module")
