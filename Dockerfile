@@ -24,4 +24,4 @@ COPY . /src
 RUN python3 -m pip install --no-cache-dir -e '.[viz,test]' && \
     python3 -c "import dolfinx, dolfmb; print('DOLFINx', dolfinx.__version__)"
 
-CMD ["python3", "-m", "pytest", "-q"]
+CMD ["python3", "-m", "pytest", "-q", "-n", "2"]

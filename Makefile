@@ -18,6 +18,9 @@ STAMP   := $(VENV)/.installed
 EXTRAS  ?= wheel,viz,test
 VENV_ARGS ?=
 PYTEST_ARGS ?=
+# pytest-xdist workers: the suite is mostly JIT compiles and small serial solves, two
+# processes use both cores (3.7 min instead of 6.5 warm); TEST_JOBS=0 runs in one process
+TEST_JOBS ?= 2
 
 # Off-screen rendering without X: VTK through EGL, matplotlib through Agg.
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
@@ -37,7 +40,7 @@ demo: $(STAMP)
 	$(RUN) demos/two_link_arm.py
 
 test: $(STAMP)
-	$(RUN) -m pytest -q $(PYTEST_ARGS)
+	$(RUN) -m pytest -q -n $(TEST_JOBS) $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	@mkdir -p results
