@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import ufl
 
 from . import rotations as rot
-from .bodies import U_X, field_count
+from .bodies import FIELD_NAMES, U_X, field_count
 from .scene import FlexibleBody, Joint, RigidBody, Scene
 
 
@@ -103,6 +103,21 @@ def build_layout(scene: Scene) -> Layout:
         if isinstance(body, FlexibleBody):
             layout.add(f"tip{b + 1}", "tip", len(comps), len(comps), body=b, components=comps)
     return layout
+
+
+def slot_names(slot: Slot, scene: Scene) -> tuple[list[str], list[str]]:
+    """Names of a slot's coordinates and speeds, as in the results and the linear models."""
+    if slot.kind == "base-free":
+        return ([f"base.R_{c}" for c in "xyz"] + [f"base.q{k}" for k in range(4)],
+                [f"base.V_{c}" for c in "xyz"] + [f"base.omega_{c}" for c in "xyz"])
+    if slot.kind == "spherical":
+        return [f"{slot.name}.q{k}" for k in range(4)], [f"{slot.name}.omega_{c}" for c in "xyz"]
+    if slot.kind == "hinge":
+        dof = slot.q.stop - slot.q.start
+        return [f"{slot.name}.theta{k + 1}" for k in range(dof)], [f"{slot.name}.dtheta{k + 1}" for k in range(dof)]
+    body = scene.bodies[slot.body].name
+    return ([f"{body}.tip.{FIELD_NAMES[c]}" for c in slot.components],
+            [f"{body}.tip.{FIELD_NAMES[c]}_rate" for c in slot.components])
 
 
 def vec(f, s: slice):

@@ -87,9 +87,7 @@ def set_initial_state(system: System) -> None:
     if 2 not in active_fields(scene):
         u.fq.x.array.reshape(-1, system.bm.n_fields)[:, 2] = 0.0
         u.fw.x.array.reshape(-1, system.bm.n_fields)[:, 2] = 0.0
-    joints = [("joint1", scene.base.joint)] if lay.has("joint1") else []
-    joints += [(f"joint{k + 2}", j) for k, j in enumerate(scene.hinges) if j.kind != "fixed"]
-    for name, joint in joints:
+    for name, joint in system.joints():
         slot = lay.get(name)
         if slot.kind == "spherical":
             u.gq.x.array[slot.q] = quaternion_from_rotation_vector(joint.rotation)
@@ -173,6 +171,7 @@ class Integrator:
         ts.setSolution(self.x)
         ts.setUp()
         self._saved = self.x.duplicate()
+        self._mid = self.x.duplicate()  # work vector of at_midpoint
 
     # -- callbacks -------------------------------------------------------------
     def _load_state(self, Y, Ydot):
@@ -275,13 +274,12 @@ class Integrator:
 
         That is the state at which the implicit midpoint rule evaluates its forces.
         """
-        u, X = self.system.u, self.ts.getSolution()
+        u, mid = self.system.u, self._mid
         ends = [f.x.array.copy() for f in u.state]
-        mid = X.copy()
+        self.ts.getSolution().copy(mid)
         mid.axpby(0.5, 0.5, self._saved)  # mid = (X + saved) / 2
         mid.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         fem_petsc.assign(mid, u.state)
-        mid.destroy()
         try:
             return evaluate()
         finally:
@@ -314,7 +312,7 @@ class Integrator:
         return self.ts.getSNES().getIterationNumber()
 
     def destroy(self) -> None:
-        for obj in (self.ts, self.J, self.F, self.x, self._saved):
+        for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid):
             obj.destroy()
 
 

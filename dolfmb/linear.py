@@ -23,7 +23,6 @@ from .coupling import active_fields
 from .system import System
 
 
-
 def rest_matrices(system: System) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dense ``(M, K, free)``: mass and stiffness matrices and the free dofs.
 

@@ -31,7 +31,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from .bodies import U_X
-from .coupling import tip_offset
+from .coupling import slot_names, tip_offset
 from .scene import FlexibleBody, RigidBody
 from .system import System
 
@@ -115,12 +115,9 @@ class Recorder:
         """Names of the hinge coordinates and of the hinge speeds."""
         names, rate_names = [], []
         for slot in self.system.layout.slots:
-            if slot.kind == "hinge":
-                names += [f"{slot.name}.theta{k + 1}" for k in range(slot.q.stop - slot.q.start)]
-                rate_names += [f"{slot.name}.dtheta{k + 1}" for k in range(slot.q.stop - slot.q.start)]
-            elif slot.kind == "spherical":
-                names += [f"{slot.name}.q{k}" for k in range(4)]
-                rate_names += [f"{slot.name}.omega_{c}" for c in "xyz"]
+            if slot.kind in ("hinge", "spherical"):
+                q, w = slot_names(slot, self.system.scene)
+                names, rate_names = names + q, rate_names + w
         return names, rate_names
 
     # -- evaluation --------------------------------------------------------------
@@ -144,7 +141,7 @@ class Recorder:
         scheme does not damp, and a trapezoidal rule would count it).
         """
         p = self.power()
-        d = self.dissipation_rate()
+        d = self.dissipation_rate() if midpoint_dissipation is None else 0.0
         if self._power_prev is not None:
             dt = t - self._t_prev
             self.work += 0.5 * dt * (p + self._power_prev)

@@ -50,7 +50,7 @@ import ufl
 from dolfinx import fem
 
 from .bodies import FIELD_NAMES
-from .coupling import tip_offset
+from .coupling import slot_names, tip_offset
 from .integrate import Integrator
 from .scene import Scene, SceneError
 from .system import System
@@ -122,20 +122,8 @@ def _state_names(system: System) -> list[str]:
         fields += [f"{name}.{FIELD_NAMES[c]}({x:.6g})" for c in range(n)]
     q_names, w_names = [], []
     for slot in lay.slots:
-        if slot.kind == "base-free":
-            q_names += [f"base.R_{c}" for c in "xyz"] + [f"base.q{k}" for k in range(4)]
-            w_names += [f"base.V_{c}" for c in "xyz"] + [f"base.omega_{c}" for c in "xyz"]
-        elif slot.kind == "spherical":
-            q_names += [f"{slot.name}.q{k}" for k in range(4)]
-            w_names += [f"{slot.name}.omega_{c}" for c in "xyz"]
-        elif slot.kind == "hinge":
-            dof = slot.q.stop - slot.q.start
-            q_names += [f"{slot.name}.theta{k + 1}" for k in range(dof)]
-            w_names += [f"{slot.name}.dtheta{k + 1}" for k in range(dof)]
-        else:
-            body = scene.bodies[slot.body].name
-            q_names += [f"{body}.tip.{FIELD_NAMES[c]}" for c in slot.components]
-            w_names += [f"{body}.tip.{FIELD_NAMES[c]}_rate" for c in slot.components]
+        q, w = slot_names(slot, scene)
+        q_names, w_names = q_names + q, w_names + w
     q_names += ["-"] * (lay.nq == 0)
     w_names += ["-"] * (lay.nw == 0)
     return fields + [f + "_rate" for f in fields] + q_names + w_names

@@ -148,7 +148,7 @@ class System:
         msh = self.bm.mesh
         self.torque_constants: list[tuple[fem.Constant, object]] = []  # (constant, law or callable)
         self.joint_torques: dict[str, list[fem.Constant]] = {}
-        for name, joint in self._joints():
+        for name, joint in self.joints():
             consts = []
             for law in joint.torques:
                 c = fem.Constant(msh, 0.0)
@@ -169,7 +169,7 @@ class System:
                 consts.append(c)
             self.base_loads = consts
 
-    def _joints(self) -> list[tuple[str, object]]:
+    def joints(self) -> list[tuple[str, object]]:
         """(slot name, Joint) of the ground hinge and the hinges between bodies with degrees of freedom."""
         joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
         return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges) if j.kind != "fixed"]
@@ -268,7 +268,7 @@ class System:
             slot = self.layout.get(name)
             omega = vec(g.gw, slot.w)
             power += sum(c * omega[k] for k, c in enumerate(consts)) * self.ds_root
-        for name, joint in self._joints():
+        for name, joint in self.joints():
             slot = self.layout.get(name)
             omega = vec(g.gw, slot.w)
             for k, c in enumerate(joint.damping):
