@@ -5,12 +5,17 @@
 #   make bench   set everything up, run the step-cost benchmark
 #   make clean   remove build products and results/ (keeps .venv)
 #   make distclean   also remove .venv
+#   make constraints   re-resolve the pinned versions of constraints.txt (deliberately)
 #
 # .venv is created with the first Python >= 3.12 that .ci/find-python finds
 # (set PYTHON=/path/to/python3 to choose one). Extra pytest arguments:
 #   make test PYTEST_ARGS='-m slow'
 # With a DOLFINx of your own (conda, Spack) instead of the wheel:
-#   make test PYTHON=/path/to/that/python3 VENV_ARGS=--system-site-packages EXTRAS=viz,test
+#   make test PYTHON=/path/to/that/python3 VENV_ARGS=--system-site-packages EXTRAS=viz,test CONSTRAINTS=
+#
+# The versions pip installs are pinned by constraints.txt (CONSTRAINTS= installs
+# whatever pip resolves today), so that a test run is reproducible; 'make constraints'
+# re-resolves them in a scratch venv and rewrites the file.
 
 VENV    := .venv
 VPY     := $(VENV)/bin/python
@@ -21,6 +26,7 @@ PYTEST_ARGS ?=
 # pytest-xdist workers: the suite is mostly JIT compiles and small serial solves, two
 # processes use both cores (3.7 min instead of 6.5 warm); TEST_JOBS=0 runs in one process
 TEST_JOBS ?= 2
+CONSTRAINTS ?= constraints.txt
 
 # Off-screen rendering without X: VTK through EGL, matplotlib through Agg.
 export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
@@ -33,7 +39,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 # The venv's bin/ first, so that e.g. the mpirun of the mpich wheel is found.
 RUN := PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VPY)
 
-.PHONY: demo test bench clean distclean venv
+.PHONY: demo test bench clean distclean venv constraints
 
 demo: $(STAMP)
 	@mkdir -p results
@@ -53,9 +59,19 @@ $(VPY):
 	echo "creating $(VENV) with $$py"; \
 	"$$py" -m venv $(VENV_ARGS) $(VENV)
 
-$(STAMP): pyproject.toml | $(VPY)
-	$(VPY) -m pip install -e '.[$(EXTRAS)]'
+$(STAMP): pyproject.toml $(CONSTRAINTS) | $(VPY)
+	$(VPY) -m pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[$(EXTRAS)]'
 	@touch $@
+
+constraints:
+	@py="$$(PYTHON='$(PYTHON)' sh .ci/find-python)" || exit 1; \
+	tmp="$$(mktemp -d)"; trap 'rm -rf "$$tmp"' EXIT; \
+	"$$py" -m venv "$$tmp/venv" && \
+	"$$tmp/venv/bin/pip" install -q '.[all]' && \
+	{ sed -n '1,3p' constraints.txt; \
+	  echo "# Last refreshed $$(date +%F) on $$("$$tmp/venv/bin/python" -V)."; \
+	  "$$tmp/venv/bin/pip" freeze --exclude dolfmb; } > constraints.txt.new && \
+	mv constraints.txt.new constraints.txt && echo "rewrote constraints.txt"
 
 clean:
 	rm -rf results build .pytest_cache *.egg-info

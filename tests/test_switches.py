@@ -1,15 +1,33 @@
-"""The paper's model stays the default: new switches off change nothing, bit for bit.
+"""The paper's model stays the default: switches that are off add no term.
 
-``tests/reference/paper_model_golden.npz`` holds short runs of five scenes
-(free chain with spherical and universal hinges under midpoint, loaded arm
-with hinge torques and distributed loads, free hub with a rigid body, stiff
-chain under generalized-alpha, prescribed spin-up), written by
-``tests/reference/make_golden.py`` with the code before geometric stiffening,
-axial stretch, gravity and damping existed (commit d584ab0). The same scenes
-today, with every new switch at its default, must give identical numbers:
-``np.array_equal``, not a tolerance. The same holds when the new keys are
-given explicitly with zero values (gravity (0, 0, 0), zero damping and
-hinge stiffness): a zero coefficient adds no term to the forms.
+Two checks, one exact and one numerical.
+
+*Exact* (machine- and version-independent): a switch that is off, or a new
+coefficient given explicitly as zero (gravity (0, 0, 0), zero Rayleigh
+damping, zero hinge stiffness and damping), must leave the UFL forms of the
+system unchanged. The forms' signatures (UFL's canonical hash of the
+integrands, independent of coefficient values and of the numbering of
+indices) are compared; the same comparison tells a switch that is on from
+one that is off, so it can fail.
+
+*Numerical*: ``tests/reference/paper_model_golden.npz`` holds short runs of
+five scenes (free chain with spherical and universal hinges under midpoint,
+loaded arm with hinge torques and distributed loads, free hub with a rigid
+body, stiff chain under generalized-alpha, prescribed spin-up), written by
+``tests/reference/make_golden.py`` with the code before geometric
+stiffening, axial stretch, gravity and damping existed (commit d584ab0). The
+same scenes today must give the same numbers up to round-off. Round-off is
+what other machines and library versions change: the golden file was
+written with numpy 2.x from an earlier day's pip resolution; with numpy
+2.5.5, UFL 2026.1.0 and FFCx 0.11.0 the largest deviation was 2.8e-12 of a
+channel's scale (``hub`` joint rates) and 9e-13 for the tip displacements.
+Newton stops at ``snes_rtol = 1e-10`` of the step's first residual, so two
+runs that differ by round-off may take different iteration paths and differ
+by up to about that tolerance times the state's scale. The tolerance,
+``ROUNDOFF = 1e-9`` of each channel's largest magnitude, sits above both
+and many orders below any physical term: the smallest term a switch adds in
+these scenes (a gravity of 1e-3 m/s^2, measured when this test was written)
+moves the channels by 1e-6 of their scale or more.
 """
 
 from __future__ import annotations
@@ -24,6 +42,7 @@ import pytest
 import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
 from dolfmb.scene import FlexibleBody, Joint, Model
 from dolfmb.simulate import simulate
+from dolfmb.system import System
 
 REFERENCE = Path(__file__).parent / "reference"
 sys.path.insert(0, str(REFERENCE))
@@ -31,6 +50,7 @@ from make_golden import CHANNELS, golden_scenes  # noqa: E402
 
 GOLDEN = np.load(REFERENCE / "paper_model_golden.npz")
 SCENES = golden_scenes()
+ROUNDOFF = 1e-9  # relative to each channel's largest magnitude: see the module docstring
 
 
 def explicit_zeros(scene):
@@ -52,16 +72,46 @@ def explicit_zeros(scene):
     return scene
 
 
-@pytest.mark.parametrize("name", list(SCENES))
-def test_switches_off_reproduce_the_paper_model_bit_for_bit(name):
-    result = simulate(SCENES[name], progress=False)
+def signatures(scene) -> list[str]:
+    """UFL signatures of every residual row and every non-vanishing Jacobian block."""
+    system = System(scene, conservative=scene.solver.method == "midpoint")
+    rows = [form.signature() for form in system.F_ufl]
+    blocks = [block.signature() if block is not None else "-" for row in system.J_ufl for block in row]
+    return rows + blocks
+
+
+def assert_matches_golden(name: str, result: dict) -> None:
     for key in CHANNELS:
-        assert np.array_equal(result[key], GOLDEN[f"{name}/{key}"]), f"{name}: channel {key} changed"
+        golden = GOLDEN[f"{name}/{key}"]
+        assert result[key].shape == golden.shape, f"{name}: channel {key} has another shape"
+        if golden.size == 0:  # e.g. no hinge angles in a clamped scene
+            continue
+        scale = max(float(np.max(np.abs(golden))), np.finfo(float).tiny)
+        deviation = float(np.max(np.abs(result[key] - golden))) / scale
+        assert deviation <= ROUNDOFF, f"{name}: channel {key} moved by {deviation:.3e} of its scale"
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_switches_off_reproduce_the_paper_model(name):
+    result = simulate(SCENES[name], progress=False)
+    assert_matches_golden(name, result)
     assert np.all(result["potential"] == 0.0) and np.all(result["dissipated"] == 0.0)
 
 
 @pytest.mark.parametrize("name", ["loaded_arm", "hub"])
-def test_explicit_zero_coefficients_add_no_terms(name):
+def test_explicit_zero_coefficients_leave_the_forms_unchanged(name):
+    default = signatures(golden_scenes()[name])
+    assert signatures(explicit_zeros(golden_scenes()[name])) == default
     result = simulate(explicit_zeros(golden_scenes()[name]), progress=False)
-    for key in CHANNELS:
-        assert np.array_equal(result[key], GOLDEN[f"{name}/{key}"]), f"{name}: channel {key} changed"
+    assert_matches_golden(name, result)
+
+
+def test_signatures_tell_a_switch_that_is_on():
+    """The exact check can fail: a term that is on changes the forms."""
+    default = signatures(golden_scenes()["loaded_arm"])
+    scene = golden_scenes()["loaded_arm"]
+    scene.model = dataclasses.replace(scene.model, gravity=(0.0, 0.0, -1e-3))
+    assert signatures(scene) != default
+    damped = golden_scenes()["loaded_arm"]
+    damped.bodies = [dataclasses.replace(damped.bodies[0], mass_damping=1e-6)] + damped.bodies[1:]
+    assert signatures(damped) != default
