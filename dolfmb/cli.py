@@ -154,13 +154,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     started_at = time.time()
     start = time.perf_counter()
     try:
-        simulate(scene, output, progress=not args.no_progress)
+        results = simulate(scene, output, progress=not args.no_progress)
     except Exception as exc:
         if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
             raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
         raise
     wall = time.perf_counter() - start
     print(f"{PROG}: wrote {output} ({wall:.1f} s wall time)")
+    if "cost_steps" in results:  # absent only from stand-ins for simulate (the CLI tests' fakes)
+        cost = {key.removeprefix("cost_"): value.item() for key, value in results.items() if key.startswith("cost_")}
+        steps, steps_s = cost["steps"], cost["steps_s"]
+        print(f"{PROG}: cost: build {cost['build_s']:.2f} s, {steps} steps in {steps_s:.2f} s "
+              f"({1e3 * steps_s / steps:.2f} ms/step, {cost['solve_s']:.2f} s in the solver), "
+              f"{cost['newton_iterations'] / steps:.1f} Newton its/step, "
+              f"{cost['jacobian_refreshes']} Jacobian refreshes, {cost['residual_evaluations']} residual evaluations")
 
     if args.plot is not None or args.png is not None:
         try:

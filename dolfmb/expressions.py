@@ -17,21 +17,60 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["SceneError", "Expr", "parse_expression", "FUNCTIONS", "NAMES"]
+__all__ = ["SceneError", "Expr", "parse_expression", "FUNCTIONS", "NAMES", "MAX_DEPTH", "SAMPLES"]
 
 _NO_VALUE = object()
+_SHOW_MAX = 160
 
 
 def show(value: Any) -> str:
-    """One-line, TOML-friendly ``repr`` of a user value (numpy items unwrapped)."""
+    """One-line, TOML-friendly ``repr`` of a user value (numpy items unwrapped).
+
+    Safe for any value: self-containing lists show as ``[...]``, integers
+    beyond 2**64 approximately (``~1e+400``), and long values are cut at 160
+    characters.
+    """
+    text = " ".join(_show(value, set()).split())
+    return text if len(text) <= _SHOW_MAX else text[:_SHOW_MAX - 3] + "..."
+
+
+def _show(value: Any, active: set[int]) -> str:
     if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
-        value = value.tolist()  # numpy arrays and numpy scalars
+        try:
+            value = value.tolist()  # numpy arrays and numpy scalars
+        except Exception:
+            pass
     if isinstance(value, (list, tuple)):
-        text = "[" + ", ".join(show(v) for v in value) + "]"
-    else:
-        text = repr(value)
-    text = " ".join(text.split())
-    return text if len(text) <= 160 else text[:157] + "..."
+        if id(value) in active or len(active) >= 8:  # a list holding itself, or deep nesting
+            return "[...]"
+        active.add(id(value))
+        try:
+            pieces, size = [], 0
+            for item in value:
+                if size > _SHOW_MAX:
+                    pieces.append("...")
+                    break
+                pieces.append(_show(item, active))
+                size += len(pieces[-1]) + 2
+        finally:
+            active.discard(id(value))
+        return "[" + ", ".join(pieces) + "]"
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return big_int(value)  # beyond 1.8e19: approximately
+    try:
+        return repr(value)
+    except Exception:  # e.g. a dict holding an integer of more than 4300 digits, or nested very deep
+        return f"<{type(value).__name__}>"
+
+
+def big_int(value: int) -> str:
+    """``~1e+400`` for a huge integer (``repr`` of one over 4300 digits is not even allowed)."""
+    k = math.log10(abs(value))
+    exponent = int(k)
+    mantissa = 10 ** (k - exponent)
+    if round(mantissa, 5) >= 10:
+        mantissa, exponent = 1.0, exponent + 1
+    return f"~{'-' if value < 0 else ''}{mantissa:.6g}e+{exponent}"
 
 
 def join_path(prefix: str, path: str) -> str:
@@ -88,6 +127,11 @@ _ALLOWED = (
     + " ".join(FUNCTIONS)
 )
 _MAX_LEN = 1000
+#: The deepest nesting of operators, signs and calls an expression may have.
+MAX_DEPTH = 64
+#: Grid (x points, t points, ends included) on which :meth:`Expr.check_finite` samples an expression.
+SAMPLES = (33, 65)
+_FLOAT_MAX = 1.7976931348623157e308
 
 
 @dataclass(frozen=True)
@@ -114,6 +158,38 @@ class Expr:
             import numpy as lib
         return _eval(self.tree, x, t, lib)
 
+    def check_finite(self, path: str, length: float, t_end: float) -> None:
+        """Raise :class:`SceneError` at ``path`` unless the value is a finite real number on
+        x in [0, length] (m) and t in [0, t_end] (s).
+
+        Sampled with numpy on a grid of ``SAMPLES`` points (x by t, ends
+        included); constant parts are computed as the solver computes them
+        (Python floats), so ``1/0``, ``0**-1``, ``1e308**2`` fail here too.
+        """
+        import numpy as np
+
+        nx, nt = SAMPLES
+        x = np.linspace(0.0, length, nx)[:, None]
+        t = np.linspace(0.0, t_end, nt)[None, :]
+        domain = (f"an expression must be a finite real number for x in [0, {length:g}] m and "
+                  f"t in [0, {t_end:g}] s (checked on {nx} x {nt} points)")
+        try:
+            with np.errstate(all="ignore"):
+                value = np.asarray(_eval(self.tree, x, t, np))
+        except (ArithmeticError, ValueError, TypeError) as exc:
+            reason = {ZeroDivisionError: "division by zero", OverflowError: "overflow"}.get(type(exc), str(exc))
+            raise SceneError(path, f"cannot be evaluated ({reason}); {domain}", self.text) from None
+        if np.iscomplexobj(value) or value.dtype == object:
+            raise SceneError(path, f"is not a real number (a negative number to a fractional power?); {domain}",
+                             self.text)
+        bad = ~np.isfinite(np.broadcast_to(value, (nx, nt)))
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            v = float(np.broadcast_to(value, (nx, nt))[i, j])
+            at = [f"x = {x[i, 0]:g} m"] * self.depends_on_x + [f"t = {t[0, j]:g} s"] * self.depends_on_t
+            where = f" at {', '.join(at)}" if at else ""
+            raise SceneError(path, f"evaluates to {v!r}{where}; {domain}", self.text)
+
 
 def parse_expression(text: str, path: str = "") -> Expr:
     """Parse and check ``text``; raise :class:`SceneError` at ``path`` if it is not allowed."""
@@ -125,18 +201,33 @@ def parse_expression(text: str, path: str = "") -> Expr:
         tree = ast.parse(text.strip(), mode="eval").body
     except SyntaxError as exc:
         raise SceneError(path, f"invalid expression syntax ({exc.msg}); {_ALLOWED}", text) from None
+    except (RecursionError, MemoryError):
+        raise SceneError(path, f"expression nested too deeply (at most {MAX_DEPTH} levels)", text) from None
+    except ValueError as exc:  # e.g. null bytes in older Pythons
+        raise SceneError(path, f"invalid expression ({exc}); {_ALLOWED}", text) from None
     names: set[str] = set()
     _check(tree, text.strip(), path, names)
     return Expr(text, tree, "t" in names, "x" in names)
 
 
-def _check(node: ast.AST, text: str, path: str, names: set[str]) -> None:
+def _check(node: ast.AST, text: str, path: str, names: set[str], depth: int = 0) -> None:
     def bad(what: str) -> SceneError:
         return SceneError(path, f"{what} not allowed; {_ALLOWED}", text)
 
+    if depth > MAX_DEPTH:
+        raise SceneError(path, f"expression nested more than {MAX_DEPTH} levels deep (each operator, sign or "
+                         "function call is a level, e.g. a chain a+b+c+... one per +; group terms with "
+                         "parentheses)", text)
+    depth += 1
     if isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise bad(f"constant {node.value!r}")
+        segment = ast.get_source_segment(text, node) or show(node.value)
+        if len(segment) > 24:
+            segment = big_int(node.value) if isinstance(node.value, int) else segment[:21] + "..."
+        if not (abs(node.value) <= _FLOAT_MAX):  # inf (1e309), nan, integers beyond the float range
+            raise SceneError(path, f"constant {segment} is not a finite number (magnitude at most "
+                             f"{_FLOAT_MAX:.4g})", text)
     elif isinstance(node, ast.Name):
         if node.id not in NAMES:
             raise bad(f"name {node.id!r}")
@@ -144,12 +235,12 @@ def _check(node: ast.AST, text: str, path: str, names: set[str]) -> None:
     elif isinstance(node, ast.BinOp):
         if type(node.op) not in _BINOPS:
             raise bad(f"operator {type(node.op).__name__}")
-        _check(node.left, text, path, names)
-        _check(node.right, text, path, names)
+        _check(node.left, text, path, names, depth)
+        _check(node.right, text, path, names, depth)
     elif isinstance(node, ast.UnaryOp):
         if not isinstance(node.op, (ast.USub, ast.UAdd)):
             raise bad(f"operator {type(node.op).__name__}")
-        _check(node.operand, text, path, names)
+        _check(node.operand, text, path, names, depth)
     elif isinstance(node, ast.Call):
         name = node.func.id if isinstance(node.func, ast.Name) else None
         if name not in FUNCTIONS:
@@ -157,7 +248,7 @@ def _check(node: ast.AST, text: str, path: str, names: set[str]) -> None:
             raise bad(f"call of {segment!r}")
         if node.keywords or len(node.args) != 1:
             raise SceneError(path, f"{name}() takes exactly one argument", text)
-        _check(node.args[0], text, path, names)
+        _check(node.args[0], text, path, names, depth)
     else:
         segment = ast.get_source_segment(text, node) or ""
         raise bad(f"{type(node).__name__} {segment!r}".strip())

@@ -107,9 +107,17 @@ def set_initial_state(system: System) -> None:
 
 
 class Integrator:
-    """PETSc TS over the monolithic system of a scene (options prefix ``dolfmb_``)."""
+    """PETSc TS over the monolithic system of a scene (options prefix ``dolfmb_``).
+
+    Work done so far, for the cost of a run: ``residual_evaluations`` (calls
+    of the residual callback), ``jacobian_refreshes`` (calls of the Jacobian
+    callback; the lagged Newton reuses the factorised Jacobian in between) and
+    :attr:`newton_iterations_total`.
+    """
 
     def __init__(self, system: System, prefix: str = "dolfmb_"):
+        self.residual_evaluations: int = 0
+        self.jacobian_refreshes: int = 0
         self.system = system
         scene = system.scene
         self.solver = scene.solver
@@ -203,6 +211,7 @@ class Integrator:
                 u.gp_plus.x.array[:] = prescribed_motion(system.scene, t + h)[0]
 
     def _ifunction(self, ts, t, Y, Ydot, F):
+        self.residual_evaluations += 1
         self._load_state(Y, Ydot)
         self.set_time(t)
         self.assemble_residual(Y, F)
@@ -219,6 +228,7 @@ class Integrator:
         F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
 
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
+        self.jacobian_refreshes += 1
         self._load_state(Y, Ydot)
         self.set_time(t)
         self.assemble_jacobian(shift, J)
@@ -310,6 +320,12 @@ class Integrator:
 
     def newton_iterations(self) -> int:
         return self.ts.getSNES().getIterationNumber()
+
+    @property
+    def newton_iterations_total(self) -> int:
+        """Newton iterations of all steps so far: every SNES solve, also the failed first attempt of a
+        retried step and the start-up solves of generalized-alpha in its first step."""
+        return self.ts.getSNESIterations()
 
     def destroy(self) -> None:
         for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid):

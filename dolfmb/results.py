@@ -15,6 +15,10 @@ springs), ``work`` (of the applied loads), ``dissipated`` (by damping) (n_t) J:
 kinetic + strain + potential - work + dissipated is conserved; ``linear_momentum``
 (n_t, 3) N s and ``angular_momentum`` (n_t, 3) N m s, inertial, about the
 origin; ``centreline`` (n_t, n_pts, 3) m with ``centreline_body`` (n_pts).
+:func:`dolfmb.simulate.simulate` adds the cost of the run to the metadata
+(0-d arrays, see :class:`dolfmb.simulate.RunCost`): ``cost_build_s``,
+``cost_steps_s``, ``cost_solve_s`` s and the counts ``cost_steps``,
+``cost_newton_iterations``, ``cost_jacobian_refreshes``, ``cost_residual_evaluations``.
 The file is rewritten atomically as the run goes, so a killed or failed run
 keeps what it had.
 """

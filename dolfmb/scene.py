@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
+import sys
 import tomllib
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
@@ -28,13 +30,14 @@ from typing import Any, Callable, Union
 
 import numpy as np
 
-from .expressions import Expr, SceneError, join_path, parse_expression
+from .expressions import Expr, SceneError, join_path, parse_expression, show
 from .laws import (LAW_KEYS, TimeLaw, as_law, check_bool, check_choice, check_int, check_list,
                    check_matrix3, check_real, check_str, check_vector, is_real)
 
 __all__ = ["SceneError", "Model", "Solver", "Joint", "Base", "FlexibleBody", "RigidBody",
            "DistributedLoad", "Actuator", "Sensor", "Scene", "load_scene", "scene_from_dict", "scene_to_dict",
-           "JOINT_KINDS", "BASE_KINDS", "BODY_KINDS", "TimeLaw", "Expr"]
+           "estimate_memory", "memory_limit", "MAX_STEPS", "JOINT_KINDS", "BASE_KINDS", "BODY_KINDS", "TimeLaw",
+           "Expr"]
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -48,6 +51,49 @@ BODY_KINDS = ("flexible", "rigid")
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+#: The most time steps (t_end / dt) a scene may ask for.
+MAX_STEPS = 10**9
+_MAX_NESTING = 16  # lists/tables in scene values nest at most 5 deep
+_FLOAT_MAX = sys.float_info.max
+
+
+def _check_plain(value: Any, path: str, depth: int = 0, active: set[int] | None = None) -> None:
+    """Reject what the value checkers cannot take: numbers beyond the float range, lists or tables
+    that contain themselves or nest deeper than ``_MAX_NESTING``."""
+    if isinstance(value, bool):
+        return
+    if isinstance(value, numbers.Real) and not isinstance(value, float):
+        try:
+            float(value)
+        except (OverflowError, ValueError):
+            raise SceneError(path, f"a number beyond the float range (magnitude at most {_FLOAT_MAX:.4g}) "
+                             "is not allowed", value) from None
+        return
+    if isinstance(value, np.ndarray):
+        if value.dtype != object:
+            return
+        value = value.tolist()
+    if not isinstance(value, (list, tuple, dict)):
+        return
+    active = set() if active is None else active
+    if id(value) in active:
+        raise SceneError(path, "refers back to a list or table that contains it (a self-referencing value); "
+                         "not allowed")
+    if depth >= _MAX_NESTING:
+        raise SceneError(path, f"lists or tables nested more than {_MAX_NESTING} levels deep; scene data nests at "
+                         "most 5 levels (e.g. bodies[1].inertia[0][2] of the scene dict)")
+    active.add(id(value))
+    items = value.items() if isinstance(value, dict) else enumerate(value)
+    for key, item in items:
+        _check_plain(item, join_path(path, str(key)) if isinstance(value, dict) else f"{path}[{key}]",
+                     depth + 1, active)
+    active.discard(id(value))
+
+
+def _precheck(obj: Any) -> None:
+    """:func:`_check_plain` on every field of a scene dataclass (the Python route)."""
+    for f in fields(obj):
+        _check_plain(getattr(obj, f.name), f.name)
 
 
 def _not_for(path: str, kinds: tuple[str, ...]) -> SceneError:
@@ -57,10 +103,15 @@ def _not_for(path: str, kinds: tuple[str, ...]) -> SceneError:
 
 def _unit_vector(value: Any, path: str) -> Vec3:
     v = np.array(check_vector(value, path))
-    n = float(np.linalg.norm(v))
-    if n == 0.0:
+    scale = float(np.abs(v).max())
+    if scale == 0.0:
         raise SceneError(path, "must be a non-zero vector", value)
-    return tuple(float(c) for c in v / n)
+    with np.errstate(all="ignore"):
+        norm = float(np.linalg.norm(v))
+    if abs(norm - 1.0) <= 4 * np.finfo(float).eps:
+        return tuple(float(c) for c in v)  # already a unit vector: keep it (validation is idempotent)
+    v = v / scale  # no overflow or underflow in the norm
+    return tuple(float(c) for c in v / np.linalg.norm(v))
 
 
 def _laws(value: Any, path: str, n: int, unit: str, callables: bool = False) -> tuple:
@@ -81,6 +132,14 @@ def _nonnegative(value: Any, path: str, n: int, unit: str) -> tuple[float, ...]:
     for i, v in enumerate(seq):
         check_real(v, f"{path}[{i}]", ge=0, unit=unit)
     return seq
+
+
+def _default(value: float, name: str, formula: str, unit: str) -> float:
+    """A derived default (e.g. Jxx = rho*(Iy + Iz)) that must be a positive finite number."""
+    if not 0.0 < value < math.inf:
+        raise SceneError(name, f"the default {formula} = {value:g} ({unit}) is not a positive finite number "
+                         f"(over- or underflow); give {name} or change the factors")
+    return value
 
 
 def _zero_laws(n: int) -> tuple[TimeLaw, ...]:
@@ -122,6 +181,7 @@ class Model:
     gravity: Vec3 = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        _precheck(self)
         for f in fields(self):
             if f.name != "gravity":
                 setattr(self, f.name, check_bool(getattr(self, f.name), f.name))
@@ -146,6 +206,7 @@ class Solver:
     output_every: int = 1
 
     def __post_init__(self) -> None:
+        _precheck(self)
         self.t_end = check_real(self.t_end, "t_end", gt=0, unit="s")
         self.dt = check_real(self.dt, "dt", gt=0, unit="s")
         self.method = check_choice(self.method, "method", ("midpoint", "alpha"))
@@ -156,6 +217,11 @@ class Solver:
         self.output_every = check_int(self.output_every, "output_every", ge=1, unit="steps")
         if self.dt > self.t_end:
             raise SceneError("dt", f"must be <= t_end = {self.t_end!r} (s)", self.dt)
+        steps = self.t_end / self.dt
+        if not steps <= MAX_STEPS:  # also inf, for a tiny (subnormal) dt
+            tiny = "a subnormal number, " if self.dt < sys.float_info.min else ""
+            raise SceneError("dt", f"{tiny}t_end / dt = {steps:.3g} time steps; at most {MAX_STEPS:.0e} steps are "
+                             f"allowed: dt >= t_end / {MAX_STEPS:.0e} = {self.t_end / MAX_STEPS:g} s", self.dt)
 
 
 # ------------------------------------------------------------------ joints
@@ -197,6 +263,7 @@ class Joint:
         return _DOF[self.kind]
 
     def __post_init__(self) -> None:
+        _precheck(self)
         self.kind = check_choice(self.kind, "kind", HINGE_KINDS)
         n = self.dof
         if self.kind == "fixed":
@@ -297,10 +364,13 @@ class Base:
     torque: tuple[TimeLaw, TimeLaw, TimeLaw] | None = None
 
     def __post_init__(self) -> None:
+        _precheck(self)
         self.kind = check_choice(self.kind, "kind", BASE_KINDS)
         self.position = check_vector(self.position, "position", unit="m")
         c = check_matrix3(self.attitude, "attitude")
-        if (np.abs(c.T @ c - np.eye(3)).max() > _TOL or abs(np.linalg.det(c) - 1.0) > _TOL):
+        with np.errstate(all="ignore"):  # huge entries: inf or nan, and not a rotation
+            far = not (np.abs(c.T @ c - np.eye(3)).max() <= _TOL and abs(np.linalg.det(c) - 1.0) <= _TOL)
+        if far:
             raise SceneError("attitude", "must be a rotation matrix (orthonormal, det +1, tol 1e-9)",
                              self.attitude)
         self.attitude = tuple(tuple(float(v) for v in row) for row in c)
@@ -421,6 +491,7 @@ class FlexibleBody:
         return self.rho * self.A
 
     def __post_init__(self) -> None:
+        _precheck(self)
         if self.name is not None:
             self.name = check_str(self.name, "name")
         self.length = check_real(self.length, "length", gt=0, unit="m")
@@ -432,20 +503,53 @@ class FlexibleBody:
         units = {"rho": "kg/m^3", "E": "Pa", "G": "Pa", "A": "m^2", "Iy": "m^4", "Iz": "m^4"}
         for name, unit in units.items():
             setattr(self, name, check_real(getattr(self, name), name, gt=0, unit=unit))
-        self.J = check_real(self.Iy + self.Iz if self.J is None else self.J, "J", gt=0, unit="m^4")
+        if self.J is None:
+            self.J = _default(self.Iy + self.Iz, "J", "Iy + Iz", "m^4")
+        self.J = check_real(self.J, "J", gt=0, unit="m^4")
         for name in ("ky", "kz", "kx"):
             setattr(self, name, check_real(getattr(self, name), name, gt=0, le=1.5))
-        defaults = {"Jxx": self.Iy + self.Iz, "Jyy": self.Iy, "Jzz": self.Iz}
-        for name, moment in defaults.items():
-            value = getattr(self, name)
-            value = self.rho * moment if value is None else value
-            setattr(self, name, check_real(value, name, gt=0, unit="kg m"))
+        defaults = {"Jxx": ("rho*(Iy + Iz)", self.Iy + self.Iz), "Jyy": ("rho*Iy", self.Iy),
+                    "Jzz": ("rho*Iz", self.Iz)}
+        for name, (formula, moment) in defaults.items():
+            if getattr(self, name) is None:
+                setattr(self, name, _default(self.rho * moment, name, formula, "kg m"))
+            setattr(self, name, check_real(getattr(self, name), name, gt=0, unit="kg m"))
         self.initial_displacement = check_vector(self.initial_displacement, "initial_displacement",
                                                  5, "m, m, rad, rad, rad")
         self.initial_velocity = check_vector(self.initial_velocity, "initial_velocity",
                                              5, "m/s, m/s, rad/s, rad/s, rad/s")
         self.mass_damping = check_real(self.mass_damping, "mass_damping", ge=0, unit="1/s")
         self.stiffness_damping = check_real(self.stiffness_damping, "stiffness_damping", ge=0, unit="s")
+        self._check_products()
+
+    #: Products of the section values the model uses: (label, factors, unit); each must be a positive
+    #: finite float (no overflow to inf, no underflow to 0).
+    PRODUCTS = (("rho*A", ("rho", "A"), "kg/m"), ("rho*A*length", ("rho", "A", "length"), "kg"),
+                ("E*Iy", ("E", "Iy"), "N m^2"), ("E*Iz", ("E", "Iz"), "N m^2"), ("E*A", ("E", "A"), "N"),
+                ("G*A*ky", ("G", "A", "ky"), "N"), ("G*A*kz", ("G", "A", "kz"), "N"),
+                ("G*J*kx", ("G", "J", "kx"), "N m^2"))
+
+    def _check_products(self) -> None:
+        allowed = ("allowed: values whose products " + ", ".join(p[0] for p in self.PRODUCTS)
+                   + " are positive finite numbers")
+        for label, names, unit in self.PRODUCTS:
+            values = [getattr(self, n) for n in names]
+            product = math.prod(values)
+            if 0.0 < product < math.inf:
+                continue
+            worst = max(range(len(names)), key=lambda i: abs(math.log10(values[i])))  # the most extreme factor
+            what = "overflows to inf" if product else "underflows to 0"
+            factors = " * ".join(f"{v:g}" for v in values)
+            raise SceneError(names[worst], f"{label} = {factors} {what} ({unit}); {allowed}", values[worst])
+        # what describe() and the physics warnings compute: 1.875^2 sqrt(E I / (rho A length^4))
+        try:
+            omega = 1.8751040687**2 * math.sqrt(self.E * min(self.Iy, self.Iz) / (self.rho * self.A * self.length**4))
+        except (OverflowError, ZeroDivisionError):
+            omega = math.nan
+        if not 0.0 < omega < math.inf:
+            raise SceneError("length", "too extreme for the section: the clamped-beam estimate of the first bending "
+                             "frequency 1.875^2 sqrt(E I / (rho A length^4)) is not a positive finite number; "
+                             "allowed: length^4 * rho*A and E*I / (rho*A*length^4) in the float range", self.length)
 
 
 @dataclass(kw_only=True)
@@ -464,6 +568,7 @@ class RigidBody:
     next_hinge: Vec3 = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        _precheck(self)
         if self.name is not None:
             self.name = check_str(self.name, "name")
         self.mass = check_real(self.mass, "mass", gt=0, unit="kg")
@@ -471,13 +576,17 @@ class RigidBody:
         self.next_hinge = check_vector(self.next_hinge, "next_hinge", unit="m")
         m = check_matrix3(self.inertia, "inertia", "kg m^2")
         scale = float(np.abs(m).max())
-        if scale == 0.0 or np.abs(m - m.T).max() > 1e-12 * scale:
+        if scale == 0.0:
             raise SceneError("inertia", "must be symmetric and positive definite (kg m^2)", self.inertia)
-        p = np.linalg.eigvalsh(0.5 * (m + m.T))
-        if p.min() <= 0.0:
+        ms = m / scale  # the checks are scale-free: no overflow for huge entries
+        if np.abs(ms - ms.T).max() > 1e-12:
+            raise SceneError("inertia", "must be symmetric and positive definite (kg m^2)", self.inertia)
+        ps = np.linalg.eigvalsh(0.5 * (ms + ms.T))
+        p = ps * scale
+        if ps.min() <= 0.0:
             raise SceneError("inertia", f"must be positive definite; eigenvalues {_show3(p)} (kg m^2)",
                              self.inertia)
-        if p.max() > p.sum() - p.max() + 1e-12 * p.sum():
+        if ps.max() > ps.sum() - ps.max() + 1e-12 * ps.sum():
             raise SceneError("inertia", f"principal moments {_show3(p)} violate the triangle "
                              "inequality I1 <= I2 + I3 (kg m^2)", self.inertia)
         self.inertia = tuple(tuple(float(v) for v in row) for row in m)
@@ -497,6 +606,7 @@ class DistributedLoad:
     torque: tuple[float | Expr, float | Expr, float | Expr] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        _precheck(self)
         self.body = check_str(self.body, "body")
         self.force = _components(self.force, "force", "N/m")
         self.torque = _components(self.torque, "torque", "N m/m")
@@ -536,6 +646,7 @@ class Actuator:
     signal: Torque | None = None
 
     def __post_init__(self) -> None:
+        _precheck(self)
         self.name = check_str(self.name, "name")
         self.body = check_str(self.body, "body")
         self.force = _components(self.force, "force", "N/m")
@@ -564,6 +675,7 @@ class Sensor:
     rate: bool = False
 
     def __post_init__(self) -> None:
+        _precheck(self)
         self.name = check_str(self.name, "name")
         self.body = check_str(self.body, "body")
         self.x = check_real(self.x, "x", ge=0, unit="m")
@@ -587,6 +699,19 @@ class Scene:
     sensors: list[Sensor] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> "Scene":
+        """Check the whole scene (again): raise :class:`SceneError` or return the scene.
+
+        Runs at construction and at the start of :func:`dolfmb.simulate.simulate`,
+        so a scene changed in place after construction is checked as well: every
+        part is validated again (paths like ``bodies[1].length``), then the
+        cross-checks: names, hinges, load/actuator/sensor bodies, expressions
+        finite on each body's x range over [0, t_end], and the memory estimate
+        (:func:`estimate_memory`) within this machine's memory.
+        """
+        _precheck(self)
         self.name = check_str(self.name, "name")
         for name, cls in (("model", Model), ("solver", Solver), ("base", Base)):
             if not isinstance(getattr(self, name), cls):
@@ -594,6 +719,16 @@ class Scene:
         self.bodies = self._items("bodies", (FlexibleBody, RigidBody))
         self.hinges = self._items("hinges", (Joint,))
         self.loads = self._items("loads", (DistributedLoad,))
+        self.actuators = self._items("actuators", (Actuator,))
+        self.sensors = self._items("sensors", (Sensor,))
+        # every part again: it may have been changed since it was built
+        if isinstance(self.base.joint, Joint):
+            _recheck(self.base.joint, "base.joint")
+        parts = [(self.model, "model"), (self.solver, "solver"), (self.base, "base")]
+        for name in ("bodies", "hinges", "loads", "actuators", "sensors"):
+            parts += [(item, f"{name}[{k}]") for k, item in enumerate(getattr(self, name))]
+        for item, path in parts:
+            _recheck(item, path)
         if not self.bodies:
             raise SceneError("bodies", "at least one body is required")
         if not any(isinstance(b, FlexibleBody) for b in self.bodies):
@@ -610,8 +745,6 @@ class Scene:
             raise SceneError("hinges", f"{len(self.hinges)} given but {len(self.bodies)} bodies need "
                              f"exactly {need} (hinge k joins body k to body k+1)")
         flexible = [b.name for b in self.bodies if isinstance(b, FlexibleBody)]
-        self.actuators = self._items("actuators", (Actuator,))
-        self.sensors = self._items("sensors", (Sensor,))
         for name in ("loads", "actuators", "sensors"):
             for k, item in enumerate(getattr(self, name)):
                 if item.body not in flexible:
@@ -631,6 +764,42 @@ class Scene:
             if sensor.quantity == "u_x" and not (self.model.axial or self.model.geometric_stiffening):
                 raise SceneError(f"sensors[{k}].quantity", "u_x needs model.axial or model.geometric_stiffening",
                                  sensor.quantity)
+        self._check_expressions()
+        self._check_memory()
+        return self
+
+    def _check_expressions(self) -> None:
+        """Every expression finite on its body's [0, length] over the simulated times."""
+        s = self.solver
+        t_last = max(s.t_end, round(s.t_end / s.dt) * s.dt)  # the last step may end just after t_end
+        for name in ("loads", "actuators"):
+            for k, item in enumerate(getattr(self, name)):
+                length = self.body(item.body).length
+                for what in ("force", "torque"):
+                    for i, v in enumerate(getattr(item, what)):
+                        if isinstance(v, Expr):
+                            v.check_finite(f"{name}[{k}].{what}[{i}]", length, t_last)
+
+    def _check_memory(self) -> None:
+        limit = memory_limit()
+        need = estimate_memory(self)
+        if need <= limit:
+            return
+        flexible = [(k, b) for k, b in enumerate(self.bodies) if isinstance(b, FlexibleBody)]
+        k, body = max(flexible, key=lambda kb: kb[1].cells * kb[1].degree)
+        # the estimate is linear in the cells of one body: the most it can have on this machine
+        rest = _estimate(self, {k: 0})
+        per_cell = _estimate(self, {k: 1}) - rest
+        most = (limit - rest) // per_cell
+        allowed = (f"allowed: cells <= {most} for this body on this machine" if most >= 1
+                   else "the other bodies already fill it")
+        raise SceneError(f"bodies[{k}].cells", f"the system would need about {_mib(need)} MiB "
+                         f"({show(_unknowns(self))} unknowns; dolfmb.scene.estimate_memory), more than this machine's "
+                         f"memory of {_mib(limit)} MiB; {allowed}", body.cells)
+
+    def estimate_memory(self) -> int:
+        """:func:`estimate_memory` of this scene (bytes)."""
+        return estimate_memory(self)
 
     def _items(self, name: str, classes: tuple[type, ...]) -> list:
         items = getattr(self, name)
@@ -648,6 +817,89 @@ class Scene:
             if b.name == name:
                 return b
         raise KeyError(name)
+
+
+def _recheck(item: Any, path: str) -> None:
+    """Run a part's own validation again, its errors prefixed with ``path``."""
+    try:
+        item.__post_init__()
+    except SceneError as exc:
+        raise exc.prefixed(path) from None
+
+
+# ------------------------------------------------------------------ memory
+def _field_count(model: Model) -> int:
+    return 6 if (model.axial or model.geometric_stiffening) else 5  # as dolfmb.bodies.field_count
+
+
+def _global_count(scene: Scene) -> int:
+    """Global coordinates plus speeds (nq + nw of dolfmb.coupling.build_layout)."""
+    def joint(j: Joint) -> int:
+        return 4 + 3 if j.kind == "spherical" else 2 * j.dof  # fixed: dof 0
+
+    base = scene.base
+    if base.kind == "free":
+        n = 7 + 6
+    elif base.kind in JOINT_KINDS:
+        n = joint(base.joint)
+    else:
+        n = 0
+    n += sum(joint(h) for h in scene.hinges)
+    tip = _field_count(scene.model) - (0 if scene.model.torsion else 1)
+    return n + sum(2 * tip for b in scene.bodies if isinstance(b, FlexibleBody))
+
+
+def _unknowns(scene: Scene, cells: dict[int, int] | None = None) -> int:
+    cells = cells or {}
+    fields_ = _field_count(scene.model)
+    return _global_count(scene) + sum(2 * (cells.get(k, b.cells) * b.degree + 1) * fields_
+                                      for k, b in enumerate(scene.bodies) if isinstance(b, FlexibleBody))
+
+
+def _estimate(scene: Scene, cells: dict[int, int] | None = None) -> int:
+    cells = cells or {}
+    fields_ = _field_count(scene.model)
+    n_globals = _global_count(scene)
+    unknowns = _unknowns(scene, cells)
+    nonzeros = unknowns * n_globals * 2  # dense global rows and columns
+    for k, b in enumerate(scene.bodies):
+        if isinstance(b, FlexibleBody):  # banded field rows, fq and fw coupled
+            nonzeros += 2 * (cells.get(k, b.cells) * b.degree + 1) * fields_ * (2 * b.degree + 1) * fields_ * 2
+    return 12 * nonzeros * 3  # 8-byte value + 4-byte column index, x3 for the LU fill-in
+
+
+def estimate_memory(scene: Scene) -> int:
+    """Rough size in bytes of the linear system of ``scene`` (Jacobian and its LU factors).
+
+    unknowns = sum over flexible bodies of 2 (cells degree + 1) fields (the
+    field values and their rates; fields = 5, or 6 with model.axial or
+    geometric_stiffening) + the global coordinates and speeds; non-zeros =
+    per body 2 (cells degree + 1) fields (2 degree + 1) fields 2 + unknowns
+    n_globals 2 (dense global rows and columns); bytes = 12 per non-zero x 3
+    for the LU fill-in. The libraries' own fixed few hundred MB are not counted.
+    Scenes needing more than :func:`memory_limit` are refused.
+    """
+    return _estimate(scene)
+
+
+def memory_limit() -> int:
+    """This machine's memory in bytes: MemTotal of /proc/meminfo, else 8 GiB."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 8 * 2**30
+
+
+def _mib(nbytes: int) -> str:
+    """``nbytes`` in MiB, 3 digits (also for integers beyond the float range)."""
+    if nbytes < 2**1000:
+        return f"{nbytes / 2**20:.3g}"
+    k = math.log10(nbytes) - 20 * math.log10(2)
+    return f"{10 ** (k - int(k)):.3g}e+{int(k)}"
 
 
 # ------------------------------------------------------------------ loading
@@ -721,6 +973,7 @@ def _body_from_dict(d: Any, path: str) -> Body:
 
 def scene_from_dict(d: dict) -> Scene:
     """Build and validate a :class:`Scene` from a dict with the TOML layout."""
+    _check_plain(d, "")
     if isinstance(d, dict) and "gravity" in d:
         raise SceneError("gravity", "unknown key; gravity belongs in [model]: model.gravity = [gx, gy, gz] "
                          "(m/s^2, inertial axes)")
@@ -751,14 +1004,63 @@ def load_scene(path: str | Path) -> Scene:
     p = Path(path)
     try:
         with p.open("rb") as fh:
-            data = tomllib.load(fh)
+            raw = fh.read()
+        data = tomllib.loads(raw.decode())
     except FileNotFoundError:
         raise SceneError(str(p), "file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(str(p), f"TOML syntax error: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SceneError(str(p), f"cannot read file ({exc})") from None
+    except RecursionError:
+        where = _toml_where(raw.decode(), lambda line, depth: depth > _MAX_NESTING)
+        raise SceneError(where or str(p), f"arrays or inline tables nested too deeply to read (more than "
+                         f"{_MAX_NESTING} levels{'' if where else ' somewhere in ' + str(p)}); scene values "
+                         "nest at most 2 levels (e.g. a 3x3 matrix)") from None
+    except ValueError as exc:  # an integer literal of more than 4300 digits (int_max_str_digits)
+        where = _toml_where(raw.decode(), lambda line, depth: re.search(r"\d[\d_]{4300,}", line) is not None)
+        what = "an integer literal of more than 4300 digits" if "4300" in str(exc) else str(exc)
+        raise SceneError(where or str(p), f"cannot read a number ({what}); numbers must be within the float "
+                         f"range (magnitude at most {_FLOAT_MAX:.4g})") from None
     return scene_from_dict(data)
+
+
+_HEADER = re.compile(r"\s*(\[\[?)\s*([A-Za-z0-9_.-]+)\s*\]")
+_KEY = re.compile(r"\s*([A-Za-z0-9_.-]+)\s*=")
+
+
+def _toml_where(text: str, found: Callable[[str, int], bool]) -> str:
+    """Best effort, for messages only: the field path (``bodies[1].E``) of the first line where
+    ``found(line, bracket depth)`` holds, from the table headers and keys before it ("" if none)."""
+    counts: dict[str, int] = {}
+    table, key, depth = "", "", 0  # headers' brackets close on their line: depth 0 again after them
+    for line in text.splitlines():
+        if depth == 0:
+            header, assign = _HEADER.match(line), _KEY.match(line)
+            if header:
+                table, key = header.group(2), ""
+                if header.group(1) == "[[":
+                    counts[table] = counts.get(table, -1) + 1
+                    table = f"{table}[{counts[table]}]"
+            elif assign:
+                key = assign.group(1)
+        quote = ""
+        for ch in line:
+            if quote:
+                quote = "" if ch == quote else quote
+            elif ch in "\"'":
+                quote = ch
+            elif ch == "#":
+                break
+            elif ch in "[{":
+                depth += 1
+                if found(line, depth):
+                    return join_path(table, key)
+            elif ch in "]}":
+                depth = max(depth - 1, 0)
+        if found(line, depth):
+            return join_path(table, key)
+    return ""
 
 
 # ------------------------------------------------------------------ dumping

@@ -6,6 +6,7 @@ import math
 import sys
 import time
 import warnings
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,14 +43,44 @@ class Progress:
             sys.stderr.write("\n")
 
 
+@dataclass(frozen=True)
+class RunCost:
+    """What a run of :func:`simulate` cost, stored with the results as ``cost_<field>`` (0-d arrays).
+
+    Wall times in s (the NPZ holds rank 0's): ``build_s`` everything before
+    the first step (the System's UFL forms and their JIT compilation, the
+    Integrator's PETSc set-up and initial state, the Recorder's output forms
+    and the record at t = 0); ``steps_s`` the stepping loop with its
+    recording (not the final write of the NPZ); ``solve_s`` the part of it in
+    ``Integrator.step()`` for the completed steps. Counts: ``steps``
+    completed steps; ``newton_iterations`` over all SNES solves (failed
+    attempts and generalized-alpha's start-up solves included);
+    ``jacobian_refreshes``, Jacobian assemblies (each with a new LU
+    factorisation); ``residual_evaluations``.
+    """
+
+    build_s: float
+    steps_s: float
+    solve_s: float
+    steps: int
+    newton_iterations: int
+    jacobian_refreshes: int
+    residual_evaluations: int
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f"cost_{name}": np.array(value) for name, value in asdict(self).items()}
+
+
 def simulate(scene: Scene, output: Path | str | None = None, progress: bool = True,
              comm=None) -> dict[str, np.ndarray]:
     """Integrate ``scene`` from 0 to ``scene.solver.t_end`` and return the channels.
 
     The NPZ file ``output`` (if given) is rewritten as the run goes and once
     more at the end, also when the solver fails (then :class:`SolverError`
-    is raised after writing).
+    is raised after writing). The final results carry the cost of the run
+    (:class:`RunCost`), a failed run's up to the failure.
     """
+    scene.validate()  # the scene may have been changed in place since it was built
     from mpi4py import MPI
 
     comm = comm or MPI.COMM_WORLD
@@ -57,6 +88,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     for message in physics_warnings(scene):
         warnings.warn(message, PhysicsWarning, stacklevel=2)
     midpoint = scene.solver.method == "midpoint"
+    build_start = time.perf_counter()
     system = System(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
     recorder = Recorder(system, Path(output) if output is not None else None)
@@ -65,9 +97,14 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     recorder.record(0.0)
     bar = Progress(integrator.n_steps, progress and comm.rank == 0)
     too_large = False
+    steps_done, solve_s = 0, 0.0
+    loop_start = time.perf_counter()
     try:
         for n in range(1, integrator.n_steps + 1):
+            step_start = time.perf_counter()
             t = integrator.step()
+            solve_s += time.perf_counter() - step_start
+            steps_done = n
             # damping forces act at the midpoint state in the midpoint rule: count the dissipation there
             mid = (integrator.at_midpoint(recorder.dissipation_rate)
                    if midpoint and system.dissipation is not None else None)
@@ -79,6 +116,11 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
                     too_large = _deflection_beyond_length(scene, recorder, t)
             bar.update(n)
     finally:
+        cost = RunCost(build_s=loop_start - build_start, steps_s=time.perf_counter() - loop_start, solve_s=solve_s,
+                       steps=steps_done, newton_iterations=integrator.newton_iterations_total,
+                       jacobian_refreshes=integrator.jacobian_refreshes,
+                       residual_evaluations=integrator.residual_evaluations)
+        recorder.meta.update(cost.arrays())
         bar.close()
         recorder.flush()
         integrator.destroy()
@@ -205,4 +247,5 @@ def describe(scene: Scene) -> str:
     lines.append(f"unknowns: {n_field} interior field values + {lay.nq} global coordinates + {lay.nw} global speeds")
     for slot in lay.slots:
         lines.append(f"  {slot.name}: {slot.kind}, {slot.q.stop - slot.q.start} coordinates, {slot.w.stop - slot.w.start} speeds")
+    lines.append(f"memory: ~{scene.estimate_memory() / 2**20:.3g} MiB estimated")
     return "\n".join(lines)

@@ -413,10 +413,16 @@ def zero_coefficients_chain(dt: float, t_end: float) -> Scene:
                                                                          zero_coefficients_chain)],
                          ids=["loaded_arm", "free_chain"])
 def test_zero_coefficients_are_bit_for_bit_no_term(scenes):
-    """gravity (0, 0, 0), zero Rayleigh coefficients, springs and dampers reproduce a run without them exactly."""
+    """gravity (0, 0, 0), zero Rayleigh coefficients, springs and dampers reproduce a run without them exactly.
+
+    Both runs are in one process with the same libraries, so bit for bit is the right test here;
+    only the wall times the results record of their own cost (``cost_*_s``) differ.
+    """
     plain, zeros = (simulate(make(2e-3, 0.04), None, progress=False) for make in scenes)
     assert plain.keys() == zeros.keys()
     for key in plain:
+        if key.startswith("cost_") and key.endswith("_s"):
+            continue
         assert np.array_equal(plain[key], zeros[key]), key
     assert np.all(zeros["potential"] == 0.0) and np.all(zeros["dissipated"] == 0.0)
 
