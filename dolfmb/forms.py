@@ -156,16 +156,23 @@ def elastic_kinetic_energy_density(sec: Section, rates):
     return 0.5 * sec.mass_per_length * ufl.dot(v, v) + 0.5 * sum(sec.J[k] * Omega_e[k] ** 2 for k in range(3))
 
 
-def gravity_potential_density(mass_per_length, gravity, R_o, A, x, fields):
-    """``-rho A g . (R_o + A^T (r + u))`` (3): gravity (inertial ``g``) on a flexible body."""
+def gravity_potential_density(mass_per_length, gravity_body, height, x, fields):
+    """``-rho A g . (R_o + A^T (r + u))`` (3): gravity (inertial ``g``) on a flexible body.
+
+    Written in body axes, ``-rho A (g . R_o + (A g) . (r + u))``: ``gravity_body = A g``
+    is gravity in the body's axes [m/s^2] and ``height = g . R_o`` [m^2/s^2] the
+    potential of its origin, so that the density needs nothing of the body's frame
+    but these four numbers.
+    """
     u, _ = elastic_vectors(fields)
     r = ufl.as_vector([x, 0, 0])
-    return -mass_per_length * ufl.dot(gravity, R_o + ufl.dot(A.T, r + u))
+    return -mass_per_length * (height + ufl.dot(gravity_body, r + u))
 
 
-def rigid_gravity_potential(m, c, gravity, R_o, A):
-    """``-m g . (R_o + A^T c)``: gravity on a rigid body with centre of mass ``c`` (body axes)."""
-    return -m * ufl.dot(gravity, R_o + ufl.dot(A.T, c))
+def rigid_gravity_potential(m, c, gravity_body, height):
+    """``-m g . (R_o + A^T c) = -m (g . R_o + (A g) . c)``: gravity on a rigid body with centre of mass
+    ``c`` (body axes); ``gravity_body = A g``, ``height = g . R_o`` as in :func:`gravity_potential_density`."""
+    return -m * (height + ufl.dot(gravity_body, c))
 
 
 def distributed_power_density(force, torque, x, V_o, Omega_r, rates):

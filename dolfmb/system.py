@@ -111,7 +111,7 @@ class System:
 
     def const(self, value) -> fem.Constant:
         """Scene data as a ``fem.Constant``: new values need no new compiled forms."""
-        return fem.Constant(self.bm.mesh, np.asarray(value, dtype=np.float64))
+        return fem.Constant(self.bm.mesh, np.array(value, dtype=np.float64, order="C"))
 
     def constant_section(self, sec: forms.Section) -> forms.Section:
         c = self.const
@@ -236,7 +236,8 @@ class System:
                 rigid = forms.rigid_kinetic_energy(mass, com, self.const(body.inertia), fr.V_o, fr.Omega_r)
                 T_terms.append((rigid, self.ds_root))
                 if gravity is not None:
-                    potential.append(forms.rigid_gravity_potential(mass, com, gravity, fr.R_o, fr.A) * self.ds_root)
+                    potential.append(forms.rigid_gravity_potential(mass, com, ufl.dot(fr.A, gravity), ufl.dot(gravity, fr.R_o))
+                                     * self.ds_root)
                 continue
             raw = forms.section(body, model)
             sec = self.constant_section(raw)
@@ -253,8 +254,8 @@ class System:
             force, torque = self._distributed_load(b)
             power += forms.distributed_power_density(force, torque, x, fr.V_o, fr.Omega_r, r) * self.dx(b)
             if gravity is not None:
-                potential.append(forms.gravity_potential_density(sec.mass_per_length, gravity, fr.R_o, fr.A, x, f)
-                                 * self.dx(b))
+                potential.append(forms.gravity_potential_density(sec.mass_per_length, ufl.dot(fr.A, gravity),
+                                                                 ufl.dot(gravity, fr.R_o), x, f) * self.dx(b))
             if raw.mass_damping > 0:
                 dissipation.append(sec.mass_damping * forms.elastic_kinetic_energy_density(sec, r) * self.dx(b))
             if raw.stiffness_damping > 0:  # beta V evaluated at the strain rates
