@@ -1,0 +1,124 @@
+"""The numpy chain (:mod:`dolfmb.chain`) against the UFL chain of :func:`dolfmb.coupling.chain_frames`.
+
+The forward sweep must give the same frames (direction cosines, origins,
+V_o, Omega_r) as the UFL recursion that the old whole-chain forms use, and
+its derivatives must be UFL's own: ``Z = ds/dz`` along random coordinate and
+virtual-rotation directions and ``T = ds/dw`` along random speed
+directions, compared with ``ufl.derivative`` of the same UFL expressions.
+Both sides are exact, so they agree to round-off (measured <= 2e-15 of the
+values' scale; tolerance 1e-13). The time rates ``dT/dt`` and ``ds/dt`` are
+checked against central differences of the sweep itself (h = 1e-6: error
+O(h^2) ~ 1e-10 of the scale, measured <= 4e-10; tolerance 1e-8), and
+``dT/dt w = Z dq/dt`` exactly (without a driven base, whose speeds are data).
+"""
+
+from __future__ import annotations
+
+import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
+
+import basix.ufl
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+from ufl.algorithms import expand_derivatives
+
+from dolfmb.bodies import build_body_mesh
+from dolfmb.chain import sweep, topology
+from dolfmb.coupling import Globals, build_layout, chain_frames
+from dolfmb.laws import TimeLaw
+from dolfmb.scene import Base, Joint, Model, RigidBody, Scene, Solver
+
+import scenes
+
+
+def mixed_chain() -> Scene:
+    """Prescribed base (spin and a position law), axial field, a rigid body on a fixed joint,
+    then universal and spherical hinges: every joint kind and tip size in one chain."""
+    base = Base(kind="prescribed", attitude_law=TimeLaw(law="spinup", rate=2.0, ramp_time=1.0),
+                position_laws=(TimeLaw(law="sinusoid", amplitude=0.1, frequency=1.0), None, None))
+    block = RigidBody(name="block", mass=3.0, com=(0.1, 0.02, 0.0), inertia=((0.2, 0, 0), (0, 0.3, 0), (0, 0, 0.4)),
+                      next_hinge=(0.25, 0.05, -0.02))
+    hinges = [Joint(kind="fixed", rotation=(0.1, -0.2, 0.3)),
+              Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0))),
+              Joint(kind="spherical")]
+    bodies = [scenes.aluminium_bar("a", 1.0), block, scenes.aluminium_bar("b", 0.8), scenes.aluminium_bar("c", 0.6)]
+    return Scene(name="mixed", model=Model(axial=True), solver=Solver(t_end=0.01, dt=1e-3), base=base,
+                 bodies=bodies, hinges=hinges)
+
+
+SCENES = {"free_chain": lambda: scenes.free_chain(1e-3, 1e-3), "mixed": mixed_chain,
+          "hub": lambda: scenes.hub_with_appendage(1e-3, 1e-3), "stiff_chain": lambda: scenes.stiff_chain(1e-3, 1e-3)}
+
+
+def random_globals(lay, rng):
+    return (rng.normal(size=lay.nq) * 0.3, rng.normal(size=lay.nw), rng.normal(size=18))
+
+
+@pytest.mark.parametrize("name", ["free_chain", "mixed"])
+def test_sweep_equals_the_ufl_chain_and_its_derivatives(name):
+    scene = SCENES[name]()
+    bm = build_body_mesh(scene, MPI.COMM_WORLD)
+    lay = build_layout(scene)
+    msh = bm.mesh
+
+    def real(n):
+        return fem.functionspace(msh, basix.ufl.real_element("interval", value_shape=(max(n, 1),)))
+
+    gq, gw, pert, gp = (fem.Function(real(n)) for n in (lay.nq, lay.nw, lay.npert, 18))
+    g = Globals(lay, gq, gw, pert, gp, const=lambda v: fem.Constant(msh, np.array(v, dtype=float, order="C")))
+    items = []
+    for fr in chain_frames(scene, g):
+        items += [fr.A[i, j] for i in range(3) for j in range(3)] + [fr.R_o[k] for k in range(3)]
+        items += [fr.V_o[k] for k in range(3)] + [fr.Omega_r[k] for k in range(3)]
+    frames_ufl = ufl.as_vector(items)
+    directions = [fem.Function(f.function_space) for f in (gq, pert, gw)]
+    exprs = [frames_ufl] + [expand_derivatives(ufl.derivative(frames_ufl, f, d))
+                            for f, d in zip((gq, pert, gw), directions)]
+
+    rng = np.random.default_rng(7)
+    q, w, prescribed = random_globals(lay, rng)
+    gq.x.array[:lay.nq], gw.x.array[:lay.nw], gp.x.array[:] = q, w, prescribed
+    for d in directions:
+        d.x.array[:] = rng.normal(size=d.x.array.size)
+    cells = np.array([0], dtype=np.int32)
+    ufl_values = [fem.Expression(e, np.array([[0.5]])).eval(msh, cells).ravel()
+                  if not isinstance(e, ufl.constantvalue.Zero) else np.zeros(frames_ufl.ufl_shape[0]) for e in exprs]
+
+    top = topology(scene, lay)
+    fr = sweep(top, q, w, prescribed, derivatives=True)
+    n = len(scene.bodies)
+    dq, dpi, dw = directions[0].x.array[:lay.nq], directions[1].x.array[:lay.npert], directions[2].x.array[:lay.nw]
+
+    def pack(A, R, s):
+        return np.concatenate([np.concatenate([A[i].ravel(), R[i], s[i]]) for i in range(n)])
+
+    nq = lay.nq
+    mine = [pack(fr.A, fr.R, fr.s),
+            pack(fr.dA[..., :nq] @ dq, fr.dR[..., :nq] @ dq, fr.Z[..., :nq] @ dq),
+            pack(fr.dA[..., nq:] @ dpi, fr.dR[..., nq:] @ dpi, fr.Z[..., nq:] @ dpi),
+            pack(np.zeros((n, 3, 3)), np.zeros((n, 3)), fr.T @ dw)]
+    for label, expected, got in zip(("frames", "d/dq", "d/dpi", "d/dw"), ufl_values, mine):
+        scale = max(np.max(np.abs(expected)), 1.0)
+        assert np.max(np.abs(expected - got)) <= 1e-13 * scale, label
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_rates_are_the_derivatives_of_the_sweep(name):
+    scene = SCENES[name]()
+    lay = build_layout(scene)
+    top = topology(scene, lay)
+    rng = np.random.default_rng(3)
+    q, w, prescribed = random_globals(lay, rng)
+    q_rate, w_rate, prescribed_rate = random_globals(lay, rng)
+    fr = sweep(top, q, w, prescribed, derivatives=True, q_rate=q_rate, w_rate=w_rate, prescribed_rate=prescribed_rate)
+    h = 1e-6
+    plus = sweep(top, q + h * q_rate, w + h * w_rate, prescribed + h * prescribed_rate)
+    minus = sweep(top, q - h * q_rate, w - h * w_rate, prescribed - h * prescribed_rate)
+    for got, fd in ((fr.T_rate, (plus.T - minus.T) / (2 * h)), (fr.s_rate, (plus.s - minus.s) / (2 * h))):
+        assert np.max(np.abs(got - fd)) <= 1e-8 * max(np.max(np.abs(fd)), 1.0)
+    if scene.base.kind == "prescribed":  # Z then also holds the z-derivative of the driven speeds
+        return
+    Tw = np.einsum("nij,j->ni", fr.T_rate, w)
+    assert np.max(np.abs(Tw - fr.Z[..., :lay.nq] @ q_rate)) <= 1e-13 * max(np.max(np.abs(Tw)), 1.0)
