@@ -1,0 +1,154 @@
+"""The body-local residual (:mod:`dolfmb.bodysystem`) against the whole-chain Lagrangian of :mod:`dolfmb.system`.
+
+Both differentiate the same Lagrangian: the old system with the chain's
+kinematics inside every body's UFL integrand, the new one by the chain rule
+through each body's port (frame motion, tip values, gravity in body axes)
+with the chain in numpy. At random states, rates and time data (so that no
+term vanishes by symmetry) the four residual blocks must agree to
+round-off, for every scene kind: free, hinged, prescribed and clamped bases,
+rigid bodies, revolute, universal, spherical and fixed joints, both time
+rates (midpoint's momentum difference and alpha's directional derivative),
+distributed loads, stiffening, the axial field, gravity, Rayleigh damping,
+hinge springs and dampers. Measured: at most 2.2e-16 of each block's
+largest entry; tolerance 1e-13. The same holds for the Jacobian blocks
+``dF/dY + shift dF/d(dY/dt)`` (at most 6.1e-16).
+
+The new forms are body-local: their UFL signatures do not depend on the
+number of bodies, so a chain of 30 compiles nothing that a chain of 1 did
+not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
+from dolfinx import fem
+from dolfinx.fem import petsc as fem_petsc
+
+from dolfmb.bodies import end_dofs
+from dolfmb.bodysystem import BodySystem
+from dolfmb.scene import Base, Joint, Scene, Solver
+from dolfmb.system import System
+
+import scenes
+from test_chain import mixed_chain
+
+sys.path.insert(0, str(Path(__file__).parent / "reference"))
+from make_golden import golden_scenes  # noqa: E402
+
+
+def hub_with_gravity() -> Scene:
+    scene = scenes.hub_with_appendage(1e-3, 1e-3)
+    scene.model = dataclasses.replace(scene.model, gravity=(0.3, -9.81, 1.0), geometric_stiffening=True)
+    return scene
+
+
+CASES = {  # (scene, midpoint?): the midpoint cases share their old forms with tests/test_switches.py
+    "free_chain": (lambda: golden_scenes()["free_chain"], True),
+    "loaded_arm": (lambda: golden_scenes()["loaded_arm"], True),
+    "hub": (lambda: golden_scenes()["hub"], True),
+    "all_terms": (lambda: scenes.loaded_arm_all_terms(1e-3, 1e-3), True),
+    "stiff_chain": (lambda: golden_scenes()["stiff_chain"], False),
+    "spin": (lambda: golden_scenes()["spin"], False),
+    "hub_gravity": (hub_with_gravity, False),
+    "mixed": (mixed_chain, False),
+}
+
+
+_PAIRS: dict[str, tuple[System, BodySystem]] = {}
+
+
+def loaded_pair(name: str) -> tuple[System, BodySystem]:
+    """Old and new system of a case at one random state, rates and time data (built once per module)."""
+    if name in _PAIRS:
+        return _PAIRS[name]
+    make, midpoint = CASES[name]
+    scene = make()
+    old, new = System(scene, conservative=midpoint), BodySystem(scene, conservative=midpoint)
+    rng = np.random.default_rng(11)
+    dt, t = 7e-3, 0.37
+    for system in (old, new):
+        system.dt.value, system.inv_dt.value = dt, 1.0 / dt
+        system.update_loads(t)
+    old.time.value = t
+    for k in range(4):
+        for f_old, f_new in ((old.u.state[k], new.state[k]), (old.u.rates[k], new.rates[k])):
+            values = rng.normal(size=f_old.x.array.size) * 0.2
+            if k < 2:  # interior fields vanish at the ends (boundary rows)
+                values.reshape(-1, old.bm.n_fields)[end_dofs(f_old.function_space, old.bm, scene)] = 0.0
+            f_old.x.array[:] = f_new.x.array[:] = values
+    data = [rng.normal(size=18) for _ in range(4)]
+    for values, f in zip(data, (old.u.gp, old.u.gp_rate, old.u.gp_minus, old.u.gp_plus)):
+        f.x.array[:] = values
+    new.prescribed, new.prescribed_rate, new.prescribed_minus, new.prescribed_plus = data
+    _PAIRS[name] = old, new
+    return old, new
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_residual_equals_the_whole_chain_lagrangian(name):
+    old, new = loaded_pair(name)
+    expected = [fem.assemble_vector(form).array for form in old.F_form]
+    got = new.residual_blocks()
+    sizes = {2: old.layout.nq, 3: old.layout.nw}
+    for k, (a, b) in enumerate(zip(expected, got)):
+        n = sizes.get(k, a.size)
+        scale = np.max(np.abs(a[:n]))
+        assert scale > 0
+        assert np.max(np.abs(a[:n] - b[:n])) <= 1e-13 * scale, f"block {k}"
+
+
+def _dense(form) -> np.ndarray:
+    A = fem_petsc.assemble_matrix(form)
+    A.assemble()
+    out = A.convert("dense").getDenseArray().copy()
+    A.destroy()
+    return out
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_jacobian_equals_the_whole_chain_lagrangian(name):
+    """dF/dY + shift dF/d(dY/dt), block by block, on the dofs that are not boundary rows: measured
+    <= 6.1e-16 of each block's largest entry (the coupling blocks through the ports, the numpy
+    second derivatives by complex step); tolerance 1e-13."""
+    old, new = loaded_pair(name)
+    shift = 2.0 / float(old.dt.value)
+    old.shift.value = shift
+    got = new.jacobian_blocks(shift)
+    n = old.bm.n_fields
+    n_fe = old.spaces[0].dofmap.index_map.size_local * n
+    free = np.ones(n_fe, dtype=bool)
+    free[(end_dofs(old.spaces[0], old.bm, old.scene)[:, None] * n + np.arange(n)).ravel()] = False
+    sizes, keep = [n_fe, n_fe, old.layout.nq, old.layout.nw], [free, free, None, None]
+    for i in range(4):
+        for j in range(4):
+            rows = keep[i] if keep[i] is not None else np.ones(sizes[i], dtype=bool)
+            cols = keep[j] if keep[j] is not None else np.ones(sizes[j], dtype=bool)
+            a = (np.zeros((sizes[i], sizes[j])) if old.J_form[i][j] is None
+                 else _dense(old.J_form[i][j])[:sizes[i], :sizes[j]])
+            b = got[i][j]
+            b = np.zeros((sizes[i], sizes[j])) if b is None else (b.toarray() if hasattr(b, "toarray") else b)
+            a, b = a[np.ix_(rows, cols)], np.asarray(b)[:sizes[i], :sizes[j]][np.ix_(rows, cols)]
+            scale = np.max(np.abs(a)) if a.size else 0.0
+            assert np.max(np.abs(a - b), initial=0.0) <= 1e-13 * max(scale, 1e-300), f"block {i}{j}"
+
+
+def revolute_chain(n: int) -> Scene:
+    bodies = [scenes.aluminium_bar(f"link{i + 1}", 1.0 - 0.01 * i, 4, 1e9) for i in range(n)]
+    hinges = [Joint(kind="revolute", axes=((0, 0, 1),)) for _ in range(n - 1)]
+    return Scene(name=f"chain of {n}", solver=Solver(t_end=1e-3, dt=1e-3),
+                 base=Base(kind="revolute", joint=Joint(kind="revolute", axes=((0, 0, 1),))),
+                 bodies=bodies, hinges=hinges)
+
+
+@pytest.mark.parametrize("midpoint", [True, False])
+def test_forms_do_not_depend_on_the_number_of_bodies(midpoint):
+    signatures = [{name: form.signature() for name, form in BodySystem(revolute_chain(n), conservative=midpoint)
+                   .ufl_forms.items()} for n in (1, 3, 30)]
+    assert signatures[0] == signatures[1] == signatures[2]
