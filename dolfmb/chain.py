@@ -43,6 +43,9 @@ I3 = np.eye(3)
 
 def skew(a: np.ndarray) -> np.ndarray:
     """``skew(a) b = a x b`` (5); ``a`` of shape (3,) or (3, n) -> (3, 3) or (3, 3, n)."""
+    if a.ndim == 1:
+        x, y, z = a
+        return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=np.result_type(a, float))
     z = np.zeros_like(a[0])
     return np.array([[z, -a[2], a[1]], [a[2], z, -a[0]], [-a[1], a[0], z]])
 
@@ -303,7 +306,7 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
             doff[:, :nq] = Squ
             dCs = np.einsum("ijk,jl->ilk", dC, E) - np.einsum("ij,jlk->ilk", C, skew(dpsi))
             Wp = T[p, 3:] @ w + s_extra[p, 3:]
-            da = Z[p, :3] + np.cross(Z[p, 3:], offset, axis=0) + np.cross(Wp[:, None], doff, axis=0)
+            da = Z[p, :3] - Ko @ Z[p, 3:] + skew(Wp) @ doff  # d(V_op + Omega_rp x offset)
             Z[i, :3] = np.einsum("ijk,j->ik", dCs, a) + Cs @ da
             Z[i, 3:] = np.einsum("ijk,j->ik", dCs, b) + Cs @ Z[p, 3:] + dom
             dA[i] = np.einsum("ijk,jl->ilk", dCs, A[p]) + np.einsum("ij,jlk->ilk", Cs, dA[p])
