@@ -334,22 +334,36 @@ class BodySystem:
         return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges) if j.kind != "fixed"]
 
     def update_loads(self, t: float, state_callback=None, laws: bool = True) -> None:
-        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``."""
+        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``.
+
+        The checks of :meth:`dolfmb.system.System.update_loads`: a value that is not a finite number
+        raises :class:`dolfmb.integrate.SolverError` naming the load and ``t``, a callable that raises
+        or returns anything but a finite real number :class:`dolfmb.integrate.CallbackError`.
+        """
+        from .integrate import callback_value, law_value, load_source
         from .laws import TimeLaw
 
+        sources = getattr(self, "_load_sources", None)  # (description, unit) per entry of load_laws
+        if sources is None or len(sources) != len(self.load_laws):
+            names = {id(values): name for name, values in self.joint_torque.items()}
+            axes = [f"{kind}_{axis}" for kind in ("force", "torque") for axis in "xyz"]
+            self._load_sources = [load_source(f"base.{axes[k]}" if target is self.base_load
+                                              else f"{names[id(target)]}.torque{k + 1}", self.scene)
+                                  for target, k, _ in self.load_laws]
         self.time.value = t
-        for target, k, law in self.load_laws:
+        for (target, k, law), (source, unit) in zip(self.load_laws, self._load_sources):
             if isinstance(law, TimeLaw):
                 if laws:
-                    target[k] = law.value_at(t)
+                    target[k] = law_value(law, t, source)
             elif callable(law) and state_callback is not None:
-                target[k] = float(law(t, state_callback()))
-        for (_, const), actuator in zip(self.actuator_signals, self.scene.actuators):
+                target[k] = callback_value(law, t, state_callback, source, unit)
+        for (name, const), actuator in zip(self.actuator_signals, self.scene.actuators):
+            source, unit = load_source(f"actuator.{name}", self.scene)
             if isinstance(actuator.signal, TimeLaw):
                 if laws:
-                    const.value = actuator.signal.value_at(t)
+                    const.value = law_value(actuator.signal, t, source)
             elif callable(actuator.signal) and state_callback is not None:
-                const.value = float(actuator.signal(t, state_callback()))
+                const.value = callback_value(actuator.signal, t, state_callback, source, unit)
 
     # --- the global rows -------------------------------------------------------------
     def directions(self, q: np.ndarray, w: np.ndarray):

@@ -1,23 +1,37 @@
 """The ``dolfmb`` command line.
 
-    dolfmb run SCENE.toml -o OUT.npz [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
+    dolfmb run SCENE.toml -o OUT.npz [--force] [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
     dolfmb info SCENE.toml
 
 Everything heavy (DOLFINx, the solver, matplotlib, pyvista) is imported inside
 the commands, so ``dolfmb --help`` answers at once.
 
 Exit codes: 0 success, 1 other handled error (e.g. the viz extra missing for
---plot/--png), 2 bad command line or invalid/missing scene (``SceneError``),
+--plot/--png; a write of the results that fails during the run, e.g. a full
+disk), 2 bad command line or invalid/missing scene (``SceneError``) or an
+output path that is refused or cannot be written before the first step,
 3 solver failure (``SolverError``), 130 interrupted.
+
+Under MPI (``mpirun -n N dolfmb run ...``) only rank 0 prints, and every rank
+ends with the same exit code: the ranks agree on the outcome at the end, and
+a rank that fails while the others cannot get there (they wait in a
+collective call) prints its error and aborts them all after
+``MPI_EXIT_WAIT`` seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import hashlib
+import io
 import math
+import os
 import pathlib
+import stat
 import sys
 import time
+import traceback
 import warnings
 from collections.abc import Sequence
 
@@ -25,9 +39,12 @@ PROG = "dolfmb"
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
-EXIT_SCENE = 2
+EXIT_SCENE = 2  # bad input: command line, scene, output path
 EXIT_SOLVER = 3
 EXIT_INTERRUPTED = 130
+
+#: seconds a failed rank waits for the others at the end before it aborts them (MPI)
+MPI_EXIT_WAIT = 10.0
 
 
 class _Handled(Exception):
@@ -64,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "-o", "--output", type=pathlib.Path, required=True, metavar="OUT.npz", help="results file to write"
     )
+    run.add_argument("--force", action="store_true",
+                     help="replace OUT.npz even if it exists and is not a results file written by dolfmb")
     run.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
     run.add_argument(
         "--plot", type=pathlib.Path, metavar="PLOT", help="also plot tip deflections and energies to this PNG"
@@ -145,16 +164,80 @@ def _load(scene_path: pathlib.Path):
     return load_scene(scene_path)
 
 
+class _Output(os.PathLike):
+    """The -o path, with the SHA-256 of the scene file's bytes that simulate() writes into the results."""
+
+    def __init__(self, path: pathlib.Path, scene_sha256: str | None) -> None:
+        self.path, self.scene_sha256 = path, scene_sha256
+
+    def __fspath__(self) -> str:
+        return os.fspath(self.path)
+
+    def __repr__(self) -> str:
+        return f"_Output({str(self.path)!r})"
+
+
+def _check_output(output: pathlib.Path, scene_path: pathlib.Path, force: bool) -> None:
+    """Refuse an -o that would destroy what is there: the scene file, a directory, device, FIFO or
+    socket, and (unless ``force``) a file that is not a results file written by dolfmb."""
+    from dolfmb import viz
+
+    try:
+        mode = os.stat(output).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return  # a new file: its directory is made and checked by writing the marker when the run starts
+    except OSError as exc:
+        raise _Handled(f"-o {output}: cannot check the results file: {exc.strerror}", EXIT_SCENE) from None
+    with contextlib.suppress(OSError):
+        if os.path.samefile(output, scene_path):
+            raise _Handled(f"-o {output}: is the scene file; write the results to another file, e.g. "
+                           f"{scene_path.with_suffix('.npz')}", EXIT_SCENE)
+    if stat.S_ISDIR(mode):
+        raise _Handled(f"-o {output}: is a directory; -o names the results file, e.g. {output / 'results.npz'}",
+                       EXIT_SCENE)
+    if not stat.S_ISREG(mode):
+        kind = next((name for test, name in ((stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device"),
+                                             (stat.S_ISFIFO, "FIFO"), (stat.S_ISSOCK, "socket")) if test(mode)),
+                    "special file")
+        raise _Handled(f"-o {output}: is a {kind}, not a regular file; the results go to a new file or replace "
+                       "a results file written by dolfmb", EXIT_SCENE)
+    if not force and viz.results_status(output) is None:
+        raise _Handled(f"-o {output}: exists and is not a results file written by dolfmb (an NPZ with format = "
+                       f"'{viz.RESULTS_FORMAT}'); not replaced: choose another file, or pass --force to replace it",
+                       EXIT_SCENE)
+
+
+def _make_directory(output: pathlib.Path) -> None:
+    """Create the directories -o needs (a one-line error, exit code 2, if that cannot be done)."""
+    parent = output.parent
+    existing = parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise _Handled(f"-o {output}: {existing} is not a directory; the results need a directory to go in",
+                       EXIT_SCENE)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _Handled(f"-o {output}: cannot create the directory {exc.filename or parent}: {exc.strerror}",
+                       EXIT_SCENE) from None
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    output: pathlib.Path = args.output
+    _check_output(output, args.scene, args.force)
     scene = _load(args.scene)
+    try:
+        digest = hashlib.sha256(args.scene.read_bytes()).hexdigest()
+    except OSError:  # gone since it was read: simulate() hashes the Scene instead
+        digest = None
+    _make_directory(output)
     from dolfmb.simulate import simulate
 
-    output: pathlib.Path = args.output
-    output.parent.mkdir(parents=True, exist_ok=True)
     started_at = time.time()
     start = time.perf_counter()
     try:
-        results = simulate(scene, output, progress=not args.no_progress)
+        results = simulate(scene, _Output(output, digest), progress=not args.no_progress)
     except Exception as exc:
         if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
             raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
@@ -168,8 +251,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"({1e3 * steps_s / steps:.2f} ms/step, {cost['solve_s']:.2f} s in the solver), "
               f"{cost['newton_iterations'] / steps:.1f} Newton its/step, "
               f"{cost['jacobian_refreshes']} Jacobian refreshes, {cost['residual_evaluations']} residual evaluations")
+    if "quality_energy_residual" in results:  # above QUALITY_THRESHOLD simulate() has warned (one line, stderr)
+        from dolfmb.simulate import quality_summary
 
-    if args.plot is not None or args.png is not None:
+        print(f"{PROG}: quality: {quality_summary(results)}")
+
+    if getattr(args, "rank", 0) == 0 and (args.plot is not None or args.png is not None):
         try:
             from dolfmb import viz
         except ImportError as exc:  # pragma: no cover - viz itself imports only numpy
@@ -276,6 +363,10 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"{PROG}: warning: {message}", file=sys.stderr)
 
 
+def _drop_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Ranks other than 0 under MPI: rank 0 shows the warnings."""
+
+
 # -------------------------------------------------------------- errors
 
 
@@ -295,7 +386,15 @@ def _solver_error_types() -> tuple[type[BaseException], ...]:
     return (SolverError,)
 
 
+def _output_error_types() -> tuple[type[BaseException], ...]:
+    mod = sys.modules.get("dolfmb.results")  # loaded by the time it raises OutputError
+    err = getattr(mod, "OutputError", None)
+    return (err,) if isinstance(err, type) else ()
+
+
 def _classify(exc: BaseException) -> int | None:
+    if isinstance(exc, _output_error_types()):
+        return EXIT_SCENE if getattr(exc, "at_start", True) else EXIT_FAILURE
     if isinstance(exc, _scene_error_types()):
         return EXIT_SCENE
     if isinstance(exc, _solver_error_types()):
@@ -307,6 +406,53 @@ def _error(message: object) -> None:
     print(f"{PROG}: error: {message}", file=sys.stderr)
 
 
+def _outcome(args: argparse.Namespace, parallel: bool) -> tuple[int, str | None]:
+    """Run the command: its exit code and error message (None on success).
+
+    An unexpected exception propagates when serial; under MPI its traceback is printed by its
+    rank and it ends the run with code 1 like any other error.
+    """
+    try:
+        return args.handler(args), None
+    except _Handled as exc:
+        return exc.code, str(exc)
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED, "interrupted"
+    except Exception as exc:
+        code = _classify(exc)
+        if code is not None:
+            return code, str(exc)
+        if not parallel:
+            raise
+        traceback.print_exc()
+        first = next(iter(str(exc).splitlines()), "")  # the traceback above has the rest
+        return EXIT_FAILURE, f"internal error: {type(exc).__name__}: {first}"
+
+
+def _agree(comm, code: int, message: str | None) -> int:
+    """The exit code all ranks end with: the first failed rank's; rank 0 prints its message.
+
+    The ranks meet in a non-blocking barrier. A failed rank whose peers do not arrive within
+    :data:`MPI_EXIT_WAIT` s (they wait in a collective call it left) prints its error and aborts
+    the job with its code; a rank that succeeded waits (the others may still be writing).
+    """
+    from mpi4py import MPI
+
+    request = comm.Ibarrier()
+    deadline = time.monotonic() + MPI_EXIT_WAIT
+    while not request.Test():
+        if code != EXIT_OK and time.monotonic() > deadline:
+            _error(f"{message} (on rank {comm.rank}; the other ranks did not stop: aborting them)")
+            sys.stderr.flush()
+            MPI.COMM_WORLD.Abort(code)
+        time.sleep(0.005)
+    outcomes = comm.allgather((code, message))
+    code, message = next(((c, m) for c, m in outcomes if c != EXIT_OK), (EXIT_OK, None))
+    if comm.rank == 0 and message is not None:
+        _error(message)
+    return code
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line with ``argv`` (default: ``sys.argv[1:]``); return the exit code."""
     parser = build_parser()
@@ -314,24 +460,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (code 2)
         return exc.code if isinstance(exc.code, int) else EXIT_FAILURE
+    comm = None
+    if args.command == "run":  # the only command that runs in parallel
+        from mpi4py import MPI
+
+        if MPI.COMM_WORLD.size > 1:
+            comm = MPI.COMM_WORLD.Dup()  # its own context: the final agreement never meets the solver's calls
+    args.rank = 0 if comm is None else comm.rank
     shown = warnings.showwarning
-    warnings.showwarning = _show_warning
+    warnings.showwarning = _show_warning if args.rank == 0 else _drop_warning
     try:
-        return args.handler(args)
-    except _Handled as exc:
-        _error(exc)
-        return exc.code
-    except KeyboardInterrupt:
-        _error("interrupted")
-        return EXIT_INTERRUPTED
-    except Exception as exc:
-        code = _classify(exc)
-        if code is None:
-            raise
-        _error(exc)
-        return code
+        # only rank 0 prints: the others' stdout goes nowhere, their errors are agreed on below
+        with contextlib.redirect_stdout(io.StringIO()) if args.rank else contextlib.nullcontext():
+            code, message = _outcome(args, parallel=comm is not None)
     finally:
         warnings.showwarning = shown
+    if comm is not None:
+        code = _agree(comm, code, message)
+        comm.Free()
+        return code
+    if message is not None:
+        _error(message)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,12 +12,18 @@ Methods (``scene.solver.method``):
 
 Steps are fixed (``-dolfmb_ts_adapt_type none``). A Newton failure, a
 non-finite residual or a step that does not converge stops the run with a
-:class:`SolverError`; the caller keeps the results written so far.
+:class:`SolverError`; the caller keeps the results written so far. A load
+that is not a finite number names its source and time: a time law of a
+hinge torque, base load or actuator signal, a distributed load expression
+(:meth:`Integrator.explain_nonfinite`), or a callback ``f(t, state)`` that
+raised or returned something other than a finite real number
+(:class:`CallbackError`).
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 from dolfinx.fem import petsc as fem_petsc
@@ -35,6 +41,145 @@ JACOBIAN_LAG = 20
 
 class SolverError(RuntimeError):
     """The time integration could not continue."""
+
+
+class CallbackError(SolverError):
+    """A load callback ``f(t, state)`` (hinge torque or actuator signal) raised, or returned something
+    other than a finite real number. The message names the callback, what it drives and the time; an
+    exception the callback raised is kept as ``__cause__``. Attributes: ``source`` (e.g.
+    ``"hinge torque joint1.torque1 (base.torques[0])"``), ``time`` (s), ``callback``."""
+
+    def __init__(self, message: str, source: str = "", time: float = math.nan, callback=None):
+        super().__init__(message)
+        self.source, self.time, self.callback = source, time, callback
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.source, self.time, None))
+
+
+# --- loads: sources, values, checks ---------------------------------------------
+
+
+def load_source(name: str, scene: Scene) -> tuple[str, str]:
+    """``(description, unit)`` of the load input ``name`` of :meth:`System.inputs`.
+
+    ``"joint2.torque1"`` -> ``"hinge torque joint2.torque1 (hinges[0].torques[0])"``,
+    ``"base.force_x"`` -> ``"base load base.force_x (base.force[0])"``, ``"actuator.u"`` ->
+    ``"actuator 'u' (actuators[k].signal)"``: the input name and the scene path it comes from.
+    """
+    head, _, tail = name.partition(".")
+    if head == "base":
+        kind, _, axis = tail.partition("_")
+        return f"base load {name} (base.{kind}[{'xyz'.index(axis)}])", "N" if kind == "force" else "N m"
+    if head == "actuator":
+        k = next((k for k, a in enumerate(scene.actuators) if a.name == tail), None)
+        return f"actuator '{tail}' (actuators[{k}].signal)", "the actuator's input u"
+    joint, dof = int(head.removeprefix("joint")), int(tail.removeprefix("torque"))
+    path = "base.torques" if joint == 1 else f"hinges[{joint - 2}].torques"
+    return f"hinge torque {name} ({path}[{dof - 1}])", "N m"
+
+
+def _show_law(law) -> str:
+    from .laws import LAW_KEYS
+
+    return f"{law.law} law (" + ", ".join(f"{k} = {getattr(law, k):g}" for k in LAW_KEYS[law.law]) + ")"
+
+
+def _callback_name(law) -> str:
+    return getattr(law, "__qualname__", None) or getattr(type(law), "__qualname__", "callable")
+
+
+def law_value(law, t: float, source: str) -> float:
+    """A time law's value at ``t``; :class:`SolverError` naming ``source`` unless it is finite."""
+    try:
+        with np.errstate(all="ignore"):  # reported below, not as numpy's RuntimeWarnings
+            value = float(law.value_at(t))
+    except ArithmeticError as exc:  # Python float arithmetic raises OverflowError where numpy gives inf
+        value, why = math.nan, f" ({exc.args[-1] if exc.args else type(exc).__name__})"
+    else:
+        why = ""
+    if not math.isfinite(value):
+        raise SolverError(f"{source} is {value!r}{why} at t = {t:.6g} s: its {_show_law(law)} does not give a "
+                          "finite number there")
+    return value
+
+
+def callback_value(law, t: float, state_callback, source: str, unit: str = "") -> float:
+    """``law(t, state_callback())`` as a float; :class:`CallbackError` naming the callback, ``source``
+    and ``t`` if it raises or returns anything but a finite real number.
+
+    Accepted: int, float, numpy integer and floating scalars and 0-d arrays of them; rejected: bool,
+    str, complex, None, arrays with a dimension (even of one element), NaN and inf.
+    """
+    who = f"callback {_callback_name(law)} for {source}"
+    try:
+        value = law(t, state_callback())
+    except Exception as exc:
+        raise CallbackError(f"{who} raised {type(exc).__name__} at t = {t:.6g} s: {exc}", source, t, law) from exc
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    if not (isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))):
+        from .expressions import show
+
+        shape = f" of shape {value.shape}" if isinstance(value, np.ndarray) else ""
+        raise CallbackError(f"{who} returned {show(value)} ({type(value).__name__}{shape}) at t = {t:.6g} s: it must "
+                            f"return a finite real number" + (f" ({unit})" if unit else ""), source, t, law)
+    value = float(value)
+    if not math.isfinite(value):
+        raise CallbackError(f"{who} returned {value!r} at t = {t:.6g} s: it must return a finite real number"
+                            + (f" ({unit})" if unit else ""), source, t, law)
+    return value
+
+
+def _with_prefix(exc: BaseException, prefix: str) -> BaseException:
+    """``exc`` again, its message prefixed (SolverErrors; other exceptions are returned as they are)."""
+    if not isinstance(exc, SolverError):
+        return exc
+    if isinstance(exc, CallbackError):
+        new = CallbackError(prefix + str(exc), exc.source, exc.time, exc.callback)
+    else:
+        new = type(exc)(prefix + str(exc))
+    new.__cause__ = exc.__cause__
+    return new
+
+
+def nonfinite_distributed_load(scene: Scene, t: float) -> str | None:
+    """The first distributed load or actuator shape that is not finite on its body at time ``t``.
+
+    Each expression is evaluated with numpy at the Gauss points of 1 to 16 points of every cell of
+    its body and the cell ends (the forms integrate at some of these), at ``t``. Returns a
+    description (field path, expression, body, value, x, t) or None if all are finite.
+    """
+    bodies = {b.name: b for b in scene.bodies}
+    groups = [(f"loads[{k}]", "distributed load", ld) for k, ld in enumerate(scene.loads)]
+    groups += [(f"actuators[{k}]", f"load shape of actuator '{a.name}'", a) for k, a in enumerate(scene.actuators)]
+    for path, what, item in groups:
+        body = bodies.get(item.body)
+        if body is None or not isinstance(body, FlexibleBody):
+            continue
+        edges = np.linspace(0.0, body.length, body.cells + 1)
+        points = [edges]
+        for n in range(1, 17):
+            xi = (np.polynomial.legendre.leggauss(n)[0] + 1.0) / 2.0
+            points.append((edges[:-1, None] + np.diff(edges)[:, None] * xi[None, :]).ravel())
+        x = np.unique(np.concatenate(points))
+        for kind in ("force", "torque"):
+            for i, component in enumerate(getattr(item, kind)):
+                if not hasattr(component, "evaluate"):
+                    continue
+                try:
+                    with np.errstate(all="ignore"):
+                        values = np.broadcast_to(np.asarray(component.evaluate(x, t, np)), x.shape)
+                except (ArithmeticError, ValueError, TypeError) as exc:
+                    return (f"{what} {path}.{kind}[{i}] = {component.text!r} on body '{body.name}' cannot be "
+                            f"evaluated at t = {t:.6g} s ({exc})")
+                bad = ~np.isfinite(values) if not np.iscomplexobj(values) else np.ones(x.shape, bool)
+                if bad.any():
+                    j = int(np.argmax(bad))
+                    return (f"{what} {path}.{kind}[{i}] = {component.text!r} on body '{body.name}' is "
+                            f"{complex(values[j]) if np.iscomplexobj(values) else float(values[j])!r} at "
+                            f"x = {x[j]:.6g} m, t = {t:.6g} s")
+    return None
 
 
 # --- prescribed base motion ------------------------------------------------
@@ -132,6 +277,8 @@ class Integrator:
         # feedback torques f(t, state) see the state being solved for (the stage state)
         self.callback_state = lambda: self.joint_state(float(system.time.value))
         self._data_time: float | None = None  # the time the laws and prescribed motion were evaluated at
+        self._failure: BaseException | None = None  # a load failure inside a PETSc callback, raised by step()
+        self._nonfinite_time: float | None = None  # the first time of this step with a non-finite residual
 
         ts = PETSc.TS().create(comm)
         ts.setOptionsPrefix(prefix)
@@ -194,11 +341,12 @@ class Integrator:
 
         Newton evaluates the residual several times at one stage time: the
         time laws and the prescribed motion are recomputed only when ``t``
-        changes; state feedback callbacks every time.
+        changes; state feedback callbacks every time. A load that is not a
+        finite number raises :class:`SolverError` (a callback's failure
+        :class:`CallbackError`) naming it and ``t``.
         """
         system = self.system
         new_time = t != self._data_time
-        self._data_time = t
         system.time.value = t
         system.update_loads(t, self.callback_state, laws=new_time)
         if system.scene.base.kind == "prescribed" and new_time:
@@ -209,12 +357,28 @@ class Integrator:
                 h = 0.5 * self.solver.dt
                 u.gp_minus.x.array[:] = prescribed_motion(system.scene, t - h)[0]
                 u.gp_plus.x.array[:] = prescribed_motion(system.scene, t + h)[0]
+        self._data_time = t  # only once everything at t was evaluated: a failure is met again at t
+
+    def _set_time_in_callback(self, t) -> bool:
+        """set_time inside a PETSc callback: an exception cannot pass through PETSc (it would come out as
+        a bare PETSc error), so it is kept for :meth:`step` to raise. False if it failed."""
+        try:
+            self.set_time(t)
+        except Exception as exc:
+            if self._failure is None:
+                self._failure = exc
+            return False
+        return True
 
     def _ifunction(self, ts, t, Y, Ydot, F):
         self.residual_evaluations += 1
         self._load_state(Y, Ydot)
-        self.set_time(t)
+        if not self._set_time_in_callback(t):
+            F.set(math.nan)  # stops Newton (DIVERGED_FUNCTION_NANORINF); step() raises the failure
+            return
         self.assemble_residual(Y, F)
+        if self._nonfinite_time is None and not math.isfinite(F.norm()):
+            self._nonfinite_time = float(t)
 
     def assemble_residual(self, Y, F) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
@@ -230,7 +394,7 @@ class Integrator:
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
         self.jacobian_refreshes += 1
         self._load_state(Y, Ydot)
-        self.set_time(t)
+        self._set_time_in_callback(t)  # on failure the Jacobian is still assembled; the residual stops Newton
         self.assemble_jacobian(shift, J)
 
     def assemble_jacobian(self, shift: float, J) -> None:
@@ -252,10 +416,12 @@ class Integrator:
         saved = self._saved  # the step start, to retry from after a failed step
         ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
+        self._failure, self._nonfinite_time = None, None
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
         t = ts.getTime()
+        self._raise_load_failure(t0)
         if reason < 0 or t <= t0:  # retry once with a fresh Jacobian in every iteration
             saved.copy(ts.getSolution())
             ts.setTime(t0)
@@ -265,11 +431,14 @@ class Integrator:
             self._set_lag(JACOBIAN_LAG)
             reason = snes.getConvergedReason()
             t = ts.getTime()
+            self._raise_load_failure(t0)
         if reason < 0 or t <= t0:
             fnorm = snes.getFunctionNorm()
-            why = "residual is not finite (NaN/Inf)" if not math.isfinite(fnorm) else (
-                f"Newton did not converge ({_snes_reason(reason)}, {snes.getIterationNumber()} iterations, "
-                f"residual {fnorm:.3e}); reduce solver.dt = {self.solver.dt:g} s or raise solver.max_newton")
+            if self._nonfinite_time is not None or not math.isfinite(fnorm):
+                why = self.explain_nonfinite(self._nonfinite_time if self._nonfinite_time is not None else t0)
+            else:
+                why = (f"Newton did not converge ({_snes_reason(reason)}, {snes.getIterationNumber()} iterations, "
+                       f"residual {fnorm:.3e}); reduce solver.dt = {self.solver.dt:g} s or raise solver.max_newton")
             raise SolverError(f"step at t = {t0:.6g} s failed: {why}")
         u = self.system.u
         X = ts.getSolution()
@@ -278,6 +447,26 @@ class Integrator:
         if not all(np.all(np.isfinite(f.x.array)) for f in u.state):
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
         return t
+
+    def _raise_load_failure(self, t0: float) -> None:
+        failure, self._failure = self._failure, None
+        if failure is not None:
+            raise _with_prefix(failure, f"step at t = {t0:.6g} s failed: ") from failure.__cause__
+
+    def explain_nonfinite(self, t: float) -> str:
+        """Why the residual is not finite at ``t``: the distributed load (or actuator shape) that is not
+        finite there, else a diverged state (the point loads are checked when they are evaluated)."""
+        scene = self.system.scene
+        load = nonfinite_distributed_load(scene, t)
+        if load is not None:
+            return f"the residual is not finite (NaN/Inf): {load}"
+        if scene.base.kind == "prescribed":
+            value, rate = prescribed_motion(scene, t)
+            if not (np.all(np.isfinite(value)) and np.all(np.isfinite(rate))):
+                return (f"the residual is not finite (NaN/Inf): the prescribed base motion (base.attitude_law, "
+                        f"base.position_laws) is not finite at t = {t:.6g} s")
+        return (f"the residual is not finite (NaN/Inf) at t = {t:.6g} s, with all loads finite there: the state "
+                f"diverged in Newton; reduce solver.dt = {self.solver.dt:g} s")
 
     def at_midpoint(self, evaluate):
         """``evaluate()`` with the state at the last step's midpoint (y_n + y_n+1)/2, then restore.

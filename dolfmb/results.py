@@ -19,13 +19,26 @@ origin; ``centreline`` (n_t, n_pts, 3) m with ``centreline_body`` (n_pts).
 (0-d arrays, see :class:`dolfmb.simulate.RunCost`): ``cost_build_s``,
 ``cost_steps_s``, ``cost_solve_s`` s and the counts ``cost_steps``,
 ``cost_newton_iterations``, ``cost_jacobian_refreshes``, ``cost_residual_evaluations``.
-The file is rewritten atomically as the run goes, so a killed or failed run
-keeps what it had.
+Every file written here also holds ``format`` (``"dolfmb-results"``),
+``complete`` (False until the final write of a run that reached its end) and
+``scene_sha256`` (of the scene file, or of :func:`scene_digest` of the Scene).
+:func:`start_output` replaces the output by an incomplete marker (these three
+entries only) before anything slow happens, and the file is rewritten
+atomically (temp file, then ``os.replace``) at least every output interval or
+every :data:`FLUSH_SECONDS` of wall time, whichever is later, so a killed
+run leaves its marker or a prefix of its own results, never a previous run's
+file; a failed write keeps the last good file and raises :class:`OutputError`
+on every rank.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import hashlib
+import json
 import os
+import stat
 import time
 from pathlib import Path
 
@@ -39,15 +52,169 @@ from .coupling import slot_names, tip_offset
 from .scene import FlexibleBody, RigidBody
 from .system import System
 
+#: the ``format`` entry of every results file (``dolfmb.viz.RESULTS_FORMAT`` is the same string)
+RESULTS_FORMAT = "dolfmb-results"
+#: wall time (s) after which a record rewrites the file
+FLUSH_SECONDS = 1.0
+
+
+class OutputError(OSError):
+    """The results file cannot be written, or must not be replaced; a one-line message naming the path.
+
+    ``at_start``: found before the first step (the path is refused, or the incomplete marker
+    cannot be written); otherwise a write during the run failed and the file keeps the last
+    good write. Raised on every rank alike.
+    """
+
+    def __init__(self, message: str, at_start: bool = True) -> None:
+        super().__init__(message)
+        self.at_start = at_start
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def _canonical(value):
+    """A JSON-able form of a scene value: dataclasses by their compared fields, floats exactly,
+    callables by name (their code is not hashed)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {"type": type(value).__qualname__,
+                "fields": {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value) if f.compare}}
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, (np.ndarray, np.generic)):
+        return _canonical(value.tolist())
+    if isinstance(value, float):
+        return repr(value)
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    if callable(value):
+        return f"callable {getattr(value, '__module__', '?')}.{getattr(value, '__qualname__', type(value).__qualname__)}"
+    return repr(value)
+
+
+def scene_digest(scene) -> str:
+    """SHA-256 (hex) of a canonical dump of a Scene: the ``scene_sha256`` of a run started from Python."""
+    text = json.dumps(_canonical(scene), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def results_metadata(complete: bool, scene_sha256: str) -> dict[str, np.ndarray]:
+    """The entries that make a file a dolfmb results file (0-d arrays)."""
+    return {"format": np.array(RESULTS_FORMAT), "complete": np.array(bool(complete)),
+            "scene_sha256": np.array(scene_sha256)}
+
+
+def _temp_path(path: Path) -> Path:
+    return path.with_name(path.name + ".part")
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` atomically: a new temp file ``path.part`` next to it, then
+    ``os.replace``. On any failure the temp file is removed and ``path`` is left as it was."""
+    tmp = _temp_path(path)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)  # a killed run's leftover
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _reason(exc: OSError, path: Path) -> str:
+    """``strerror`` of an OSError, naming the file when it is another than ``path``."""
+    text = exc.strerror or str(exc)
+    name = getattr(exc, "filename", None)
+    return f"{text} ({name})" if name and Path(name) != path else text
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "directory"), (stat.S_ISCHR, "character device"),
+                       (stat.S_ISBLK, "block device"), (stat.S_ISFIFO, "FIFO"), (stat.S_ISSOCK, "socket")):
+        if test(mode):
+            return name
+    return "special file"
+
+
+def check_output_path(path: Path) -> None:
+    """OutputError unless ``path`` is a regular file or does not exist below a directory."""
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):  # a new file (a parent that is a file: below)
+        mode = None
+    except OSError as exc:
+        raise OutputError(f"cannot write the results to {path}: {_reason(exc, path)}") from None
+    if mode is not None and not stat.S_ISREG(mode):
+        what = _kind(mode)
+        hint = f"; name a file in it, e.g. {path / 'results.npz'}" if what == "directory" else ""
+        raise OutputError(f"{path}: is a {what}, not a regular file; results are written to a regular file only"
+                          f"{hint}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"{path}: {parent} is not a directory; the results need a directory to go in")
+
+
+def start_output(path: Path | str, scene_sha256: str, comm=None) -> Path:
+    """Check ``path``, create its directory and replace it at once by the incomplete marker
+    (``format``, ``complete = False``, ``scene_sha256``): a run killed from here on never leaves
+    a previous run's results. Written by rank 0; every rank raises the same :class:`OutputError`."""
+    path = Path(path)
+    failure = None
+    if comm is None or comm.rank == 0:
+        try:
+            check_output_path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_npz(path, results_metadata(False, scene_sha256))
+        except OutputError as exc:
+            failure = str(exc)
+        except OSError as exc:
+            failure = f"cannot write the results to {path}: {_reason(exc, path)}"
+    if comm is not None and comm.size > 1:
+        failure = comm.bcast(failure, root=0)
+    if failure is not None:
+        raise OutputError(failure, at_start=True)
+    return path
+
+
+def on_every_rank(failure: BaseException | None, comm) -> bool:
+    """Whether every rank ends the run alike (so collective calls may follow): no failure, one rank,
+    or an error that every rank raises at the same point (:class:`OutputError`,
+    :class:`~dolfmb.integrate.SolverError`). Otherwise this rank may fail alone while the others
+    wait in a collective call: it must not make one (the command line then aborts the job)."""
+    if failure is None or comm is None or comm.size == 1:
+        return True
+    from .integrate import SolverError
+
+    return isinstance(failure, (OutputError, SolverError))
+
 
 class Recorder:
-    """Evaluates the output channels of a system and writes them to NPZ."""
+    """Evaluates the output channels of a system and writes them to NPZ.
 
-    def __init__(self, system: System, path: Path | None, flush_seconds: float = 2.0):
+    ``path``: the results file (None: keep the channels in memory only), rewritten at a record
+    once ``flush_seconds`` (default :data:`FLUSH_SECONDS`) have passed since the last write;
+    ``scene_sha256`` goes into the file (default: :func:`scene_digest` of the system's scene).
+    """
+
+    def __init__(self, system: System, path: Path | None, flush_seconds: float | None = None,
+                 scene_sha256: str | None = None):
         self.system = system
         self.path = Path(path) if path is not None else None
-        self.flush_seconds = flush_seconds
+        self.flush_seconds = FLUSH_SECONDS if flush_seconds is None else flush_seconds
         self._last_flush = time.perf_counter()
+        self.scene_sha256 = scene_sha256 if scene_sha256 is not None or path is None else scene_digest(system.scene)
+        #: a write failed: the file keeps the last good one and is not written again
+        self.failed = False
+        self._kept_t: float | None = None  # time of the last record in the file
         self.comm = system.comm
         self.data: dict[str, list] = {}
         self.meta: dict[str, np.ndarray] = {}
@@ -169,6 +336,8 @@ class Recorder:
         centre_parts = self.comm.gather(owned, root=0)
         gvals_all = self.comm.gather(gvals, root=0)
         if self.comm.rank != 0:
+            if self.path is not None:
+                self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
             return
         gvals = next(v for v in gvals_all if v is not None)
         npnt = self._n_points
@@ -204,20 +373,54 @@ class Recorder:
         }
         for key, value in channels.items():
             self.data.setdefault(key, []).append(np.asarray(value, dtype=float))
-        if self.path is not None and time.perf_counter() - self._last_flush > self.flush_seconds:
-            self.flush()
+        if self.path is not None:
+            self.flush(write=time.perf_counter() - self._last_flush >= self.flush_seconds)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.array(v) for k, v in self.data.items()}
         out.update(self.meta)
         return out
 
-    def flush(self) -> None:
-        """Write everything recorded so far (atomically: temp file, then rename)."""
-        if self.comm.rank != 0 or self.path is None:
+    def flush(self, complete: bool = False, write: bool = True, collective: bool = True) -> None:
+        """Write everything recorded so far with ``complete`` (rank 0; atomically: temp file, then rename).
+
+        Called on every rank (``write`` matters on rank 0 only): the outcome is shared, and a failed
+        write raises the same :class:`OutputError` on every rank, after which the file, holding the
+        last good write, is not written again. ``collective=False``: rank 0 alone, no communication
+        (the run is ending on an error that not every rank has).
+        """
+        if self.path is None or self.failed:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".part.npz")
-        np.savez(tmp, **self.arrays())
-        os.replace(tmp, self.path)
-        self._last_flush = time.perf_counter()
+        failure = None
+        if self.comm.rank == 0 and write:
+            try:
+                write_npz(self.path, {**self.arrays(), **results_metadata(complete, self.scene_sha256)})
+            except OSError as exc:
+                kept = ("no results of this run were written to it" if self._kept_t is None
+                        else f"it keeps the results up to t = {self._kept_t:.6g} s")
+                failure = f"cannot write the results to {self.path}: {_reason(exc, self.path)}; {kept}"
+            else:
+                self._last_flush = time.perf_counter()
+                if self.data.get("t"):
+                    self._kept_t = float(self.data["t"][-1])
+        if collective and self.comm.size > 1:
+            failure = self.comm.bcast(failure, root=0)
+        if failure is not None:
+            self.failed = True
+            raise OutputError(failure, at_start=False)
+
+    def finish(self, failure: BaseException | None = None) -> None:
+        """The last write of a run: ``complete = True`` unless the run stopped with ``failure``.
+
+        A :class:`~dolfmb.integrate.SolverError` stops every rank alike, so the write is shared as
+        usual; any other exception may be one rank's only: then rank 0 writes alone.
+        """
+        if self.path is None or self.failed:
+            return
+        try:
+            self.flush(complete=failure is None, collective=on_every_rank(failure, self.comm))
+        except OutputError as exc:
+            if failure is None:
+                raise
+            raise OutputError(f"{exc} (the run had stopped: {str(failure) or type(failure).__name__})",
+                              at_start=False) from failure

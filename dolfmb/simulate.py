@@ -13,8 +13,8 @@ import numpy as np
 
 from .coupling import active_fields
 from .integrate import Integrator
-from .results import Recorder
-from .scene import FlexibleBody, Scene, SceneError
+from .results import Recorder, on_every_rank, scene_digest, start_output
+from .scene import FlexibleBody, RigidBody, Scene, SceneError
 from .system import System
 
 
@@ -72,13 +72,22 @@ class RunCost:
 
 
 def simulate(scene: Scene, output: Path | str | None = None, progress: bool = True,
-             comm=None) -> dict[str, np.ndarray]:
+             comm=None, *, scene_sha256: str | None = None) -> dict[str, np.ndarray]:
     """Integrate ``scene`` from 0 to ``scene.solver.t_end`` and return the channels.
 
-    The NPZ file ``output`` (if given) is rewritten as the run goes and once
-    more at the end, also when the solver fails (then :class:`SolverError`
-    is raised after writing). The final results carry the cost of the run
-    (:class:`RunCost`), a failed run's up to the failure.
+    The NPZ file ``output`` (if given) is replaced by an incomplete marker
+    before the System is built (:func:`dolfmb.results.start_output`; a
+    directory or other non-regular file there is an OutputError), rewritten
+    as the run goes and once more at the end (``complete = True`` only if
+    the run reached t_end), also when the solver fails (then
+    :class:`SolverError` is raised after writing). ``scene_sha256`` (default: the attribute of that
+    name of ``output`` if it has one, as the command line's has, else
+    :func:`dolfmb.results.scene_digest` of the scene) goes into the file.
+    The final results carry the cost of the run
+    (:class:`RunCost`), a failed run's up to the failure, and its quality
+    (:func:`run_quality`); an :class:`AccuracyWarning` is issued when the
+    energy balance or the momentum balance is off by more than
+    :data:`QUALITY_THRESHOLD` of its scale.
     """
     scene.validate()  # the scene may have been changed in place since it was built
     from mpi4py import MPI
@@ -88,10 +97,14 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     for message in physics_warnings(scene):
         warnings.warn(message, PhysicsWarning, stacklevel=2)
     midpoint = scene.solver.method == "midpoint"
+    digest = None
+    if output is not None:  # at once, before the slow build: a killed run leaves no stale results
+        digest = scene_sha256 or getattr(output, "scene_sha256", None) or scene_digest(scene)
+        output = start_output(output, digest, comm)
     build_start = time.perf_counter()
     system = System(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
-    recorder = Recorder(system, Path(output) if output is not None else None)
+    recorder = Recorder(system, output, scene_sha256=digest)
     integrator.set_time(0.0)
     recorder.accumulate_work(0.0)
     recorder.record(0.0)
@@ -99,6 +112,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     too_large = False
     steps_done, solve_s = 0, 0.0
     loop_start = time.perf_counter()
+    failure = None
     try:
         for n in range(1, integrator.n_steps + 1):
             step_start = time.perf_counter()
@@ -115,20 +129,139 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
                 if not too_large:
                     too_large = _deflection_beyond_length(scene, recorder, t)
             bar.update(n)
+    except BaseException as exc:  # the final write says whether the run completed
+        failure = exc
+        raise
     finally:
         cost = RunCost(build_s=loop_start - build_start, steps_s=time.perf_counter() - loop_start, solve_s=solve_s,
                        steps=steps_done, newton_iterations=integrator.newton_iterations_total,
                        jacobian_refreshes=integrator.jacobian_refreshes,
                        residual_evaluations=integrator.residual_evaluations)
         recorder.meta.update(cost.arrays())
+        recorder.meta.update(run_quality(scene, recorder.data))
         bar.close()
-        recorder.flush()
-        integrator.destroy()
+        try:
+            recorder.finish(failure)
+        finally:
+            if on_every_rank(failure, comm):  # PETSc's destroy is collective: not when this rank fails alone
+                integrator.destroy()
+    for message in quality_warnings(scene, recorder.meta):
+        warnings.warn(message, AccuracyWarning, stacklevel=2)
     return recorder.arrays()
 
 
 class PhysicsWarning(UserWarning):
     """A scene that runs but whose model misses a term the motion needs."""
+
+
+class AccuracyWarning(UserWarning):
+    """A run whose own balances (energy, momentum) show that its results are inaccurate: the time step
+    is too large for the motion. See :func:`run_quality`."""
+
+
+#: Relative energy (or momentum) residual of :func:`run_quality` above which :func:`simulate` warns.
+#: Measured (README, "Time integration"): the two-link demo 3.0e-5 at its dt = 2 ms, 2.3e-2 at 50 ms,
+#: 0.14 at dt = 0.5 s (every step recorded).
+QUALITY_THRESHOLD = 1e-2
+
+
+def _zero_law(law) -> bool:
+    """True for a time law that is zero at every time (a callable never is)."""
+    from .laws import TimeLaw
+
+    if not isinstance(law, TimeLaw):
+        return False
+    return {"constant": law.value == 0, "rate": law.value == 0 and law.rate == 0, "ramp": law.value == 0,
+            "sinusoid": law.amplitude == 0 and law.offset == 0, "spinup": law.rate == 0}[law.law]
+
+
+def momentum_conserved(scene: Scene) -> bool:
+    """A free base with no external loads: no gravity, no distributed loads, zero base force and torque
+    laws, zero actuator signals (hinge torques, springs and dampers and structural damping are internal)."""
+    base = scene.base
+    return (base.kind == "free" and not scene.model.has_gravity and not scene.loads
+            and all(_zero_law(law) for law in tuple(base.force) + tuple(base.torque))
+            and all(_zero_law(a.signal) for a in scene.actuators))
+
+
+def run_quality(scene: Scene, channels) -> dict[str, np.ndarray]:
+    """The quality of a run from its recorded channels (the output times), as 0-d arrays.
+
+    ``quality_energy_residual``: with E = kinetic + strain + potential - work + dissipated,
+    max_t |E(t) - E(0)| / max(max_t |kinetic|, max_t |strain|, max_t |potential|, max_t |work|);
+    NaN if that scale is 0 (nothing moves) or nothing was recorded, inf if a recorded energy or the
+    work is not finite.
+
+    ``quality_momentum_residual`` (only where momentum is conserved, see :func:`momentum_conserved`;
+    NaN otherwise): max(max_t |P(t) - P(0)| / s_P, max_t |H(t) - H(0)| / s_H) with the scales
+    s_P = max(max_t |P|, sqrt(2 m T_max)) and s_H = max(max_t |H|, r_max sqrt(2 m T_max)): m the
+    total mass, T_max the largest kinetic energy, r_max the largest distance of a centreline point
+    from the origin (the momenta the run's kinetic energy allows at its size); NaN if s_P is 0, inf
+    if a recorded momentum is not finite.
+    """
+    out = {"quality_energy_residual": np.array(np.nan), "quality_momentum_residual": np.array(np.nan)}
+    if len(channels.get("t", ())) == 0:  # nothing recorded (or a rank other than 0)
+        return out
+    T, V, P, W, D = (np.asarray(channels[k], dtype=float) for k in ("kinetic", "strain", "potential", "work",
+                                                                     "dissipated"))
+    if not all(np.all(np.isfinite(x)) for x in (T, V, P, W, D)):
+        out["quality_energy_residual"] = np.array(np.inf)
+    else:
+        E = T + V + P - W + D
+        scale = max(float(np.max(np.abs(x))) for x in (T, V, P, W))
+        if scale > 0:
+            out["quality_energy_residual"] = np.array(float(np.max(np.abs(E - E[0]))) / scale)
+    if momentum_conserved(scene):
+        Pm, Hm, centre = (np.asarray(channels[k], dtype=float) for k in ("linear_momentum", "angular_momentum",
+                                                                          "centreline"))
+        if not all(np.all(np.isfinite(x)) for x in (Pm, Hm, centre, T)):
+            out["quality_momentum_residual"] = np.array(np.inf)
+        else:
+            mass = sum(b.mass if isinstance(b, RigidBody) else b.rho * b.A * b.length for b in scene.bodies)
+            p_kin = math.sqrt(2 * mass * max(float(np.max(T)), 0.0))
+            r_max = float(np.max(np.linalg.norm(centre, axis=-1)))
+            s_P = max(float(np.max(np.linalg.norm(Pm, axis=1))), p_kin)
+            s_H = max(float(np.max(np.linalg.norm(Hm, axis=1))), r_max * p_kin)
+            if s_P > 0:
+                dP = float(np.max(np.linalg.norm(Pm - Pm[0], axis=1))) / s_P
+                dH = float(np.max(np.linalg.norm(Hm - Hm[0], axis=1))) / s_H if s_H > 0 else 0.0
+                out["quality_momentum_residual"] = np.array(max(dP, dH))
+    return out
+
+
+def quality_warnings(scene: Scene, quality) -> list[str]:
+    """Messages for the residuals of :func:`run_quality` above :data:`QUALITY_THRESHOLD` (inf: not finite)."""
+    out = []
+    dt = scene.solver.dt
+    energy = float(quality.get("quality_energy_residual", np.nan))
+    if energy == math.inf:
+        out.append("the recorded energies or work are not finite (NaN/Inf): the energy balance cannot be checked "
+                   "and the results are not usable")
+    elif energy > QUALITY_THRESHOLD:
+        out.append(f"the energy balance is off by {energy:.2g} of the energy scale (above {QUALITY_THRESHOLD:g}): "
+                   f"solver.dt = {dt:g} s is too large for this motion and the results are inaccurate; reduce "
+                   "solver.dt (the residual falls as dt^2)")
+    momentum = float(quality.get("quality_momentum_residual", np.nan))
+    if momentum == math.inf:
+        out.append("the recorded momenta are not finite (NaN/Inf): the momentum balance cannot be checked")
+    elif momentum > QUALITY_THRESHOLD:
+        out.append(f"the momentum balance of the free chain is off by {momentum:.2g} of its scale (above "
+                   f"{QUALITY_THRESHOLD:g}): solver.dt = {dt:g} s is too large for this motion; reduce solver.dt")
+    return out
+
+
+def quality_summary(results) -> str:
+    """One line: ``energy balance 2.1e-05 of the energy scale[, momentum 1e-10 of its scale], 2.3 Newton its/step``
+    (``energy balance n/a`` where the residual is NaN, the momentum part only where it applies)."""
+    energy = float(results.get("quality_energy_residual", np.nan))
+    parts = ["energy balance n/a" if math.isnan(energy) else f"energy balance {energy:.2g} of the energy scale"]
+    momentum = float(results.get("quality_momentum_residual", np.nan))
+    if not math.isnan(momentum):
+        parts.append(f"momentum {momentum:.2g} of its scale")
+    steps = int(results.get("cost_steps", 0))
+    if steps > 0:
+        parts.append(f"{float(results['cost_newton_iterations']) / steps:.1f} Newton its/step")
+    return ", ".join(parts)
 
 
 CLAMPED_FREE_ROOT = 1.8751040687  # first root of cos(b) cosh(b) = -1

@@ -175,13 +175,25 @@ class System:
         return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges) if j.kind != "fixed"]
 
     def update_loads(self, t: float, state_callback=None, laws: bool = True):
-        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``."""
-        for const, law in self.torque_constants:
+        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``.
+
+        A value that is not a finite number raises :class:`dolfmb.integrate.SolverError` naming the
+        load (``hinge torque joint1.torque1 (base.torques[0])``, a base load, an actuator) and ``t``; a
+        callable that raises or returns anything but a finite real number raises
+        :class:`dolfmb.integrate.CallbackError`.
+        """
+        from .integrate import callback_value, law_value, load_source
+
+        sources = getattr(self, "_load_sources", None)  # (description, unit) per entry of torque_constants
+        if sources is None or len(sources) != len(self.torque_constants):
+            names = {id(c): name for name, c in self.inputs()}
+            self._load_sources = [load_source(names[id(c)], self.scene) for c, _ in self.torque_constants]
+        for (const, law), (source, unit) in zip(self.torque_constants, self._load_sources):
             if isinstance(law, TimeLaw):
                 if laws:
-                    const.value = law.value_at(t)
+                    const.value = law_value(law, t, source)
             elif callable(law) and state_callback is not None:
-                const.value = float(law(t, state_callback()))
+                const.value = callback_value(law, t, state_callback, source, unit)
 
     def _distributed_load(self, b: int):
         """Sum of the distributed force and torque vectors acting on body ``b`` (loads and actuators)."""

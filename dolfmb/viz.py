@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import os
 import pathlib
+import stat
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["plot_tips", "render_chain", "load_results", "elastic_offsets"]
+__all__ = ["plot_tips", "render_chain", "load_results", "results_status", "elastic_offsets"]
 
 PathLike = str | os.PathLike[str]
 
@@ -37,11 +39,46 @@ def _body_colour(index: int) -> str:
     return _BODY_COLOURS[index % len(_BODY_COLOURS)]
 
 
+#: the ``format`` entry of a results file (the same as ``dolfmb.results.RESULTS_FORMAT``; that
+#: module needs DOLFINx, this one must not)
+RESULTS_FORMAT = "dolfmb-results"
+
+
+def results_status(npz_path: PathLike) -> dict[str, object] | None:
+    """The metadata of a results file written by dolfmb, without reading its arrays.
+
+    Returns ``{"complete": bool, "scene_sha256": str}``, or None if ``npz_path`` is not a
+    regular NPZ file whose ``format`` entry is :data:`RESULTS_FORMAT` (or cannot be read).
+    """
+    path = pathlib.Path(npz_path)
+    try:
+        if not stat.S_ISREG(os.stat(path).st_mode):  # never open a FIFO or a device
+            return None
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["format"][()]) != RESULTS_FORMAT:
+                return None
+            return {"complete": bool(data["complete"][()]), "scene_sha256": str(data["scene_sha256"][()])}
+    except Exception:  # not an NPZ (np.load returns an array or raises), no such entries, unreadable
+        return None
+
+
+def _incomplete(path: pathlib.Path, data) -> str | None:
+    """The warning for a file whose ``complete`` entry is False (None otherwise)."""
+    if "format" not in data.files or "complete" not in data.files or bool(data["complete"][()]):
+        return None
+    held = (f"its results end at t = {float(data['t'][-1]):.6g} s" if "t" in data.files and data["t"].size
+            else "it holds no results yet")
+    return (f"{path}: incomplete results (complete = False): the run that wrote it is still running, was "
+            f"killed or stopped on an error; {held}")
+
+
 def load_results(npz_path: PathLike, keys: Sequence[str] = ()) -> dict[str, np.ndarray]:
     """Read a results NPZ into a dict, checking that ``keys`` are present.
 
     ``body_names`` must be stored as a NumPy unicode array (not ``object``):
-    the file is opened with ``allow_pickle=False``.
+    the file is opened with ``allow_pickle=False``. A file whose ``complete``
+    entry is False (a run in progress, killed or failed) is read with a
+    ``UserWarning``.
 
     Raises:
         FileNotFoundError: no such file.
@@ -49,10 +86,14 @@ def load_results(npz_path: PathLike, keys: Sequence[str] = ()) -> dict[str, np.n
     """
     path = pathlib.Path(npz_path)
     with np.load(path, allow_pickle=False) as data:
+        incomplete = _incomplete(path, data)
+        if incomplete is not None:
+            warnings.warn(incomplete, UserWarning, stacklevel=2)
         missing = [k for k in keys if k not in data.files]
         if missing:
             raise ValueError(
                 f"{path}: not a dolfmb results file, missing key(s): {', '.join(missing)}"
+                if incomplete is None else f"{path}: incomplete results file without key(s): {', '.join(missing)}"
             )
         return {k: data[k] for k in data.files}
 

@@ -423,7 +423,8 @@ def test_zero_coefficients_are_bit_for_bit_no_term(scenes):
     for key in plain:
         if key.startswith("cost_") and key.endswith("_s"):
             continue
-        assert np.array_equal(plain[key], zeros[key]), key
+        floats = np.asarray(plain[key]).dtype.kind == "f"  # NaN marks a quality measure that does not apply
+        assert np.array_equal(plain[key], zeros[key], equal_nan=floats), key
     assert np.all(zeros["potential"] == 0.0) and np.all(zeros["dissipated"] == 0.0)
 
 
