@@ -79,3 +79,28 @@ clean:
 
 distclean: clean
 	rm -rf $(VENV)
+
+# --- peer benchmark against Exudyn (benchmarks/peer_exudyn.py) ---------------------------
+#   make peer                        full run (~9 min), table + results/peer_exudyn.json
+#   make peer PEER_ARGS=--quick      smoke run (~1 min)
+# Exudyn is not a dependency of dolfmb: it goes into a venv of its own, .venv-peer (exudyn and
+# numpy only, made with the interpreter .venv was made with; binary wheels for CPython
+# 3.11-3.13). The script runs in .venv and starts the Exudyn runs with .venv-peer/bin/python.
+# Remove it with rm -rf .venv-peer (it holds a .gitignore of its own).
+PEER_VENV := .venv-peer
+PEER_ARGS ?=
+
+.PHONY: peer
+
+peer: $(STAMP) $(PEER_VENV)/.installed
+	@mkdir -p results
+	$(RUN) benchmarks/peer_exudyn.py --exudyn-python $(PEER_VENV)/bin/python $(PEER_ARGS)
+
+$(PEER_VENV)/.installed: | $(VPY)
+	@py="$$($(VPY) -c 'import sys; print(sys._base_executable)')"; \
+	echo "creating $(PEER_VENV) with $$py"; \
+	"$$py" -m venv $(PEER_VENV) && echo '*' > $(PEER_VENV)/.gitignore && \
+	$(PEER_VENV)/bin/python -m pip install -q 'exudyn>=1.13' numpy || { \
+	  echo "make peer: could not install exudyn into $(PEER_VENV) (wheels exist for CPython 3.11-3.13;" \
+	       "this is $$($$py --version 2>&1))" >&2; rm -rf $(PEER_VENV); exit 1; }
+	@touch $@
