@@ -363,3 +363,133 @@ def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA,
         Z[i, 3:] = dom
     if z_rate is not None:
         T_rate[i, 3:] = _joint_rates(top, partials, z_rate)[1]
+
+
+def _tip_values(top: Topology, p: int, x: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """The six tip components (u_x, u_y, u_z, psi_x, psi_y, psi_z) of parent ``p`` from ``x`` (0 if absent)."""
+    out = np.zeros(6, dtype=x.dtype)
+    present = index >= 0
+    out[present] = x[index[present]]
+    return out
+
+
+def pullback(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | None,
+             cot_s: np.ndarray, cot_A: np.ndarray | None = None, cot_R: np.ndarray | None = None):
+    """The backward recursion (78): vector-Jacobian products of the frames in O(N).
+
+    With cotangents ``cot_s`` (N, 6) on the frame speeds ``s_i = (V_oi, Omega_ri)``
+    and, optionally, ``cot_A`` (N, 3, 3) and ``cot_R`` (N, 3) on the attitudes and
+    origins, returns ``(w_bar, z_bar)``:
+
+        w_bar = sum_i T_i^T cot_s_i                                   (nw)
+        z_bar = sum_i Z_i^T cot_s_i + dA_i/dz : cot_A_i + dR_i/dz . cot_R_i   (nz)
+
+    the same numbers as contracting :func:`sweep`'s ``T``, ``Z``, ``dA``, ``dR``, without
+    forming them: the cotangents travel from the tips to the base as a force and a moment
+    do through the hinges (a force ``a`` at the next hinge adds ``offset x a`` to the
+    moment of the parent).
+    """
+    n, nz, nw = len(top.parent), top.nz, top.nw
+    dtype = np.result_type(q, w, cot_s, float)
+    A = np.empty((n, 3, 3), dtype=dtype)
+    R = np.empty((n, 3), dtype=dtype)
+    s = np.zeros((n, 6), dtype=dtype)
+    records = [None] * n
+    for i in range(n):  # forward: values, and what the backward pass needs
+        jm, p = top.joints[i], top.parent[i]
+        if p < 0:
+            records[i] = _base_values(top, jm, q, w, prescribed, i, A, R, s)
+            continue
+        C, Tw, partials = _joint(top, jm, q, w)
+        if top.tip_q[p] is not None:
+            tq = _tip_values(top, p, q, top.tip_q[p])
+            tw = _tip_values(top, p, w, top.tip_w[p])
+            offset = tq[:3] + np.array([top.length[p], 0.0, 0.0])
+            E = I3 - skew(tq[3:])
+        else:
+            tw = np.zeros(6)
+            offset, E = top.next_hinge[p], I3
+        Cs = C @ E
+        a = s[p, :3] + np.cross(s[p, 3:], offset) + tw[:3]
+        b = s[p, 3:] + tw[3:]
+        s[i, :3] = Cs @ a
+        s[i, 3:] = Cs @ b + Tw @ w
+        A[i] = Cs @ A[p]
+        R[i] = R[p] + A[p].T @ offset
+        records[i] = (C, Tw, partials, E, Cs, offset, a, b)
+    Vb = np.array(cot_s[:, :3], dtype=dtype)
+    Wb = np.array(cot_s[:, 3:], dtype=dtype)
+    Ab = np.zeros((n, 3, 3), dtype=dtype) if cot_A is None else np.array(cot_A, dtype=dtype)
+    Rb = np.zeros((n, 3), dtype=dtype) if cot_R is None else np.array(cot_R, dtype=dtype)
+    w_bar = np.zeros(nw, dtype=dtype)
+    z_bar = np.zeros(nz, dtype=dtype)
+    for i in reversed(range(n)):  # backward: children before parents
+        jm, p = top.joints[i], top.parent[i]
+        if p < 0:
+            _base_pullback(top, jm, q, w, records[i], Vb[i], Wb[i], Ab[i], Rb[i], w_bar, z_bar)
+            continue
+        C, Tw, partials, E, Cs, offset, a, b = records[i]
+        w_bar += Tw.T @ Wb[i]  # Omega_ri = C* b + omega_i
+        Cs_bar = np.outer(Wb[i], b) + np.outer(Vb[i], a) + Ab[i] @ A[p].T  # V_oi = C* a, A_i = C* A_p
+        a_bar, b_bar = Cs.T @ Vb[i], Cs.T @ Wb[i]
+        Ab[p] += Cs.T @ Ab[i] + np.outer(offset, Rb[i])  # R_oi = R_op + A_p^T offset
+        Rb[p] += Rb[i]
+        offset_bar = A[p] @ Rb[i] + np.cross(a_bar, s[p, 3:])  # a = V_op + Omega_rp x offset + v(l)
+        Vb[p] += a_bar
+        Wb[p] += np.cross(offset, a_bar) + b_bar  # b = Omega_rp + Omega_e(l)
+        C_bar, E_bar = Cs_bar @ E.T, C.T @ Cs_bar  # C* = C E
+        for k, dCk, dTk in partials:
+            z_bar[k] += np.sum(C_bar * dCk)
+            if dTk is not None:
+                z_bar[k] += Wb[i] @ (dTk @ w)
+        if top.tip_q[p] is not None:  # E = I - skew(psi): psi_bar = -vee-part of E_bar
+            psi_bar = np.array([E_bar[1, 2] - E_bar[2, 1], E_bar[2, 0] - E_bar[0, 2], E_bar[0, 1] - E_bar[1, 0]])
+            tip_bar = np.concatenate([offset_bar, psi_bar])
+            iq, iw = top.tip_q[p], top.tip_w[p]
+            present = iq >= 0
+            np.add.at(z_bar, iq[present], tip_bar[present])
+            np.add.at(w_bar, iw[present], np.concatenate([a_bar, b_bar])[present])
+    return w_bar, z_bar
+
+
+def _base_values(top, jm, q, w, prescribed, i, A, R, s):
+    """Body-1 frame values (cf. :func:`_base`); returns the record for :func:`_base_pullback`."""
+    R[i] = top.position
+    if jm.kind == "clamped":
+        A[i] = top.ground
+        return None
+    if jm.kind == "prescribed":
+        s[i] = prescribed[:6]
+        A[i] = prescribed[6:15].reshape(3, 3)
+        R[i] = prescribed[15:18]
+        return None
+    if jm.kind == "free":
+        slot = jm.slot
+        C, dCq = quaternion_dcm(q[slot.q][3:7])
+        A[i], R[i], s[i] = C, q[slot.q][:3], w[slot.w]
+        return (C, dCq)
+    C, Tw, partials = _joint(top, jm, q, w)
+    A[i] = C @ top.ground
+    s[i, 3:] = Tw @ w
+    return (C, Tw, partials)
+
+
+def _base_pullback(top, jm, q, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
+    if jm.kind in ("clamped", "prescribed"):
+        return
+    if jm.kind == "free":
+        slot = jm.slot
+        C, dCq = record
+        w_bar[slot.w] += np.concatenate([Vb, Wb])
+        z_bar[slot.q.start:slot.q.start + 3] += Rb
+        z_bar[slot.q.start + 3:slot.q.start + 7] += np.einsum("ij,ijk->k", Ab, dCq)
+        for k, z in enumerate(top.pert(slot)):  # A = (I - skew(pi)) C at pi = 0
+            z_bar[z] += np.sum(Ab * (-skew(I3[k]) @ C))
+        return
+    C, Tw, partials = record
+    w_bar += Tw.T @ Wb
+    C_bar = Ab @ top.ground.T
+    for k, dCk, dTk in partials:
+        z_bar[k] += np.sum(C_bar * dCk)
+        if dTk is not None:
+            z_bar[k] += Wb @ (dTk @ w)

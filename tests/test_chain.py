@@ -122,3 +122,25 @@ def test_rates_are_the_derivatives_of_the_sweep(name):
         return
     Tw = np.einsum("nij,j->ni", fr.T_rate, w)
     assert np.max(np.abs(Tw - fr.Z[..., :lay.nq] @ q_rate)) <= 1e-13 * max(np.max(np.abs(Tw)), 1.0)
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_pullback_equals_the_contracted_derivatives(name):
+    """The O(N) backward recursion gives the same vector-Jacobian products as contracting the
+    sweep's T, Z, dA and dR (measured <= 4e-16 of the scale; tolerance 1e-13)."""
+    from dolfmb.chain import pullback
+
+    scene = SCENES[name]()
+    lay = build_layout(scene)
+    top = topology(scene, lay)
+    rng = np.random.default_rng(5)
+    q, w, prescribed = random_globals(lay, rng)
+    n = len(scene.bodies)
+    cot_s, cot_A, cot_R = rng.normal(size=(n, 6)), rng.normal(size=(n, 3, 3)), rng.normal(size=(n, 3))
+    fr = sweep(top, q, w, prescribed, derivatives=True)
+    w_expected = np.einsum("nij,ni->j", fr.T, cot_s)
+    z_expected = (np.einsum("nij,ni->j", fr.Z, cot_s) + np.einsum("nabk,nab->k", fr.dA, cot_A)
+                  + np.einsum("nak,na->k", fr.dR, cot_R))
+    w_bar, z_bar = pullback(top, q, w, prescribed, cot_s, cot_A, cot_R)
+    assert np.max(np.abs(w_bar - w_expected)) <= 1e-13 * np.max(np.abs(w_expected))
+    assert np.max(np.abs(z_bar - z_expected)) <= 1e-13 * np.max(np.abs(z_expected))
