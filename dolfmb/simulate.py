@@ -189,8 +189,8 @@ def run_quality(scene: Scene, channels) -> dict[str, np.ndarray]:
 
     ``quality_energy_residual``: with E = kinetic + strain + potential - work + dissipated,
     max_t |E(t) - E(0)| / max(max_t |kinetic|, max_t |strain|, max_t |potential|, max_t |work|);
-    NaN if that scale is 0 (nothing moves) or nothing was recorded, inf if a recorded energy or the
-    work is not finite.
+    NaN if that scale is 0 (nothing moves), nothing was recorded or the base is prescribed (its
+    driving does work that no channel records), inf if a recorded energy or the work is not finite.
 
     ``quality_momentum_residual`` (only where momentum is conserved, see :func:`momentum_conserved`;
     NaN otherwise): max(max_t |P(t) - P(0)| / s_P, max_t |H(t) - H(0)| / s_H) with the scales
@@ -204,7 +204,9 @@ def run_quality(scene: Scene, channels) -> dict[str, np.ndarray]:
         return out
     T, V, P, W, D = (np.asarray(channels[k], dtype=float) for k in ("kinetic", "strain", "potential", "work",
                                                                      "dissipated"))
-    if not all(np.all(np.isfinite(x)) for x in (T, V, P, W, D)):
+    if scene.base.kind == "prescribed":
+        pass  # the driven base does work on the system that no channel records: no balance to check
+    elif not all(np.all(np.isfinite(x)) for x in (T, V, P, W, D)):
         out["quality_energy_residual"] = np.array(np.inf)
     else:
         E = T + V + P - W + D

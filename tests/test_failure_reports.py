@@ -300,3 +300,19 @@ def test_quality_of_degenerate_channels():
     assert float(broken["quality_energy_residual"]) == math.inf
     (message,) = quality_warnings(scene, broken)
     assert "not finite" in message
+
+
+def test_no_energy_balance_for_a_prescribed_base():
+    """A driven base does work that no channel records: the energy residual is not applicable (NaN),
+    and no AccuracyWarning fires on a fine run whose recorded energies alone do not balance."""
+    from dolfmb.scene import Base, Scene, Solver
+    from tests.scenes import aluminium_bar
+
+    base = Base(kind="prescribed", attitude_law=TimeLaw(law="spinup", rate=3.0, ramp_time=0.1))
+    scene = Scene(name="spin", solver=Solver(t_end=0.05, dt=1e-3), base=base, bodies=[aluminium_bar("beam", 1.0)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", AccuracyWarning)
+        result = simulate(scene, progress=False)
+    E = result["kinetic"] + result["strain"] - result["work"]
+    assert np.max(np.abs(E - E[0])) > 1e-2 * np.max(result["kinetic"])  # the recorded energies do not balance
+    assert np.isnan(result["quality_energy_residual"])
