@@ -27,6 +27,7 @@ import numbers
 
 import numpy as np
 from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from .bodies import FIELD_NAMES, N_FIELDS
@@ -444,7 +445,8 @@ class Integrator:
         X = ts.getSolution()
         X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         fem_petsc.assign(X, u.state)
-        if not all(np.all(np.isfinite(f.x.array)) for f in u.state):
+        finite = all(np.all(np.isfinite(f.x.array)) for f in u.state)
+        if not self.system.comm.allreduce(finite, op=MPI.LAND):  # every rank raises, or none
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
         return t
 

@@ -105,15 +105,16 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     system = System(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
     recorder = Recorder(system, output, scene_sha256=digest)
-    integrator.set_time(0.0)
-    recorder.accumulate_work(0.0)
-    recorder.record(0.0)
     bar = Progress(integrator.n_steps, progress and comm.rank == 0)
     too_large = False
     steps_done, solve_s = 0, 0.0
-    loop_start = time.perf_counter()
+    loop_start = None
     failure = None
-    try:
+    try:  # from the loads at t = 0 on: a failure still writes what the run has (and its cost)
+        integrator.set_time(0.0)
+        recorder.accumulate_work(0.0)
+        recorder.record(0.0)
+        loop_start = time.perf_counter()
         for n in range(1, integrator.n_steps + 1):
             step_start = time.perf_counter()
             t = integrator.step()
@@ -133,7 +134,9 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
         failure = exc
         raise
     finally:
-        cost = RunCost(build_s=loop_start - build_start, steps_s=time.perf_counter() - loop_start, solve_s=solve_s,
+        end = time.perf_counter()
+        loop_start = end if loop_start is None else loop_start  # failed before the first step
+        cost = RunCost(build_s=loop_start - build_start, steps_s=end - loop_start, solve_s=solve_s,
                        steps=steps_done, newton_iterations=integrator.newton_iterations_total,
                        jacobian_refreshes=integrator.jacobian_refreshes,
                        residual_evaluations=integrator.residual_evaluations)

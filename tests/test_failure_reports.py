@@ -169,6 +169,23 @@ def test_raising_callback_is_a_callback_error_naming_joint_dof_and_time(tmp_path
     assert np.allclose(np.load(out)["t"], [0.0, 0.01, 0.02])
 
 
+def test_callback_failing_at_t0_still_writes_the_results_and_their_cost(tmp_path):
+    """The loads at t = 0 are evaluated inside the run's try/finally: a callback that raises there
+    leaves an NPZ marked incomplete, with the cost of the run (no step) and the build time."""
+
+    def broken(t, state):
+        raise RuntimeError("not connected")
+
+    scene = loaded_arm(0.01, 0.05)
+    scene.hinges = [dataclasses.replace(scene.hinges[0], torques=(broken,))]
+    out = tmp_path / "r.npz"
+    with pytest.raises(CallbackError, match="raised RuntimeError at t = 0 s: not connected"):
+        simulate(scene, out, progress=False)
+    npz = np.load(out)
+    assert not bool(npz["complete"])
+    assert int(npz["cost_steps"]) == 0 and float(npz["cost_build_s"]) > 0 and float(npz["cost_steps_s"]) == 0
+
+
 def test_string_returning_callback_is_rejected():
     with pytest.raises(CallbackError) as e:
         simulate(one_bar(lambda t, state: "0.1"), progress=False)
