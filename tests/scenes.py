@@ -88,3 +88,21 @@ def loaded_arm_all_terms(dt: float, t_end: float, method: str = "midpoint") -> S
     scene.hinges = [dataclasses.replace(scene.hinges[0], stiffness=(2.0,), neutral_angles=(0.1,), damping=(0.05,))]
     scene.base = dataclasses.replace(scene.base, joint=dataclasses.replace(scene.base.joint, damping=(0.02,)))
     return scene
+
+
+#: TOML of the small flexible bar "a" (1 m, 2 cells P2, aluminium-like, 1 cm^2) that the command-line
+#: tests put on a hinge: append it to a scene's [solver] and [base] tables
+SMALL_BAR_TOML = """\
+[[bodies]]
+kind = "flexible"
+name = "a"
+length = 1.0
+cells = 2
+degree = 2
+rho = 2700.0
+E = 7e10
+G = 2.7e10
+A = 1e-4
+Iy = 1e-9
+Iz = 1e-9
+"""

@@ -22,7 +22,7 @@ from dolfmb import cli
 from dolfmb.integrate import Integrator, SolverError
 from dolfmb.scene import Scene, load_scene
 from dolfmb.simulate import simulate
-from tests.scenes import stiff_chain
+from tests.scenes import SMALL_BAR_TOML, stiff_chain
 
 COST_KEYS = {"cost_build_s", "cost_steps_s", "cost_solve_s", "cost_steps", "cost_newton_iterations",
              "cost_jacobian_refreshes", "cost_residual_evaluations"}
@@ -37,19 +37,7 @@ dt = 5e-3
 kind = "revolute"
 rates = [0.5]
 torques = [{law = "constant", value = 0.1}]
-[[bodies]]
-kind = "flexible"
-name = "a"
-length = 1.0
-cells = 2
-degree = 2
-rho = 2700.0
-E = 7e10
-G = 2.7e10
-A = 1e-4
-Iy = 1e-9
-Iz = 1e-9
-"""
+""" + SMALL_BAR_TOML
 
 
 class CountingIntegrator(Integrator):

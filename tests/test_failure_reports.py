@@ -31,7 +31,7 @@ from dolfmb.scene import (
     Solver,
 )
 from dolfmb.simulate import QUALITY_THRESHOLD, AccuracyWarning, simulate
-from tests.scenes import hub_with_appendage, loaded_arm
+from tests.scenes import SMALL_BAR_TOML, hub_with_appendage, loaded_arm
 
 DEMO = Path(__file__).parents[1] / "demos" / "two_link_arm.toml"
 #: NaN at every time: c = ramp_time / 2 pi overflows when squared and multiplies cos(t / c) - 1 = 0
@@ -108,19 +108,7 @@ dt = 1e-3
 [base]
 kind = "revolute"
 torques = [0.0]
-[[bodies]]
-kind = "flexible"
-name = "a"
-length = 1.0
-cells = 2
-degree = 2
-rho = 2700.0
-E = 7e10
-G = 2.7e10
-A = 1e-4
-Iy = 1e-9
-Iz = 1e-9
-[[loads]]
+{SMALL_BAR_TOML}[[loads]]
 body = "a"
 force = [0, "{NAN_BETWEEN_SAMPLES}", 0]
 [[actuators]]

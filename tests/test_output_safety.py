@@ -27,6 +27,7 @@ import pytest
 import dolfmb.simulate as simulate_module
 from dolfmb import cli, results, viz
 from dolfmb.scene import load_scene
+from tests.scenes import SMALL_BAR_TOML
 
 ROOT = Path(__file__).resolve().parents[1]
 MPIRUN = Path(sys.executable).with_name("mpirun")
@@ -48,19 +49,7 @@ output_every = {output_every}
 kind = "revolute"
 rates = [0.5]
 torques = [{{law = "constant", value = {torque}}}]
-[[bodies]]
-kind = "flexible"
-name = "a"
-length = 1.0
-cells = 2
-degree = 2
-rho = 2700.0
-E = 7e10
-G = 2.7e10
-A = 1e-4
-Iy = 1e-9
-Iz = 1e-9
-"""
+""" + SMALL_BAR_TOML
 
 
 def write_scene(directory: Path, name: str = "bar", t_end: float = 0.05, **kw) -> Path:

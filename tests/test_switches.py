@@ -17,17 +17,19 @@ body, stiff chain under generalized-alpha, prescribed spin-up), written by
 ``tests/reference/make_golden.py`` with the code before geometric
 stiffening, axial stretch, gravity and damping existed (commit d584ab0). The
 same scenes today must give the same numbers up to round-off. Round-off is
-what other machines and library versions change: the golden file was
-written with numpy 2.x from an earlier day's pip resolution; with numpy
-2.5.5, UFL 2026.1.0 and FFCx 0.11.0 the largest deviation was 2.8e-12 of a
-channel's scale (``hub`` joint rates) and 9e-13 for the tip displacements.
-Newton stops at ``snes_rtol = 1e-10`` of the step's first residual, so two
-runs that differ by round-off may take different iteration paths and differ
-by up to about that tolerance times the state's scale. The tolerance,
-``ROUNDOFF = 1e-9`` of each channel's largest magnitude, sits above both
-and many orders below any physical term: the smallest term a switch adds in
-these scenes (a gravity of 1e-3 m/s^2, measured when this test was written)
-moves the channels by 1e-6 of their scale or more.
+what other machines and library versions change: with numpy 2.5.5, UFL
+2026.1.0 and FFCx 0.11.0 the deviations from the golden file, measured
+per channel relative to its largest magnitude, were at most 8.3e-11
+(``free_chain`` joint rates; 2.8e-12 ``hub``, 4e-14 ``loaded_arm``, 5e-15
+``stiff_chain``, 1e-15 ``spin``), the same on the code before this check
+changed (d8b298c): they come from the libraries, not from dolfmb. Newton
+stops at ``snes_rtol = 1e-10`` of a step's first residual, so runs that
+differ by round-off may take other iteration paths and differ by about
+that tolerance times the state's scale. The tolerance, ``ROUNDOFF = 1e-9``
+of each channel's largest magnitude, sits above both and far below any
+physical term: the smallest term a switch adds, a gravity of 1e-3 m/s^2,
+moves the largest channel by 5e-5 (``free_chain``) to 4e-3 (``loaded_arm``)
+of its scale (measured).
 """
 
 from __future__ import annotations
