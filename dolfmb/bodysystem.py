@@ -314,7 +314,7 @@ class BodySystem:
     # --- loads of the global rows -------------------------------------------------
     def _build_global_loads(self) -> None:
         """Hinge torques, base loads and actuator signals: values set by :meth:`update_loads`."""
-        from .laws import TimeLaw  # noqa: F401
+        from .integrate import load_source  # integrate imports the systems
 
         self.load_laws: list[tuple[np.ndarray, int, object]] = []  # (target, index, law or callable)
         self.joint_torque = {}
@@ -327,6 +327,12 @@ class BodySystem:
             self.base_load = np.zeros(6)
             laws = tuple(self.scene.base.force) + tuple(self.scene.base.torque)
             self.load_laws += [(self.base_load, k, law) for k, law in enumerate(laws)]
+        names = {id(values): name for name, values in self.joint_torque.items()}
+        axes = [f"{kind}_{axis}" for kind in ("force", "torque") for axis in "xyz"]
+        self.load_sources = [load_source(f"base.{axes[k]}" if target is self.base_load
+                                         else f"{names[id(target)]}.torque{k + 1}", self.scene)
+                             for target, k, _ in self.load_laws]
+        self.actuator_sources = [load_source(f"actuator.{name}", self.scene) for name, _ in self.actuator_signals]
 
     def joints(self) -> list[tuple[str, object]]:
         """(slot name, Joint) of the ground hinge and the hinges between bodies with degrees of freedom."""
@@ -334,36 +340,20 @@ class BodySystem:
         return joints + [(f"joint{k + 2}", j) for k, j in enumerate(self.scene.hinges) if j.kind != "fixed"]
 
     def update_loads(self, t: float, state_callback=None, laws: bool = True) -> None:
-        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``.
+        """Evaluate time laws at ``t`` (unless ``laws`` is False); callables get ``(t, state)``, with the
+        checks of :func:`dolfmb.integrate.evaluate_load` (as :meth:`dolfmb.system.System.update_loads`)."""
+        from .integrate import evaluate_load
 
-        The checks of :meth:`dolfmb.system.System.update_loads`: a value that is not a finite number
-        raises :class:`dolfmb.integrate.SolverError` naming the load and ``t``, a callable that raises
-        or returns anything but a finite real number :class:`dolfmb.integrate.CallbackError`.
-        """
-        from .integrate import callback_value, law_value, load_source
-        from .laws import TimeLaw
-
-        sources = getattr(self, "_load_sources", None)  # (description, unit) per entry of load_laws
-        if sources is None or len(sources) != len(self.load_laws):
-            names = {id(values): name for name, values in self.joint_torque.items()}
-            axes = [f"{kind}_{axis}" for kind in ("force", "torque") for axis in "xyz"]
-            self._load_sources = [load_source(f"base.{axes[k]}" if target is self.base_load
-                                              else f"{names[id(target)]}.torque{k + 1}", self.scene)
-                                  for target, k, _ in self.load_laws]
         self.time.value = t
-        for (target, k, law), (source, unit) in zip(self.load_laws, self._load_sources):
-            if isinstance(law, TimeLaw):
-                if laws:
-                    target[k] = law_value(law, t, source)
-            elif callable(law) and state_callback is not None:
-                target[k] = callback_value(law, t, state_callback, source, unit)
-        for (name, const), actuator in zip(self.actuator_signals, self.scene.actuators):
-            source, unit = load_source(f"actuator.{name}", self.scene)
-            if isinstance(actuator.signal, TimeLaw):
-                if laws:
-                    const.value = law_value(actuator.signal, t, source)
-            elif callable(actuator.signal) and state_callback is not None:
-                const.value = callback_value(actuator.signal, t, state_callback, source, unit)
+        for (target, k, law), (source, unit) in zip(self.load_laws, self.load_sources):
+            value = evaluate_load(law, t, state_callback, source, unit, laws)
+            if value is not None:
+                target[k] = value
+        for (_, const), actuator, (source, unit) in zip(self.actuator_signals, self.scene.actuators,
+                                                        self.actuator_sources):
+            value = evaluate_load(actuator.signal, t, state_callback, source, unit, laws)
+            if value is not None:
+                const.value = value
 
     # --- the global rows -------------------------------------------------------------
     def directions(self, q: np.ndarray, w: np.ndarray):

@@ -132,6 +132,19 @@ def callback_value(law, t: float, state_callback, source: str, unit: str = "") -
     return value
 
 
+def evaluate_load(law, t: float, state_callback, source: str, unit: str, laws: bool = True) -> float | None:
+    """The value of one load input at ``t``: a time law (unless ``laws`` is False: it was evaluated at
+    this time already) through :func:`law_value`, a callable ``f(t, state)`` through
+    :func:`callback_value` (when ``state_callback`` is given); None when there is nothing to evaluate."""
+    from .laws import TimeLaw
+
+    if isinstance(law, TimeLaw):
+        return law_value(law, t, source) if laws else None
+    if callable(law) and state_callback is not None:
+        return callback_value(law, t, state_callback, source, unit)
+    return None
+
+
 def _with_prefix(exc: BaseException, prefix: str) -> BaseException:
     """``exc`` again, its message prefixed (SolverErrors; other exceptions are returned as they are)."""
     if not isinstance(exc, SolverError):

@@ -45,7 +45,6 @@ from mpi4py import MPI
 from . import forms
 from .bodies import ROOT, BodyMesh, build_body_mesh, end_dofs
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
-from .laws import TimeLaw
 from .rotations import quaternion_rate
 from .scene import RigidBody, Scene
 
@@ -168,6 +167,10 @@ class System:
                 self.torque_constants.append((c, law))
                 consts.append(c)
             self.base_loads = consts
+        from .integrate import load_source  # integrate imports this module
+
+        names = {id(c): name for name, c in self.inputs()}
+        self.load_sources = [load_source(names[id(c)], self.scene) for c, _ in self.torque_constants]
 
     def joints(self) -> list[tuple[str, object]]:
         """(slot name, Joint) of the ground hinge and the hinges between bodies with degrees of freedom."""
@@ -180,20 +183,14 @@ class System:
         A value that is not a finite number raises :class:`dolfmb.integrate.SolverError` naming the
         load (``hinge torque joint1.torque1 (base.torques[0])``, a base load, an actuator) and ``t``; a
         callable that raises or returns anything but a finite real number raises
-        :class:`dolfmb.integrate.CallbackError`.
+        :class:`dolfmb.integrate.CallbackError` (:func:`dolfmb.integrate.evaluate_load`).
         """
-        from .integrate import callback_value, law_value, load_source
+        from .integrate import evaluate_load
 
-        sources = getattr(self, "_load_sources", None)  # (description, unit) per entry of torque_constants
-        if sources is None or len(sources) != len(self.torque_constants):
-            names = {id(c): name for name, c in self.inputs()}
-            self._load_sources = [load_source(names[id(c)], self.scene) for c, _ in self.torque_constants]
-        for (const, law), (source, unit) in zip(self.torque_constants, self._load_sources):
-            if isinstance(law, TimeLaw):
-                if laws:
-                    const.value = law_value(law, t, source)
-            elif callable(law) and state_callback is not None:
-                const.value = callback_value(law, t, state_callback, source, unit)
+        for (const, law), (source, unit) in zip(self.torque_constants, self.load_sources):
+            value = evaluate_load(law, t, state_callback, source, unit, laws)
+            if value is not None:
+                const.value = value
 
     def _distributed_load(self, b: int):
         """Sum of the distributed force and torque vectors acting on body ``b`` (loads and actuators)."""
