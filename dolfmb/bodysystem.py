@@ -274,6 +274,7 @@ class BodySystem:
             self.ufl_forms["forcing"] = ufl.derivative(forcing, port, zeta)
         self.forms = {name: fem.form(form, jit_options=RESIDUAL_JIT_OPTIONS) for name, form in self.ufl_forms.items()}
         self._port_vector = fem.Function(self.port_space)
+        self._field_rows = [fem.Function(V).x for V in self.spaces[:2]]  # work vectors of residual_blocks
         self._rigid_mass = {b: _rigid_mass_matrix(self.scene.bodies[b]) for b in self.rigid}
         self._rigid_gravity = {b: _rigid_gravity_gradient(self.scene.bodies[b]) for b in self.rigid}
 
@@ -595,10 +596,10 @@ class BodySystem:
         kin = self.kinematics(q, w, q_rate, w_rate)
         self.set_ports(kin, q_rate, w_rate)
         blocks = []
-        for name, space in (("field_kinematics", self.spaces[0]), ("field_dynamics", self.spaces[1])):
-            vec = fem.Function(space).x
+        for name, vec in zip(("field_kinematics", "field_dynamics"), self._field_rows):
+            vec.array[:] = 0.0
             fem.assemble_vector(vec.array, self.forms[name])
-            blocks.append(vec.array)
+            blocks.append(vec.array.copy())
         res = self.resultants()
         blocks += [self.kinematic_rows(q, w, q_rate), self.global_dynamics(kin, q_rate, res)]
         return blocks

@@ -170,6 +170,7 @@ class Frames:
     dR: np.ndarray | None = None
     T_rate: np.ndarray | None = None  # (N, 6, nw): dT/dt along the coordinate rate
     s_rate: np.ndarray | None = None  # (N, 6): ds/dt = T dw/dt + dT/dt w (+ the prescribed base's part)
+    records: list | None = None  # per body, what :func:`pullback` needs of the forward recursion
 
 
 def _joint(top: Topology, jm: JointMap, q: np.ndarray, w: np.ndarray):
@@ -269,11 +270,12 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     # the prescribed base's speeds are data, not a part of T w: carried apart (and their rate)
     s_extra = np.zeros((n, 6), dtype=dt)
     s_extra_rate = np.zeros((n, 6), dtype=dt)
+    records = [None] * n
     for i in range(n):
         jm, p = top.joints[i], top.parent[i]
         if p < 0:
-            _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA, dR, T_rate,
-                  s_extra, s_extra_rate, derivatives)
+            records[i] = _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA, dR, T_rate,
+                               s_extra, s_extra_rate, derivatives)
             continue
         C, Tom, partials = _joint(top, jm, q, w)
         if top.tip_q[p] is not None:
@@ -294,9 +296,9 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
         s_extra[i, 3:] = Cs @ s_extra[p, 3:]
         A[i] = Cs @ A[p]
         R[i] = R[p] + A[p].T @ offset
-        if derivatives or rates:
-            a = TV @ w + eV  # V_op + Omega_rp x (r + u)(l) + v(l)
-            b = TW @ w + s_extra[p, 3:]  # Omega_rp + Omega_e(l)
+        a = TV @ w + eV  # V_op + Omega_rp x (r + u)(l) + v(l)
+        b = TW @ w + s_extra[p, 3:]  # Omega_rp + Omega_e(l)
+        records[i] = (C, Tom, partials, E, Cs, offset, a, b)
         if derivatives:
             # dC* = dC E + C dE, dE = -skew(dpsi); psi and the offset depend on q only
             dC, dom = _joint_derivatives(top, partials, w)
@@ -325,23 +327,26 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     s_rate = None
     if rates:
         s_rate = np.einsum("nij,j->ni", T, w_rate) + np.einsum("nij,j->ni", T_rate, w) + s_extra_rate
-    return Frames(A, R, s, T, Z, dA, dR, T_rate, s_rate)
+    return Frames(A, R, s, T, Z, dA, dR, T_rate, s_rate, records)
 
 
 def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA, dR, T_rate, s_extra,
           s_extra_rate, derivatives):
-    """Body-1 frame: clamped, hinged to the ground, prescribed or free (cf. coupling._base_frame)."""
+    """Body-1 frame: clamped, hinged to the ground, prescribed or free (cf. coupling._base_frame).
+
+    Returns the record :func:`pullback` needs: None (clamped, prescribed), ``(C, dC/dquat)`` (free) or
+    ``(C, domega/dw, partials)`` (hinged)."""
     R[i] = top.position
     if jm.kind == "clamped":
         A[i] = top.ground
-        return
+        return None
     if jm.kind == "prescribed":
         s_extra[i] = prescribed[:6]
         A[i] = prescribed[6:15].reshape(3, 3)
         R[i] = prescribed[15:18]
         if prescribed_rate is not None:
             s_extra_rate[i] = prescribed_rate[:6]
-        return
+        return None
     if jm.kind == "free":
         slot = jm.slot
         qs = q[slot.q]
@@ -353,7 +358,7 @@ def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA,
             dA[i][:, :, slot.q.start + 3:slot.q.start + 7] = dCq
             dA[i][:, :, top.pert(slot)] = -np.einsum("ijk,jl->ilk", skew(I3), C)
             dR[i][:, slot.q.start:slot.q.start + 3] = I3
-        return
+        return C, dCq
     C, Tom, partials = _joint(top, jm, q, w)
     A[i] = C @ top.ground
     T[i, 3:] = Tom
@@ -363,19 +368,12 @@ def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA,
         Z[i, 3:] = dom
     if z_rate is not None:
         T_rate[i, 3:] = _joint_rates(top, partials, z_rate)[1]
+    return C, Tom, partials
 
 
-def _tip_values(top: Topology, p: int, x: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """The six tip components (u_x, u_y, u_z, psi_x, psi_y, psi_z) of parent ``p`` from ``x`` (0 if absent)."""
-    out = np.zeros(6, dtype=x.dtype)
-    present = index >= 0
-    out[present] = x[index[present]]
-    return out
-
-
-def pullback(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | None,
-             cot_s: np.ndarray, cot_A: np.ndarray | None = None, cot_R: np.ndarray | None = None):
-    """The backward recursion (78): vector-Jacobian products of the frames in O(N).
+def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, cot_A: np.ndarray | None = None,
+             cot_R: np.ndarray | None = None):
+    """The backward recursion (78): vector-Jacobian products of a :func:`sweep` in O(N).
 
     With cotangents ``cot_s`` (N, 6) on the frame speeds ``s_i = (V_oi, Omega_ri)``
     and, optionally, ``cot_A`` (N, 3, 3) and ``cot_R`` (N, 3) on the attitudes and
@@ -384,39 +382,14 @@ def pullback(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray
         w_bar = sum_i T_i^T cot_s_i                                   (nw)
         z_bar = sum_i Z_i^T cot_s_i + dA_i/dz : cot_A_i + dR_i/dz . cot_R_i   (nz)
 
-    the same numbers as contracting :func:`sweep`'s ``T``, ``Z``, ``dA``, ``dR``, without
-    forming them: the cotangents travel from the tips to the base as a force and a moment
-    do through the hinges (a force ``a`` at the next hinge adds ``offset x a`` to the
-    moment of the parent).
+    the same numbers as contracting the sweep's ``T``, ``Z``, ``dA``, ``dR`` (which it does not
+    need: ``frames`` may come from a sweep without derivatives), without forming them: the
+    cotangents travel from the tips to the base as a force and a moment do through the hinges (a
+    force ``a`` at the next hinge adds ``offset x a`` to the moment of the parent).
     """
     n, nz, nw = len(top.parent), top.nz, top.nw
-    dtype = np.result_type(q, w, cot_s, float)
-    A = np.empty((n, 3, 3), dtype=dtype)
-    R = np.empty((n, 3), dtype=dtype)
-    s = np.zeros((n, 6), dtype=dtype)
-    records = [None] * n
-    for i in range(n):  # forward: values, and what the backward pass needs
-        jm, p = top.joints[i], top.parent[i]
-        if p < 0:
-            records[i] = _base_values(top, jm, q, w, prescribed, i, A, R, s)
-            continue
-        C, Tw, partials = _joint(top, jm, q, w)
-        if top.tip_q[p] is not None:
-            tq = _tip_values(top, p, q, top.tip_q[p])
-            tw = _tip_values(top, p, w, top.tip_w[p])
-            offset = tq[:3] + np.array([top.length[p], 0.0, 0.0])
-            E = I3 - skew(tq[3:])
-        else:
-            tw = np.zeros(6)
-            offset, E = top.next_hinge[p], I3
-        Cs = C @ E
-        a = s[p, :3] + np.cross(s[p, 3:], offset) + tw[:3]
-        b = s[p, 3:] + tw[3:]
-        s[i, :3] = Cs @ a
-        s[i, 3:] = Cs @ b + Tw @ w
-        A[i] = Cs @ A[p]
-        R[i] = R[p] + A[p].T @ offset
-        records[i] = (C, Tw, partials, E, Cs, offset, a, b)
+    A, s, records = frames.A, frames.s, frames.records
+    dtype = np.result_type(A, w, cot_s, float)
     Vb = np.array(cot_s[:, :3], dtype=dtype)
     Wb = np.array(cot_s[:, 3:], dtype=dtype)
     Ab = np.zeros((n, 3, 3), dtype=dtype) if cot_A is None else np.array(cot_A, dtype=dtype)
@@ -426,7 +399,7 @@ def pullback(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray
     for i in reversed(range(n)):  # backward: children before parents
         jm, p = top.joints[i], top.parent[i]
         if p < 0:
-            _base_pullback(top, jm, q, w, records[i], Vb[i], Wb[i], Ab[i], Rb[i], w_bar, z_bar)
+            _base_pullback(top, jm, w, records[i], Vb[i], Wb[i], Ab[i], Rb[i], w_bar, z_bar)
             continue
         C, Tw, partials, E, Cs, offset, a, b = records[i]
         w_bar += Tw.T @ Wb[i]  # Omega_ri = C* b + omega_i
@@ -452,29 +425,7 @@ def pullback(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray
     return w_bar, z_bar
 
 
-def _base_values(top, jm, q, w, prescribed, i, A, R, s):
-    """Body-1 frame values (cf. :func:`_base`); returns the record for :func:`_base_pullback`."""
-    R[i] = top.position
-    if jm.kind == "clamped":
-        A[i] = top.ground
-        return None
-    if jm.kind == "prescribed":
-        s[i] = prescribed[:6]
-        A[i] = prescribed[6:15].reshape(3, 3)
-        R[i] = prescribed[15:18]
-        return None
-    if jm.kind == "free":
-        slot = jm.slot
-        C, dCq = quaternion_dcm(q[slot.q][3:7])
-        A[i], R[i], s[i] = C, q[slot.q][:3], w[slot.w]
-        return (C, dCq)
-    C, Tw, partials = _joint(top, jm, q, w)
-    A[i] = C @ top.ground
-    s[i, 3:] = Tw @ w
-    return (C, Tw, partials)
-
-
-def _base_pullback(top, jm, q, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
+def _base_pullback(top, jm, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
     if jm.kind in ("clamped", "prescribed"):
         return
     if jm.kind == "free":

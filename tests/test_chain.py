@@ -141,6 +141,6 @@ def test_pullback_equals_the_contracted_derivatives(name):
     w_expected = np.einsum("nij,ni->j", fr.T, cot_s)
     z_expected = (np.einsum("nij,ni->j", fr.Z, cot_s) + np.einsum("nabk,nab->k", fr.dA, cot_A)
                   + np.einsum("nak,na->k", fr.dR, cot_R))
-    w_bar, z_bar = pullback(top, q, w, prescribed, cot_s, cot_A, cot_R)
+    w_bar, z_bar = pullback(top, sweep(top, q, w, prescribed), w, cot_s, cot_A, cot_R)
     assert np.max(np.abs(w_bar - w_expected)) <= 1e-13 * np.max(np.abs(w_expected))
     assert np.max(np.abs(z_bar - z_expected)) <= 1e-13 * np.max(np.abs(z_expected))
