@@ -82,7 +82,7 @@ def worker(cfg: dict) -> dict:
         system = BodySystem(scene, conservative=False)
         out["build_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        system._build_jacobian_forms()
+        J = system.create_matrix()  # builds the Jacobian forms
         out["jacobian_build_s"] = time.perf_counter() - t0
         for f in system.state + system.rates:
             f.x.array[:] = rng.normal(size=f.x.array.size) * 1e-3
@@ -90,8 +90,8 @@ def worker(cfg: dict) -> dict:
         def residual():
             return system.residual_blocks()
 
-        def jacobian():
-            return system.jacobian_blocks(2e3)
+        def jacobian():  # as the Integrator does it
+            system.assemble_jacobian(2e3, J)
 
     out["unknowns"] = int(sum(V.dofmap.index_map.size_local * V.dofmap.index_map_bs
                               for V in (system.spaces if hasattr(system, "spaces") else [])))
@@ -103,6 +103,25 @@ def worker(cfg: dict) -> dict:
             fn()
             times.append(1e3 * (time.perf_counter() - t0))
         out[name] = statistics.median(times)
+    if cfg["steps"]:  # a short run through simulate() with this system (warm: the forms are compiled)
+        import dataclasses
+
+        import dolfmb.simulate as simulate_module
+        from dolfmb.bodysystem import BodySystem
+        from dolfmb.system import System
+
+        cls = System if cfg["system"] == "old" else BodySystem
+        simulate_module.build_system = lambda scene, comm, conservative: cls(scene, comm, conservative=conservative)
+        scene.solver = dataclasses.replace(scene.solver, t_end=cfg["steps"] * scene.solver.dt, output_every=cfg["steps"])
+        try:
+            r = simulate_module.simulate(scene)
+        except Exception as exc:  # a failure is a result of the benchmark
+            out["run_error"] = f"{type(exc).__name__}: {exc}"
+        else:
+            steps = float(r["cost_steps"])
+            out["step_ms"] = 1e3 * float(r["cost_steps_s"]) / steps
+            out["newton_per_step"] = float(r["cost_newton_iterations"]) / steps
+            out["jacobian_refreshes"] = int(r["cost_jacobian_refreshes"])
     return out
 
 
@@ -127,6 +146,7 @@ def main() -> None:
     ap.add_argument("--cells", type=int, default=20)
     ap.add_argument("--degree", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=100, help="steps of a timed run per system (0: none)")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per build (default 1800)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -138,19 +158,22 @@ def main() -> None:
     for system, counts in (("body-local", args.new), ("old", args.old)):
         for n in counts:
             cfg = {"system": "new" if system == "body-local" else "old", "bodies": n, "cells": args.cells,
-                   "degree": args.degree, "repeats": args.repeats}
+                   "degree": args.degree, "repeats": args.repeats, "steps": args.steps}
             print(f"{system} N = {n} ...", end=" ", flush=True)
             r = run(cfg, args.timeout)
             print(r["error"] if "error" in r else f"{r['build_s'] + r['jacobian_build_s']:.1f} s")
             rows.append(dict(cfg, system=system, **r))
     print()
-    print(f"{'system':<11} {'N':>3} {'unknowns':>8} {'cold build':>11} {'of it Jacobian':>15} {'residual':>10} {'Jacobian':>10}")
+    print(f"{'system':<11} {'N':>3} {'unknowns':>8} {'cold build':>11} {'of it Jacobian':>15} {'residual':>10} "
+          f"{'Jacobian':>10} {'step':>10} {'Newton/step':>12}")
     for r in rows:
         if "error" in r:
             print(f"{r['system']:<11} {r['bodies']:>3}  {r['error']}")
             continue
+        step = (f"{r['step_ms']:>7.2f} ms {r['newton_per_step']:>12.1f}" if "step_ms" in r
+                else f"  {r.get('run_error', '')}")
         print(f"{r['system']:<11} {r['bodies']:>3} {r['unknowns']:>8} {r['build_s'] + r['jacobian_build_s']:>9.1f} s "
-              f"{r['jacobian_build_s']:>13.1f} s {r['residual_ms']:>7.2f} ms {r['jacobian_ms']:>7.1f} ms")
+              f"{r['jacobian_build_s']:>13.1f} s {r['residual_ms']:>7.2f} ms {r['jacobian_ms']:>7.1f} ms {step}")
     out = ROOT / "results" / "build_scaling.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"rows": rows, "load_average": [load_start, os.getloadavg()],

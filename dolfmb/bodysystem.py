@@ -37,11 +37,17 @@ of the port data by the globals; the derivatives of the numpy chain itself
 (its second derivatives) by complex step, which is exact to round-off
 (:func:`dolfmb.chain.sweep` takes complex coordinates).
 
-Status (issue 8, first stage): residual and Jacobian equal the old
-system's to round-off for every scene kind (``tests/test_bodysystem.py``);
-the integrator, the recorder and the linear models still run on
-:class:`dolfmb.system.System`. The Jacobian is serial and returns scipy
-matrices, and the complex-step columns cost one sweep per global unknown.
+The numpy parts are batch-agnostic (leading axes, as in :mod:`dolfmb.chain`): the
+Jacobian's complex-step columns, one per global unknown, are one batched evaluation of
+the sweeps and the global rows, and its rows through the resultants one batched
+backward sweep.
+
+Status (issue 8): residual and Jacobian equal the old system's to round-off for
+every scene kind, and runs through :func:`dolfmb.simulate.simulate` give the same
+channels to the Newton tolerance (``tests/test_bodysystem.py``). ``simulate`` uses
+this system for serial runs of :data:`dolfmb.simulate.BODY_LOCAL_FROM` or more
+bodies; the Jacobian is serial (MPI runs and the linear models stay on the old
+system).
 """
 
 from __future__ import annotations
@@ -51,15 +57,18 @@ from dataclasses import dataclass
 import basix.ufl
 import numpy as np
 import ufl
+from dolfinx import cpp as _cpp
 from dolfinx import fem, la
 from dolfinx.fem import petsc as fem_petsc
+from dolfinx.la import petsc as la_petsc
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from . import chain, forms
-from .bodies import BodyMesh, build_body_mesh
+from .bodies import U_X, BodyMesh, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import JIT_OPTIONS, RESIDUAL_JIT_OPTIONS
+from .system import JIT_OPTIONS, RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
 
 SECTION = ("mass_per_length", "Jxx", "Jyy", "Jzz", "torsion_rigidity", "EIy", "EIz", "kGAy", "kGAz",
            "axial_rigidity", "mass_damping", "stiffness_damping", "origin")
@@ -122,6 +131,11 @@ class BodySystem:
         self.spaces = [self.bm.field_space, self.bm.rate_space, real(self.layout.nq), real(self.layout.nw)]
         self.state = [fem.Function(V, name=n) for V, n in zip(self.spaces, ("fq", "fw", "gq", "gw"))]
         self.rates = [fem.Function(V, name=f"{n}_rate") for V, n in zip(self.spaces, ("fq", "fw", "gq", "gw"))]
+        self.u = Unknowns(*self.state, self.rates)
+        self.bcs, self.bc_blocks = interior_conditions(self.spaces, self.bm, scene)
+        self._dirichlet_block = [np.concatenate([np.zeros(0, dtype=np.int32)] + [
+            bc.dof_indices()[0] for bc, block in zip(self.bcs, self.bc_blocks) if block == k]) for k in range(2)]
+        self._dirichlet_local = self._monolithic_local(self._dirichlet_block)
         P = _dg0(msh, self.port.size)
         self.port_space = P
         self.port_values = fem.Function(P, name="port")
@@ -132,7 +146,6 @@ class BodySystem:
         self.dt = fem.Constant(msh, 1.0)
         self.inv_dt = fem.Constant(msh, 1.0)
         self.time = fem.Constant(msh, 0.0)
-        self.sign = fem.Constant(msh, 1.0)  # +1 / -1: the momentum resultants at y + sign dt/2 ydot
 
         self.flexible = [b for b, body in enumerate(scene.bodies) if isinstance(body, FlexibleBody)]
         self.rigid = [b for b, body in enumerate(scene.bodies) if isinstance(body, RigidBody)]
@@ -140,11 +153,30 @@ class BodySystem:
         self.body_of_cell = np.full(n_local, -1, dtype=np.int64)
         tags = self.bm.cell_tags
         self.body_of_cell[tags.indices] = tags.values - 1
+        self._body_cells = np.flatnonzero(self.body_of_cell >= 0)  # cells of the bodies, and their body
+        self._cell_bodies = self.body_of_cell[self._body_cells]
+        self._views = {}  # cellwise (cells, port size) views of the port functions' arrays
         # driven base: (V_o1, omega_1, C_1, R_o1) at t, its rate, and at t -+ dt/2 (set by the integrator)
         self.prescribed = self.prescribed_rate = self.prescribed_minus = self.prescribed_plus = np.zeros(18)
         self._set_section()
         self._build_forms()
         self._build_global_loads()
+        self._build_row_data()
+        self._cells_to_bodies = self._cell_sum()
+
+    def _monolithic_local(self, block_indices: list[np.ndarray]) -> np.ndarray:
+        """Positions in a monolithic vector's local form (owned dofs of all blocks, then their ghosts) of
+        local dof indices of the FE blocks."""
+        owned = [V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in self.spaces]
+        total = [V.dofmap.index_map_bs * (V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts)
+                 for V in self.spaces]
+        out = []
+        for k, idx in enumerate(block_indices):
+            idx = np.asarray(idx, dtype=np.int64)
+            own = idx < owned[k]
+            out.append(sum(owned[:k]) + idx[own])
+            out.append(sum(owned) + sum(t - o for t, o in zip(total[:k], owned[:k])) + idx[~own] - owned[k])
+        return np.concatenate(out).astype(np.int64)
 
     # --- data --------------------------------------------------------------------
     def _set_section(self) -> None:
@@ -244,6 +276,8 @@ class BodySystem:
         L = T - V if potential is None else T - V - potential
         forcing = None if dissipation is None else -dissipation
         loads = self._load_power(fw, port)
+        self.energy_forms = {"kinetic": T, "strain": V, "potential": potential, "dissipation": dissipation,
+                             "power": loads}  # of the flexible bodies, for the results (BodyOutputs)
         forcing = loads if forcing is None else (forcing if loads is None else forcing + loads)
 
         def rate(form):
@@ -259,58 +293,63 @@ class BodySystem:
         field_dynamics = rate(ufl.derivative(T, fw, t_fw)) - ufl.derivative(L, fq, t_fw_vec)
         if forcing is not None:
             field_dynamics -= ufl.derivative(forcing, fw, t_fw)
+        # the port resultants (dL/dport, the forcing, dT/dport and its rate or its values at the ends
+        # y +- dt/2 ydot) in one form over a stacked DG0 test space: one assembly per residual
         half = 0.5 * self.dt
-        self._port_shift = fem.Function(self.port_space, name="port_shift")
-        shifted = {fq: fq + self.sign * half * fq_rate, fw: fw + self.sign * half * fw_rate, port: self._port_shift}
         momentum = ufl.derivative(T, port, zeta)
-        self.ufl_forms = {"field_kinematics": field_kinematics, "field_dynamics": field_dynamics,
-                          "lagrangian": ufl.derivative(L, port, zeta)}
-        if self.conservative:  # momentum resultants at y + sign dt/2 ydot (the port of that state in _port_shift)
-            self.ufl_forms["momentum_shifted"] = ufl.replace(momentum, shifted)
-        else:
-            self.ufl_forms["momentum"] = momentum
-            self.ufl_forms["momentum_rate"] = rate(momentum)
+        pieces = {"lagrangian": ufl.derivative(L, port, zeta)}
         if forcing is not None:
-            self.ufl_forms["forcing"] = ufl.derivative(forcing, port, zeta)
+            pieces["forcing"] = ufl.derivative(forcing, port, zeta)
+        pieces["momentum"] = momentum
+        if self.conservative:
+            for key, sign, function in (("momentum_plus", 1, self.port_plus), ("momentum_minus", -1, self.port_minus)):
+                pieces[key] = ufl.replace(momentum, {fq: fq + sign * half * fq_rate, fw: fw + sign * half * fw_rate,
+                                                     port: function})
+        else:
+            pieces["momentum_rate"] = rate(momentum)
+        self.resultant_names = list(pieces)
+        P = self.port.size
+        self.resultant_space = _dg0(self.bm.mesh, len(pieces) * P)
+        test = ufl.TestFunction(self.resultant_space)
+        resultants = sum(ufl.replace(form, {zeta: ufl.as_vector([test[k * P + i] for i in range(P)])})
+                         for k, form in enumerate(pieces.values()))
+        self.ufl_forms = {"field_kinematics": field_kinematics, "field_dynamics": field_dynamics,
+                          "resultants": resultants}
         self.forms = {name: fem.form(form, jit_options=RESIDUAL_JIT_OPTIONS) for name, form in self.ufl_forms.items()}
-        self._port_vector = fem.Function(self.port_space)
+        self._resultant_vector = fem.Function(self.resultant_space).x
         self._field_rows = [fem.Function(V).x for V in self.spaces[:2]]  # work vectors of residual_blocks
         self._rigid_mass = {b: _rigid_mass_matrix(self.scene.bodies[b]) for b in self.rigid}
         self._rigid_gravity = {b: _rigid_gravity_gradient(self.scene.bodies[b]) for b in self.rigid}
 
     # --- port data and resultants -----------------------------------------------
     def _port_rows(self, frames: chain.Frames, gq: np.ndarray, gw: np.ndarray) -> np.ndarray:
-        """(N, port size) port data of every body from a sweep and the globals."""
+        """(N, ..., port size) port data of every body from a sweep and the globals."""
         lay = self.port
-        rows = np.zeros((len(self.scene.bodies), lay.size), dtype=np.result_type(frames.s, gq, gw))
-        rows[:, :6] = frames.s
-        g = np.asarray(self.scene.model.gravity, dtype=float)
-        rows[:, lay.gravity] = frames.A @ g
-        rows[:, lay.height] = frames.R @ g
-        for b in self.flexible:
-            slot = self.layout.get(f"tip{b + 1}")
-            comps = list(slot.components)
-            rows[b, lay.tip_q.start + np.array(comps)] = gq[slot.q]
-            rows[b, lay.tip_w.start + np.array(comps)] = gw[slot.w]
+        rows = np.zeros(frames.s.shape[:-1] + (lay.size,), dtype=np.result_type(frames.s, gq, gw))
+        rows[..., :6] = frames.s
+        if self.scene.model.has_gravity:
+            rows[..., lay.gravity] = chain.mv(frames.A, self._gravity)
+            rows[..., lay.height] = frames.R @ self._gravity
+        tip = self._tip
+        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(gq[..., tip["q"]], -1, 0)
+        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(gw[..., tip["w"]], -1, 0)
         return rows
 
     def _set_port(self, function: fem.Function, rows: np.ndarray) -> None:
-        values = function.x.array.reshape(-1, self.port.size)
-        inside = self.body_of_cell >= 0
-        values[inside] = rows[self.body_of_cell[inside]]
+        values = self._views.get(id(function))
+        if values is None:
+            values = self._views[id(function)] = function.x.array.reshape(-1, self.port.size)
+        values[self._body_cells] = rows[self._cell_bodies]
 
-    def _resultants(self, form) -> np.ndarray:
-        """Assemble a port-resultant form and sum it per body: (N, port size)."""
-        vec = self._port_vector.x
-        vec.array[:] = 0.0
-        fem.assemble_vector(vec.array, form)
-        vec.scatter_reverse(la.InsertMode.add)
+    def _cell_sum(self):
+        """(N, owned cells) sparse matrix summing cellwise values per body."""
+        import scipy.sparse
+
         n_owned = self.port_space.dofmap.index_map.size_local
-        cells = vec.array.reshape(-1, self.port.size)[:n_owned]
         owners = self.body_of_cell[:n_owned]
-        out = np.zeros((len(self.scene.bodies), self.port.size))
-        np.add.at(out, owners[owners >= 0], cells[owners >= 0])
-        return self.comm.allreduce(out, op=MPI.SUM)
+        cells = np.flatnonzero(owners >= 0)
+        return scipy.sparse.csr_matrix((np.ones(cells.size), (owners[cells], cells)),
+                                       shape=(len(self.scene.bodies), n_owned))
 
     # --- loads of the global rows -------------------------------------------------
     def _build_global_loads(self) -> None:
@@ -318,9 +357,12 @@ class BodySystem:
         from .integrate import load_source  # integrate imports the systems
 
         self.load_laws: list[tuple[np.ndarray, int, object]] = []  # (target, index, law or callable)
-        self.joint_torque = {}
+        self.joint_torque = {}  # views of one flat array (the rows in direct_force)
+        self._torques = np.zeros(sum(len(joint.torques) for _, joint in self.joints()))
+        start = 0
         for name, joint in self.joints():
-            values = np.zeros(len(joint.torques))
+            values = self._torques[start:start + len(joint.torques)]
+            start += len(joint.torques)
             self.joint_torque[name] = values
             self.load_laws += [(values, k, law) for k, law in enumerate(joint.torques)]
         self.base_load = None
@@ -356,171 +398,231 @@ class BodySystem:
             if value is not None:
                 const.value = value
 
-    # --- the global rows -------------------------------------------------------------
-    def directions(self, q: np.ndarray, w: np.ndarray):
-        """Test directions as matrices over the speed tests: ``D``, ``D_h`` (nw x nw), ``D_q`` (nq x nw),
-        ``D_pi`` (npert x nw) - :meth:`dolfmb.system.System._directions` in numpy."""
-        lay = self.layout
-        dtype = np.result_type(q, w)  # complex for complex-step derivatives
-        D = np.eye(lay.nw, dtype=dtype)
-        Dh = np.zeros((lay.nw, lay.nw), dtype=dtype)
-        Dq = np.zeros((lay.nq, lay.nw), dtype=dtype)
-        Dpi = np.zeros((lay.npert, lay.nw), dtype=dtype)
-        for slot in lay.slots:
-            w0 = slot.w.start
-            if slot.kind == "base-free":
-                qs = q[slot.q]
-                A1 = chain.quaternion_dcm(qs[3:7])[0]
-                KR = chain.skew(qs[:3])
-                D[w0:w0 + 3, w0:w0 + 3] = A1  # D_V = A1 (dP + dH x R1), D_W = A1 dH
-                D[w0:w0 + 3, w0 + 3:w0 + 6] = -A1 @ KR
-                D[w0 + 3:w0 + 6, w0:w0 + 3] = 0.0
-                D[w0 + 3:w0 + 6, w0 + 3:w0 + 6] = A1
-                Dq[slot.q.start:slot.q.start + 3, w0:w0 + 3] = np.eye(3)
-                Dq[slot.q.start:slot.q.start + 3, w0 + 3:w0 + 6] = -KR
-                Dpi[slot.pert, w0 + 3:w0 + 6] = A1
-            elif slot.kind == "spherical":
-                Dh[slot.w, slot.w] = -chain.skew(w[slot.w])  # t x omega
-                Dpi[slot.pert, slot.w] = np.eye(3)
-            else:
-                n = slot.w.stop - slot.w.start
-                Dq[slot.q, slot.w] = np.eye(n)
-        return D, Dh, Dq, Dpi
+    # --- the global rows: index data ---------------------------------------------------
+    def _build_row_data(self) -> None:
+        """Index arrays and stacked constants of the global rows (built once): the rows are then a
+        few vectorised numpy operations over all bodies, plus the O(N) sweeps."""
+        lay, port = self.layout, self.port
+        self._flex = np.array(self.flexible, dtype=int)
+        self._rig = np.array(self.rigid, dtype=int)
+        tq, tw, body, pq, pw = [], [], [], [], []
+        for b in self.flexible:
+            slot = lay.get(f"tip{b + 1}")
+            for i, comp in enumerate(slot.components):
+                tq.append(slot.q.start + i)
+                tw.append(slot.w.start + i)
+                body.append(b)
+                pq.append(port.tip_q.start + comp)
+                pw.append(port.tip_w.start + comp)
+        self._tip = {"q": np.array(tq, dtype=int), "w": np.array(tw, dtype=int), "body": np.array(body, dtype=int),
+                     "port_q": np.array(pq, dtype=int), "port_w": np.array(pw, dtype=int)}
+        # slots whose coordinates are true generalized coordinates of their speeds (hinge angles, tips)
+        same = [(slot.q, slot.w) for slot in lay.slots if slot.kind in ("hinge", "tip")]
+        self._plain_q = np.array([i for qs, _ in same for i in range(qs.start, qs.stop)], dtype=int)
+        self._plain_w = np.array([i for _, ws in same for i in range(ws.start, ws.stop)], dtype=int)
+        self._free = [slot for slot in lay.slots if slot.kind == "base-free"]
+        self._spherical = [slot for slot in lay.slots if slot.kind == "spherical"]
+        self._rigid_masses = np.array([self._rigid_mass[b] for b in self.rigid]).reshape(-1, 6, 6)
+        self._rigid_gravities = np.array([self._rigid_gravity[b] for b in self.rigid]).reshape(-1, 4)
+        self._gravity = np.asarray(self.scene.model.gravity, dtype=float)
+        springs = [(self.layout.get(name).q.start + k, stiffness, neutral) for name, joint in self.joints()
+                   for k, (stiffness, neutral) in enumerate(zip(joint.stiffness or (), joint.neutral_angles or ()))
+                   if stiffness > 0]
+        self._springs = tuple(np.array(col, dtype=int if k == 0 else float).reshape(-1)
+                              for k, col in enumerate(zip(*springs) if springs else ((), (), ())))
+        dampers = [(self.layout.get(name).w.start + k, c) for name, joint in self.joints()
+                   for k, c in enumerate(joint.damping) if c > 0]
+        self._dampers = (np.array([i for i, _ in dampers], dtype=int), np.array([c for _, c in dampers], dtype=float))
+        # hinge torques: one flat array, joint_torque[name] are views of it
+        rows = [self.layout.get(name).w.start + k for name, values in self.joint_torque.items()
+                for k in range(len(values))]
+        self._torque_rows = np.array(rows, dtype=int)
 
-    def direction_rate(self, q: np.ndarray, q_rate: np.ndarray) -> np.ndarray:
-        """``dD/dt`` along the coordinate rate (only the free base's directions depend on the state)."""
-        out = np.zeros((self.layout.nw, self.layout.nw), dtype=np.result_type(q, q_rate))
-        for slot in self.layout.slots:
-            if slot.kind == "base-free":
-                w0 = slot.w.start
-                qs, qd = q[slot.q], q_rate[slot.q]
-                A1, dA1 = chain.quaternion_dcm(qs[3:7])
-                A1_rate = dA1 @ qd[3:7]
-                KR, KR_rate = chain.skew(qs[:3]), chain.skew(qd[:3])
-                out[w0:w0 + 3, w0:w0 + 3] = A1_rate
-                out[w0:w0 + 3, w0 + 3:w0 + 6] = -A1_rate @ KR - A1 @ KR_rate
-                out[w0 + 3:w0 + 6, w0 + 3:w0 + 6] = A1_rate
+    # --- the global rows: test directions (57) ---------------------------------------
+    # Batch-agnostic like dolfmb.chain: global vectors (..., n), per-body arrays (N, ..., components);
+    # the Jacobian evaluates many states (complex-step columns) or many resultants in one call.
+    def _base_attitude(self, slot, q):
+        qs = q[..., slot.q]
+        return chain.quaternion_dcm(qs[..., 3:7], derivative=False), chain.hat(qs[..., :3])
+
+    @staticmethod
+    def _like(x: np.ndarray, *others: np.ndarray) -> np.ndarray:
+        """A writable copy of the global vector(s) ``x`` broadcast over the batch axes of ``others``."""
+        batch = np.broadcast_shapes(x.shape[:-1], *(o.shape[:-1] for o in others))
+        return np.array(np.broadcast_to(x, batch + x.shape[-1:]), dtype=np.result_type(x, *others))
+
+    def directions_transposed(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``D^T x``: the speed rows of a speed-conjugate ``x`` (..., nw). ``D`` is the identity but for a
+        free base, whose rows are its inertial momentum and moment about the origin:
+        ``D_V = A1 (dP + dH x R1)``, ``D_W = A1 dH`` (:meth:`dolfmb.system.System._directions`)."""
+        if not self._free:
+            return x
+        out = self._like(x, q)
+        for slot in self._free:
+            A1, KR = self._base_attitude(slot, q)
+            w0 = slot.w.start
+            xV, xW = x[..., w0:w0 + 3], x[..., w0 + 3:w0 + 6]
+            out[..., w0:w0 + 3] = chain.mv(chain.tr(A1), xV)
+            out[..., w0 + 3:w0 + 6] = chain.mv(KR @ chain.tr(A1), xV) + chain.mv(chain.tr(A1), xW)
+        return out
+
+    def direction_rate_transposed(self, q: np.ndarray, q_rate: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``(dD/dt)^T x`` along the coordinate rate (only a free base's directions depend on the state)."""
+        out = np.zeros_like(self._like(x, q, q_rate))
+        for slot in self._free:
+            w0 = slot.w.start
+            qs, qd = q[..., slot.q], q_rate[..., slot.q]
+            A1, dA1 = chain.quaternion_dcm(qs[..., 3:7])
+            A1_rate = np.einsum("...ijk,...k->...ij", dA1, qd[..., 3:7])
+            KR, KR_rate = chain.hat(qs[..., :3]), chain.hat(qd[..., :3])
+            xV, xW = x[..., w0:w0 + 3], x[..., w0 + 3:w0 + 6]
+            out[..., w0:w0 + 3] = chain.mv(chain.tr(A1_rate), xV)
+            out[..., w0 + 3:w0 + 6] = (chain.mv(KR @ chain.tr(A1_rate) + KR_rate @ chain.tr(A1), xV)
+                                       + chain.mv(chain.tr(A1_rate), xW))
+        return out
+
+    def hamel_transposed(self, w: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """``D_h^T m``: ``omega x dT/domega`` of the 3-axis hinges (58), zero elsewhere."""
+        out = np.zeros_like(self._like(m, w))
+        for slot in self._spherical:
+            out[..., slot.w] = chain.cross(w[..., slot.w], m[..., slot.w])
+        return out
+
+    def coordinate_rows(self, q: np.ndarray, ell: np.ndarray) -> np.ndarray:
+        """``D_q^T l_q + D_pi^T l_pi`` of a coordinate gradient ``ell`` (..., nz): to the speed rows, with
+        the virtual rotations of 3-axis rotations (``B^T dL/dq`` of (57))."""
+        nq = self.layout.nq
+        batch = np.broadcast_shapes(q.shape[:-1], ell.shape[:-1])
+        out = np.zeros(batch + (self.layout.nw,), dtype=np.result_type(q, ell))
+        out[..., self._plain_w] = ell[..., self._plain_q]
+        for slot in self._free:
+            A1, KR = self._base_attitude(slot, q)
+            w0, q0 = slot.w.start, slot.q.start
+            out[..., w0:w0 + 3] += ell[..., q0:q0 + 3]
+            out[..., w0 + 3:w0 + 6] += (chain.mv(KR, ell[..., q0:q0 + 3])
+                                        + chain.mv(chain.tr(A1), ell[..., nq + slot.pert.start:nq + slot.pert.stop]))
+        for slot in self._spherical:
+            out[..., slot.w] += ell[..., nq + slot.pert.start:nq + slot.pert.stop]
         return out
 
     def kinematic_rows(self, q, w, q_rate) -> np.ndarray:
         """``dq/dt - B(q) w`` (41b, 76a-d) of the globals."""
-        out = np.empty(self.layout.nq, dtype=np.result_type(q, w, q_rate))
-        for slot in self.layout.slots:
-            qs, ws, qd = q[slot.q], w[slot.w], q_rate[slot.q]
-            if slot.kind == "base-free":
-                A1 = chain.quaternion_dcm(qs[3:7])[0]
-                out[slot.q.start:slot.q.start + 3] = qd[:3] - A1.T @ ws[:3]
-                out[slot.q.start + 3:slot.q.stop] = qd[3:7] - _quaternion_rate(qs[3:7], ws[3:6])
-            elif slot.kind == "spherical":
-                out[slot.q] = qd - _quaternion_rate(qs, ws)
-            else:
-                out[slot.q] = qd - ws
+        out = np.array(self._like(q_rate, q, w))
+        out[..., self._plain_q] = q_rate[..., self._plain_q] - w[..., self._plain_w]
+        for slot in self._free:
+            qs, ws, qd = q[..., slot.q], w[..., slot.w], q_rate[..., slot.q]
+            A1 = chain.quaternion_dcm(qs[..., 3:7], derivative=False)
+            out[..., slot.q.start:slot.q.start + 3] = qd[..., :3] - chain.mv(chain.tr(A1), ws[..., :3])
+            out[..., slot.q.start + 3:slot.q.stop] = qd[..., 3:7] - _quaternion_rate(qs[..., 3:7], ws[..., 3:6])
+        for slot in self._spherical:
+            out[..., slot.q] = q_rate[..., slot.q] - _quaternion_rate(q[..., slot.q], w[..., slot.w])
         return out
 
-    def _sigma(self) -> np.ndarray:
-        """Port components that are speeds: V_o, Omega_r and the tip rates."""
-        return np.r_[0:6, self.port.tip_w.start:self.port.tip_w.stop]
-
-    def speed_map(self, T: np.ndarray, b: int, tips: bool = True) -> np.ndarray:
-        """``Tp_b = dsigma_b/dw`` (6 + n_f, nw): frame speeds, then the tip rates of flexible body ``b``.
-
-        With ``tips=False`` the (constant) tip rows are left zero: the map of a rate ``dT/dt``.
-        """
-        out = np.zeros((6 + self.bm.n_fields, self.layout.nw), dtype=T.dtype)
-        out[:6] = T[b]
+    # --- the global rows: resultants through the chain -------------------------------
+    def speeds_conjugate(self, T: np.ndarray, resultant: np.ndarray, tips: bool = True) -> np.ndarray:
+        """``sum_b Tp_b^T r_b[sigma]`` over the flexible bodies, ``Tp_b = dsigma_b/dw`` (the frame speeds
+        ``T_b``, then the tip rates; with ``tips=False`` the constant tip rows are left out: the map of a
+        rate ``dT/dt``): a speed-conjugate resultant (N, ..., P) mapped to the global speeds (..., nw)."""
+        F = self._flex
+        out = np.einsum("n...ij,n...i->...j", T[F], resultant[F, ..., :6])
         if tips:
-            slot = self.layout.get(f"tip{b + 1}")
-            for i, comp in enumerate(slot.components):
-                out[6 + comp, slot.w.start + i] = 1.0
+            tip = self._tip
+            out = out + self._tip_values(resultant, tip["port_w"], tip["w"], out.shape)
         return out
 
-    def _through_speeds(self, T: np.ndarray, resultant: np.ndarray, tips: bool = True) -> np.ndarray:
-        """``sum_b Tp_b^T r_b[sigma]``: a speed-conjugate resultant mapped to the global speeds."""
-        sigma = self._sigma()
-        out = 0.0
-        for b in self.flexible:
-            out = out + np.tensordot(self.speed_map(T, b, tips), resultant[b, sigma], axes=(0, 0))
+    def _tip_values(self, per_body: np.ndarray, ports: np.ndarray, rows: np.ndarray, shape) -> np.ndarray:
+        """The tips' port components of a per-body array (N, ..., P) placed in a global vector ``shape``."""
+        out = np.zeros(shape, dtype=per_body.dtype)
+        out[..., rows] = np.moveaxis(per_body[self._tip["body"], ..., ports], 0, -1)
         return out
 
-    def _rigid_momentum(self, frames: chain.Frames) -> np.ndarray:
+    def _rigid_momentum(self, T: np.ndarray, s: np.ndarray) -> np.ndarray:
         """``sum_b T_b^T M_b s_b`` of the rigid bodies (forms.rigid_kinetic_energy)."""
-        out = np.zeros(self.layout.nw, dtype=frames.T.dtype)
-        for b in self.rigid:
-            out = out + frames.T[b].T @ (self._rigid_mass[b] @ frames.s[b])
-        return out
+        R = self._rig
+        if not R.size:
+            return np.zeros(T.shape[1:-2] + T.shape[-1:], dtype=T.dtype)
+        return np.einsum("n...ji,njk,n...k->...i", T[R], self._rigid_masses, s[R])
 
-    def coordinate_gradient(self, frames: chain.Frames, lagrangian: np.ndarray, q: np.ndarray,
+    def coordinate_gradient(self, frames: chain.Frames, lagrangian: np.ndarray, q: np.ndarray, w: np.ndarray,
                             direct: bool = True) -> np.ndarray:
-        """``l = dL/dz`` at fixed w (nz, ...): through the port speeds, the tip values and gravity; with
-        ``direct`` also the rigid bodies and the hinge springs (terms that need no resultant)."""
-        lay = self.port
-        g = np.asarray(self.scene.model.gravity, dtype=float)
-        out = 0.0
-        for b in self.flexible:
-            out = out + np.tensordot(frames.Z[b], lagrangian[b, :6], axes=(0, 0))
-            out = out + np.tensordot(np.einsum("ijk,j->ik", frames.dA[b], g), lagrangian[b, lay.gravity], axes=(0, 0))
-            out = out + np.tensordot(g @ frames.dR[b], lagrangian[b, lay.height], axes=0)
-            slot = self.layout.get(f"tip{b + 1}")
-            tip = np.zeros((self.topology.nz,) + lagrangian.shape[2:], dtype=lagrangian.dtype)
-            tip[slot.q] = lagrangian[b, lay.tip_q.start + np.array(slot.components)]
-            out = out + tip
-        if direct:
-            for b in self.rigid:
-                out = out + frames.Z[b].T @ (self._rigid_mass[b] @ frames.s[b])
-                # L = T - P with P(A g, g . R_o) of forms.rigid_gravity_potential (linear in both)
-                dP = self._rigid_gravity[b]
-                out = out - (np.einsum("ijk,j->ik", frames.dA[b], g).T @ dP[:3] + (g @ frames.dR[b]) * dP[3])
-            springs = np.zeros(self.topology.nz, dtype=q.dtype)
-            for name, joint in self.joints():
-                slot = self.layout.get(name)
-                for k, (stiffness, neutral) in enumerate(zip(joint.stiffness or (), joint.neutral_angles or ())):
-                    springs[slot.q.start + k] -= stiffness * (q[slot.q.start + k] - neutral)
-            out = out + springs
+        """``l = dL/dz`` at fixed w (..., nz): through the port speeds, the tip values and gravity, by the
+        backward sweep (78) of :func:`dolfmb.chain.pullback`, O(N); with ``direct`` also the rigid bodies
+        and the hinge springs (terms that need no resultant)."""
+        lay, F, R = self.port, self._flex, self._rig
+        g = self._gravity
+        gravity = self.scene.model.has_gravity
+        n = len(self.scene.bodies)
+        batch = np.broadcast_shapes(frames.A.shape[1:-2], lagrangian.shape[1:-1], q.shape[:-1])
+        dtype = np.result_type(lagrangian, frames.A, q)
+
+        def bodies(x, tail):  # (n', [batch], *tail) -> (n', *batch, *tail)
+            x = x.reshape(x.shape[:1] + (1,) * (len(batch) + 1 + len(tail) - x.ndim) + x.shape[1:])
+            return np.broadcast_to(x, x.shape[:1] + batch + tail)
+
+        cot_s = np.zeros((n,) + batch + (6,), dtype=dtype)
+        cot_s[F] = bodies(lagrangian[F, ..., :6], (6,))
+        cot_A = np.zeros((n,) + batch + (3, 3), dtype=dtype) if gravity else None
+        cot_R = np.zeros((n,) + batch + (3,), dtype=dtype) if gravity else None
+        if gravity:  # d(A g)/dA and d(g . R_o)/dR_o
+            cot_A[F] = bodies(lagrangian[F, ..., lay.gravity][..., :, None] * g, (3, 3))
+            cot_R[F] = bodies(lagrangian[F, ..., lay.height][..., None] * g, (3,))
+        if direct and R.size:  # rigid: L = T - P, P linear in (A g, g . R_o)
+            cot_s[R] += bodies(np.einsum("nij,n...j->n...i", self._rigid_masses, frames.s[R]), (6,))
+            if gravity:
+                dP = self._rigid_gravities
+                cot_A[R] -= bodies(dP[:, :3, None] * g, (3, 3))
+                cot_R[R] -= bodies(dP[:, 3:4] * g, (3,))
+        out = chain.pullback(self.topology, frames, w, cot_s, cot_A, cot_R)[1]
+        tip = self._tip
+        out = out + self._tip_values(lagrangian, tip["port_q"], tip["q"], out.shape)
+        if direct and self._springs[0].size:
+            index, stiffness, neutral = self._springs
+            out[..., index] -= stiffness * (q[..., index] - neutral)
         return out
 
     def direct_force(self, frames: chain.Frames, w: np.ndarray) -> np.ndarray:
         """Generalized forces that need no resultant: hinge torques and dampers, base loads (27)."""
-        f = np.zeros(self.layout.nw, dtype=np.result_type(w, frames.T))
-        for name, joint in self.joints():
-            slot = self.layout.get(name)
-            f[slot.w.start:slot.w.start + len(self.joint_torque[name])] += self.joint_torque[name]
-            for k, c in enumerate(joint.damping):
-                f[slot.w.start + k] -= c * w[slot.w.start + k]
+        f = np.zeros(frames.s.shape[1:-1] + (self.layout.nw,), dtype=np.result_type(w, frames.T))
+        f[..., self._torque_rows] += self._torques
+        index, damping = self._dampers
+        f[..., index] -= damping * w[..., index]
         if self.base_load is not None:
-            f += frames.T[0].T @ self.base_load
+            f += chain.mv(chain.tr(frames.T[0]), self.base_load)
         return f
 
     # --- kinematics, ports and resultants of a state ----------------------------------
     def _globals(self):
-        lay = self.layout
-        gq, gw = self.state[2].x.array[:lay.nq], self.state[3].x.array[:lay.nw]
-        gq_rate, gw_rate = self.rates[2].x.array[:lay.nq], self.rates[3].x.array[:lay.nw]
-        return gq.copy(), gw.copy(), gq_rate.copy(), gw_rate.copy()
+        """Copies of (gq, gw) and their rates."""
+        if not hasattr(self, "_global_views"):
+            lay = self.layout
+            self._global_views = (self.state[2].x.array[:lay.nq], self.state[3].x.array[:lay.nw],
+                                  self.rates[2].x.array[:lay.nq], self.rates[3].x.array[:lay.nw])
+        return tuple(v.copy() for v in self._global_views)
 
-    def kinematics(self, q, w, q_rate, w_rate, end_derivatives: bool = False) -> dict:
-        """The sweeps the residual needs: ``"y"`` with its z-derivatives (and, for alpha, its rates);
-        for the midpoint rule also ``"plus"`` and ``"minus"`` at ``y +- dt/2 ydot``. Values: (frames, q, w)."""
+    def kinematics(self, q, w, q_rate, w_rate) -> dict:
+        """The sweeps of a state (or of a batch of states, leading axes): ``"y"`` (for alpha with its
+        rates); for the midpoint rule also ``"plus"`` and ``"minus"`` at ``y +- dt/2 ydot``. Values:
+        (frames, q, w)."""
         top = self.topology
         if not self.conservative:
-            frames = chain.sweep(top, q, w, self.prescribed, derivatives=True, q_rate=q_rate, w_rate=w_rate,
+            frames = chain.sweep(top, q, w, self.prescribed, q_rate=q_rate, w_rate=w_rate,
                                  prescribed_rate=self.prescribed_rate)
             return {"y": (frames, q, w)}
-        kin = {"y": (chain.sweep(top, q, w, self.prescribed, derivatives=True), q, w)}
+        kin = {"y": (chain.sweep(top, q, w, self.prescribed), q, w)}
         h = 0.5 * float(self.dt.value)
         for key, sign, data in (("plus", 1, self.prescribed_plus), ("minus", -1, self.prescribed_minus)):
             qs, ws = q + sign * h * q_rate, w + sign * h * w_rate
-            kin[key] = (chain.sweep(top, qs, ws, data, derivatives=end_derivatives), qs, ws)
+            kin[key] = (chain.sweep(top, qs, ws, data), qs, ws)
         return kin
 
     def port_rate_rows(self, frames: chain.Frames, q_rate: np.ndarray, w_rate: np.ndarray) -> np.ndarray:
-        """(N, port size) rates of the port data (alpha): ds/dt, the tip rates; gravity terms need none."""
-        rows = np.zeros((len(self.scene.bodies), self.port.size), dtype=np.result_type(frames.s_rate, q_rate, w_rate))
-        rows[:, :6] = frames.s_rate
-        for b in self.flexible:
-            slot = self.layout.get(f"tip{b + 1}")
-            comps = np.array(slot.components)
-            rows[b, self.port.tip_q.start + comps] = q_rate[slot.q]
-            rows[b, self.port.tip_w.start + comps] = w_rate[slot.w]
+        """(N, ..., port size) rates of the port data (alpha): ds/dt, the tip rates; gravity terms need none."""
+        rows = np.zeros(frames.s_rate.shape[:-1] + (self.port.size,),
+                        dtype=np.result_type(frames.s_rate, q_rate, w_rate))
+        rows[..., :6] = frames.s_rate
+        tip = self._tip
+        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(q_rate[..., tip["q"]], -1, 0)
+        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(w_rate[..., tip["w"]], -1, 0)
         return rows
 
     def set_ports(self, kin: dict, q_rate: np.ndarray, w_rate: np.ndarray) -> None:
@@ -537,20 +639,17 @@ class BodySystem:
     def resultants(self) -> dict[str, np.ndarray]:
         """Port resultants summed per body, (N, port size) each: ``lagrangian`` dL/dport, ``forcing``,
         and ``momentum`` dT/dport with ``momentum_rate`` (alpha) or ``momentum_plus``/``_minus`` at
-        ``y +- dt/2 ydot`` (midpoint)."""
-        res = {"lagrangian": self._resultants(self.forms["lagrangian"])}
-        if "forcing" in self.forms:
-            res["forcing"] = self._resultants(self.forms["forcing"])
-        if self.conservative:
-            for key, sign, function in (("momentum", 0, self.port_values), ("momentum_plus", 1, self.port_plus),
-                                        ("momentum_minus", -1, self.port_minus)):
-                self.sign.value = float(sign)
-                self._port_shift.x.array[:] = function.x.array
-                res[key] = self._resultants(self.forms["momentum_shifted"])
-        else:
-            res["momentum"] = self._resultants(self.forms["momentum"])
-            res["momentum_rate"] = self._resultants(self.forms["momentum_rate"])
-        return res
+        ``y +- dt/2 ydot`` (midpoint). One assembly of the stacked form, one sum over all ranks."""
+        vec = self._resultant_vector
+        vec.array[:] = 0.0
+        fem.assemble_vector(vec.array, self.forms["resultants"])
+        vec.scatter_reverse(la.InsertMode.add)
+        n_owned = self.port_space.dofmap.index_map.size_local
+        k, P = len(self.resultant_names), self.port.size
+        sums = self._cells_to_bodies @ vec.array[:n_owned * k * P].reshape(n_owned, k * P)
+        if self.comm.size > 1:
+            sums = self.comm.allreduce(sums, op=MPI.SUM)
+        return {name: sums[:, j * P:(j + 1) * P] for j, name in enumerate(self.resultant_names)}
 
     # --- the global rows ---------------------------------------------------------------
     def global_dynamics(self, kin: dict, q_rate: np.ndarray, res: dict, direct: bool = True) -> np.ndarray:
@@ -560,30 +659,32 @@ class BodySystem:
         ``direct`` the terms that need no resultant are added (rigid bodies, springs, hinge loads).
         """
         frames, q, w = kin["y"]
-        nq = self.layout.nq
-        D, Dh, Dq, Dpi = self.directions(q, w)
-        m = self._through_speeds(frames.T, res["momentum"]) + (self._rigid_momentum(frames) if direct else 0.0)
+        m = self.speeds_conjugate(frames.T, res["momentum"])
+        if direct:
+            m = m + self._rigid_momentum(frames.T, frames.s)
         if self.conservative:
             rate = 0.0
             for key, sign in (("plus", 1), ("minus", -1)):
-                fr, qs, ws = kin[key]
-                ms = self._through_speeds(fr.T, res[f"momentum_{key}"]) + (self._rigid_momentum(fr) if direct else 0.0)
-                rate = rate + sign * (self.directions(qs, ws)[0].T @ ms)
+                fr, qs, _ = kin[key]
+                ms = self.speeds_conjugate(fr.T, res[f"momentum_{key}"])
+                if direct:
+                    ms = ms + self._rigid_momentum(fr.T, fr.s)
+                rate = rate + sign * self.directions_transposed(qs, ms)
             rate = rate * float(self.inv_dt.value)
         else:
-            m_rate = (self._through_speeds(frames.T_rate, res["momentum"], tips=False)
-                      + self._through_speeds(frames.T, res["momentum_rate"]))
-            if direct:
-                for b in self.rigid:
-                    M = self._rigid_mass[b]
-                    m_rate = m_rate + frames.T_rate[b].T @ (M @ frames.s[b]) + frames.T[b].T @ (M @ frames.s_rate[b])
-            rate = self.direction_rate(q, q_rate).T @ m + D.T @ m_rate
-        ell = self.coordinate_gradient(frames, res["lagrangian"], q, direct)
-        f = self._through_speeds(frames.T, res["forcing"]) if "forcing" in res else 0.0
+            m_rate = (self.speeds_conjugate(frames.T_rate, res["momentum"], tips=False)
+                      + self.speeds_conjugate(frames.T, res["momentum_rate"]))
+            if direct and self._rig.size:
+                R, M = self._rig, self._rigid_masses
+                m_rate = (m_rate + np.einsum("n...ji,njk,n...k->...i", frames.T_rate[R], M, frames.s[R])
+                          + np.einsum("n...ji,njk,n...k->...i", frames.T[R], M, frames.s_rate[R]))
+            rate = self.direction_rate_transposed(q, q_rate, m) + self.directions_transposed(q, m_rate)
+        ell = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
+        out = rate + self.hamel_transposed(w, m) - self.coordinate_rows(q, ell)
+        f = self.speeds_conjugate(frames.T, res["forcing"]) if "forcing" in res else None
         if direct:
-            f = f + self.direct_force(frames, w)
-        forces = 0.0 if np.isscalar(f) else D.T @ f  # no loads, damping or hinge loads on these rows
-        return rate + Dh.T @ m - Dq.T @ ell[:nq] - Dpi.T @ ell[nq:] - forces
+            f = self.direct_force(frames, w) if f is None else f + self.direct_force(frames, w)
+        return out if f is None else out - self.directions_transposed(q, f)
 
     # --- the whole residual --------------------------------------------------------
     def residual_blocks(self) -> list[np.ndarray]:
@@ -613,151 +714,244 @@ class BodySystem:
         return {"port": self.port_values, "port_rate": self.port_rate}
 
     def _build_jacobian_forms(self) -> None:
-        """dF/dU + shift dF/d(dU/dt) of every residual and resultant form: by the fields (UFL), and by
-        the port data (DG0 trial functions), dropping what vanishes identically."""
+        """dF/dU + shift dF/d(dU/dt) of the field rows and of the stacked resultants: by the fields
+        (UFL), and by all port data at once (a stacked DG0 trial function: one matrix per row block),
+        dropping what vanishes identically."""
         from ufl.algorithms import expand_derivatives
 
         self.shift = fem.Constant(self.bm.mesh, 1.0)
         fq, fw, _, _ = self.state
         fq_rate, fw_rate, _, _ = self.rates
         trials = {"fq": ufl.TrialFunction(self.spaces[0]), "fw": ufl.TrialFunction(self.spaces[1])}
-        port_trial = ufl.TrialFunction(self.port_space)
-        ports = dict(self.port_functions(), port_shift=self._port_shift)
+        ports = list(self.port_functions().values())
+        P = self.port.size
+        stacked_trial = ufl.TrialFunction(_dg0(self.bm.mesh, len(ports) * P))
         self.jacobian_forms = {}
-        for name, form in self.ufl_forms.items():
+        for name in ("field_kinematics", "field_dynamics", "resultants"):
+            form = self.ufl_forms[name]
             for field, f, rate in (("fq", fq, fq_rate), ("fw", fw, fw_rate)):
                 block = expand_derivatives(ufl.derivative(form, f, trials[field])
                                            + self.shift * ufl.derivative(form, rate, trials[field]))
                 if not block.empty():
                     self.jacobian_forms[name, field] = fem.form(block, jit_options=JIT_OPTIONS)
-            for key, function in ports.items():
-                block = expand_derivatives(ufl.derivative(form, function, port_trial))
-                if not block.empty():
-                    self.jacobian_forms[name, key] = fem.form(block, jit_options=JIT_OPTIONS)
-        n_owned = self.port_space.dofmap.index_map.size_local
-        owners = self.body_of_cell[:n_owned]
-        P, n = self.port.size, len(self.scene.bodies)
-        cells = np.flatnonzero(owners >= 0)
-        rows = (owners[cells][:, None] * P + np.arange(P)).ravel()
-        cols = (cells[:, None] * P + np.arange(P)).ravel()
+            block = expand_derivatives(sum(
+                ufl.derivative(form, function, ufl.as_vector([stacked_trial[j * P + i] for i in range(P)]))
+                for j, function in enumerate(ports)))
+            if not block.empty():
+                self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JIT_OPTIONS)
+
+    def _body_sum(self, width: int):
+        """(N width) x (owned cells width) sparse matrix: per-body sums of cellwise vectors of ``width``."""
         import scipy.sparse
 
-        # per-body sums of the cellwise port dofs: (N P) x (cells P)
-        self._body_sum = scipy.sparse.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n * P, n_owned * P))
+        return scipy.sparse.kron(self._cells_to_bodies, scipy.sparse.identity(width), format="csr")
 
     def _matrix(self, key) -> object:
         """A Jacobian form assembled through PETSc (blocks of unequal block size), as scipy CSR (serial)."""
         import scipy.sparse
 
-        A = fem_petsc.assemble_matrix(self.jacobian_forms[key])
+        if not hasattr(self, "_matrices"):
+            self._matrices = {}
+        A = self._matrices.get(key)
+        if A is None:  # the sparsity pattern once
+            A = self._matrices[key] = fem_petsc.create_matrix(self.jacobian_forms[key])
+        A.zeroEntries()
+        fem_petsc.assemble_matrix(A, self.jacobian_forms[key])
         A.assemble()
         indptr, indices, values = A.getValuesCSR()
-        out = scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()), shape=A.getSize())
-        A.destroy()
-        return out
+        return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()), shape=A.getSize())
 
     def port_derivatives(self, q, w, q_rate, w_rate, shift: float):
         """d(port data)/d(gq, gw) + shift d/d(dgq/dt, dgw/dt), (N, P, nq + nw) per port function,
-        and the complex-step columns of the global rows at fixed resultants."""
+        and the columns of the global rows at fixed resultants: by complex step, all columns in one
+        batched evaluation (exact to round-off: no subtraction)."""
         nq, nw = self.layout.nq, self.layout.nw
         h = 1e-30
         res = self.resultants()
-        columns = {name: np.zeros((len(self.scene.bodies), self.port.size, nq + nw)) for name in self.port_functions()}
-        kinematic = np.zeros((nq, nq + nw))
-        dynamic = np.zeros((nw, nq + nw))
-        for k in range(nq + nw):
-            e = np.zeros(nq + nw, dtype=complex)
-            e[k] = 1j * h
-            qc, wc = q + e[:nq], w + e[nq:]
-            qrc, wrc = q_rate + shift * e[:nq], w_rate + shift * e[nq:]
-            kin = self.kinematics(qc, wc, qrc, wrc)
-            frames = kin["y"][0]
-            columns["port"][:, :, k] = self._port_rows(frames, qc, wc).imag / h
-            if self.conservative:
-                for key in ("plus", "minus"):
-                    fr, qs, ws = kin[key]
-                    columns[f"port_{key}"][:, :, k] = self._port_rows(fr, qs, ws).imag / h
-            else:
-                columns["port_rate"][:, :, k] = self.port_rate_rows(frames, qrc, wrc).imag / h
-            kinematic[:, k] = self.kinematic_rows(qc, wc, qrc).imag / h
-            dynamic[:, k] = self.global_dynamics(kin, qrc, res).imag / h
+        e = 1j * h * np.eye(nq + nw)  # one row per column of the Jacobian
+        qc, wc = q + e[:, :nq], w + e[:, nq:]
+        qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
+        kin = self.kinematics(qc, wc, qrc, wrc)
+        frames = kin["y"][0]
+
+        def columns_of(rows):  # (N, columns, P) -> (N, P, columns)
+            return np.moveaxis(rows.imag / h, 1, 2)
+
+        columns = {"port": columns_of(self._port_rows(frames, qc, wc))}
+        if self.conservative:
+            for key in ("plus", "minus"):
+                fr, qs, ws = kin[key]
+                columns[f"port_{key}"] = columns_of(self._port_rows(fr, qs, ws))
+        else:
+            columns["port_rate"] = columns_of(self.port_rate_rows(frames, qrc, wrc))
+        kinematic = (self.kinematic_rows(qc, wc, qrc).imag / h).T
+        dynamic = (self.global_dynamics(kin, qrc, res).imag / h).T
         return columns, kinematic, dynamic
 
-    def jacobian_blocks(self, shift: float) -> list[list[object]]:
+    def jacobian_blocks(self, shift: float, fe_blocks: bool = True) -> list[list[object]]:
         """dF/dY + shift dF/d(dY/dt) at the loaded state by the chain rule (serial; no boundary rows).
 
-        FE x FE blocks sparse (scipy CSR), the others dense: rows and columns of the globals are the
-        coordinates gq and the speeds gw in the layout's order.
+        FE x FE blocks sparse (scipy CSR; only with ``fe_blocks``), the others dense: rows and columns
+        of the globals are the coordinates gq and the speeds gw in the layout's order.
         """
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
         self.shift.value = shift
         nq, nw = self.layout.nq, self.layout.nw
         N, P = len(self.scene.bodies), self.port.size
+        names = self.resultant_names
         q, w, q_rate, w_rate = self._globals()
-        kin = self.kinematics(q, w, q_rate, w_rate, end_derivatives=True)
+        kin = self.kinematics(q, w, q_rate, w_rate)
         self.set_ports(kin, q_rate, w_rate)
         dport, kinematic, dynamic = self.port_derivatives(q, w, q_rate, w_rate, shift)
-        S = self._body_sum
+        # d(port data)/d(globals) of all port functions, body by body: (N kp P, nq + nw)
+        kp = len(dport)
+        stacked = np.stack(list(dport.values()), axis=1).reshape(N * kp * P, nq + nw)
         blocks = [[None] * 4 for _ in range(4)]
         for row, name in ((0, "field_kinematics"), (1, "field_dynamics")):
             for col, field in ((0, "fq"), (1, "fw")):
-                if (name, field) in self.jacobian_forms:
+                if fe_blocks and (name, field) in self.jacobian_forms:
                     blocks[row][col] = self._matrix((name, field))
-            border = 0.0
-            for key, columns in dport.items():
-                if (name, key) in self.jacobian_forms:
-                    border = border + (self._matrix((name, key)) @ S.T) @ columns.reshape(N * P, nq + nw)
-            if not np.isscalar(border):
+            if (name, "ports") in self.jacobian_forms:
+                border = (self._matrix((name, "ports")) @ self._body_sum(kp * P).T) @ stacked
                 blocks[row][2], blocks[row][3] = border[:, :nq], border[:, nq:]
         blocks[2][2], blocks[2][3] = kinematic[:, :nq], kinematic[:, nq:]
 
-        # global rows: through the resultants (linear) and directly (complex step at fixed resultants)
-        by_fields, by_ports = {}, {}
-        for res_name, sign, port_key in self._resultant_sources():
-            form_name = "momentum_shifted" if sign is not None else res_name
-            if sign is not None:
-                self.sign.value = float(sign)
-                self._port_shift.x.array[:] = self.port_functions()[port_key].x.array
-            for field in ("fq", "fw"):
-                if (form_name, field) in self.jacobian_forms:
-                    n_field = self.spaces[0 if field == "fq" else 1].dofmap.index_map.size_local * self.bm.n_fields
-                    mat = (S @ self._matrix((form_name, field))).toarray()[:, :n_field]
-                    by_fields.setdefault(field, {})[res_name] = mat.reshape(N, P, -1)
-            total = np.zeros((N * P, nq + nw))
-            keys = [("port_shift", port_key)] if sign is not None else [(k, k) for k in dport]
-            for form_key, data_key in keys:
-                if (form_name, form_key) in self.jacobian_forms:
-                    total += (S @ self._matrix((form_name, form_key)) @ S.T) @ dport[data_key].reshape(N * P, -1)
-            by_ports[res_name] = total.reshape(N, P, -1)
-        names = [r for r, _, _ in self._resultant_sources()]
+        # global rows: linear in the resultants (through them), plus the chain itself at fixed resultants
+        k = len(names)
+        to_bodies = self._body_sum(k * P)
+
+        def split(matrix):  # (N k P, m) -> per resultant (N, m, P): m resultants, a batch of the rows
+            parts = np.asarray(matrix).reshape(N, k, P, -1)
+            return {r: np.moveaxis(parts[:, j], -1, 1) for j, r in enumerate(names)}
+
         for col, field in ((0, "fq"), (1, "fw")):
-            parts = by_fields.get(field, {})
-            if parts:
-                n_field = next(iter(parts.values())).shape[2]
-                full = {r: parts.get(r, np.zeros((N, P, n_field))) for r in names}
-                blocks[3][col] = self.global_dynamics(kin, q_rate, full, direct=False)
-        through_ports = self.global_dynamics(kin, q_rate, by_ports, direct=False)
-        blocks[3][2] = dynamic[:, :nq] + through_ports[:, :nq]
-        blocks[3][3] = dynamic[:, nq:] + through_ports[:, nq:]
+            if ("resultants", field) in self.jacobian_forms:
+                n_field = self.spaces[col].dofmap.index_map.size_local * self.bm.n_fields
+                by_field = (to_bodies @ self._matrix(("resultants", field))).toarray()[:, :n_field]
+                blocks[3][col] = self.global_dynamics(kin, q_rate, split(by_field), direct=False).T
+        through_ports = 0.0
+        if ("resultants", "ports") in self.jacobian_forms:
+            by_ports = (to_bodies @ self._matrix(("resultants", "ports")) @ self._body_sum(kp * P).T) @ stacked
+            through_ports = self.global_dynamics(kin, q_rate, split(by_ports), direct=False).T
+        total = dynamic + through_ports
+        blocks[3][2], blocks[3][3] = total[:, :nq], total[:, nq:]
         return blocks
 
-    def _resultant_sources(self) -> list[tuple[str, int | None, str]]:
-        """(resultant, sign of the shifted momentum form or None, the port data it is evaluated on)."""
-        out = [("lagrangian", None, "port")]
-        if "forcing" in self.forms:
-            out.append(("forcing", None, "port"))
-        if self.conservative:
-            out += [("momentum", 0, "port"), ("momentum_plus", 1, "port_plus"), ("momentum_minus", -1, "port_minus")]
-        else:
-            out += [("momentum", None, "port"), ("momentum_rate", None, "port")]
-        return out
+    # --- the integrator's PETSc objects ------------------------------------------------------
+    def set_base_motion(self, value: np.ndarray, rate: np.ndarray, minus: np.ndarray | None = None,
+                        plus: np.ndarray | None = None) -> None:
+        """The driven base's motion ``(V_o1, omega_1, C_1, R_o1)`` at the evaluation time, its rate, and
+        (midpoint rule) its values at ``t -+ dt/2`` (:func:`dolfmb.integrate.prescribed_motion`)."""
+        self.prescribed, self.prescribed_rate = np.array(value, dtype=float), np.array(rate, dtype=float)
+        if minus is not None:
+            self.prescribed_minus, self.prescribed_plus = np.array(minus, dtype=float), np.array(plus, dtype=float)
+
+    @property
+    def has_dissipation(self) -> bool:
+        """Structural damping or a hinge damper: the run dissipates energy."""
+        return self.energy_forms["dissipation"] is not None or self._dampers[0].size > 0
+
+    def outputs(self) -> BodyOutputs:
+        """The evaluator of the results channels (:class:`dolfmb.results.Recorder`)."""
+        return BodyOutputs(self)
+
+    def create_vector(self) -> PETSc.Vec:
+        """A monolithic vector of the four blocks (owned dofs of each block, then the ghosts)."""
+        return fem_petsc.create_vector(self.spaces, kind="mpi")
+
+    def _index_sets(self):
+        if not hasattr(self, "_is"):
+            self._is = _cpp.la.petsc.create_index_sets([(V.dofmap.index_map, V.dofmap.index_map_bs)
+                                                        for V in self.spaces])
+        return self._is
+
+    def create_matrix(self) -> PETSc.Mat:
+        """The Jacobian's matrix: FE x FE blocks with the pattern of the body forms, dense borders to and
+        from the globals (every FE dof couples with every global through the ports)."""
+        if not hasattr(self, "jacobian_forms"):
+            self._build_jacobian_forms()
+        test = [ufl.TestFunction(V) for V in self.spaces]
+        trial = [ufl.TrialFunction(V) for V in self.spaces]
+        dx = ufl.dx(domain=self.bm.mesh)
+        pattern = [[fem.form(test[i][0] * trial[j][0] * dx, jit_options=JIT_OPTIONS) for j in range(4)]
+                   for i in range(4)]
+        for i, name in enumerate(("field_kinematics", "field_dynamics")):
+            for j, field in enumerate(("fq", "fw")):
+                if (name, field) in self.jacobian_forms:
+                    pattern[i][j] = self.jacobian_forms[name, field]
+        self._fe_forms = [[pattern[i][j] if i < 2 and j < 2 and (("field_kinematics", "field_dynamics")[i],
+                           ("fq", "fw")[j]) in self.jacobian_forms else None for j in range(4)] for i in range(4)]
+        zero = fem.Constant(self.bm.mesh, 0.0)  # a literal zero would drop the form
+        for i in range(4):  # a zero diagonal block still carries the Dirichlet diagonal (and names the spaces)
+            if self._fe_forms[i][i] is None:
+                self._fe_forms[i][i] = fem.form(zero * test[i][0] * trial[i][0] * dx, jit_options=JIT_OPTIONS)
+        return fem_petsc.create_matrix(pattern, kind="mpi")
+
+    def load(self, Y: PETSc.Vec, Ydot: PETSc.Vec) -> None:
+        """The state and its rate from the integrator's vectors into the block functions."""
+        for v in (Y, Ydot):
+            v.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        fem_petsc.assign(Y, self.u.state)
+        fem_petsc.assign(Ydot, self.u.rates)
+
+    def assemble_residual(self, Y: PETSc.Vec, F: PETSc.Vec) -> None:
+        """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
+        blocks = self.residual_blocks()
+        owned, ghosts = [], []
+        for k, (V, values) in enumerate(zip(self.spaces, blocks)):
+            bs, im = V.dofmap.index_map_bs, V.dofmap.index_map
+            n, n_all = bs * im.size_local, bs * (im.size_local + im.num_ghosts)
+            if k >= 2:  # the globals, computed alike on every rank: only the owner's copy counts
+                full = np.zeros(n_all)
+                full[:min(values.size, n)] = values[:n]
+                values = full
+            owned.append(values[:n])
+            ghosts.append(values[n:n_all])
+        la_petsc.assign(owned + ghosts, F)
+        F.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+        with F.localForm() as local, Y.localForm() as y:
+            local.array[self._dirichlet_local] = y.array[self._dirichlet_local]  # Y - 0
+        F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+
+    def assemble_jacobian(self, shift: float, J: PETSc.Mat) -> None:
+        """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal): the FE x FE
+        blocks assembled into ``J`` by DOLFINx, the borders and the global block from
+        :meth:`jacobian_blocks` (serial)."""
+        if self.comm.size > 1:
+            raise NotImplementedError("the body-local Jacobian is serial")
+        self.shift.value = shift
+        blocks = self.jacobian_blocks(shift, fe_blocks=False)
+        J.zeroEntries()
+        fem_petsc.assemble_matrix(J, self._fe_forms, self.bcs, diag=1.0)
+        J.assemble(PETSc.Mat.AssemblyType.FLUSH)
+        iss = self._index_sets()
+        sizes = [V.dofmap.index_map_bs * (V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts)
+                 for V in self.spaces]
+        sizes[2], sizes[3] = self.layout.nq, self.layout.nw
+        for i in range(4):
+            for j in range(4):
+                block = blocks[i][j]
+                if block is None or (i < 2 and j < 2):
+                    continue
+                block = np.array(block, dtype=float, order="C")  # petsc4py reads the buffer in C order
+                if i < 2:
+                    block[self._dirichlet_block[i]] = 0.0
+                if j < 2:
+                    block[:, self._dirichlet_block[j]] = 0.0
+                sub = J.getLocalSubMatrix(iss[i], iss[j])
+                sub.setValuesLocal(np.arange(sizes[i], dtype=PETSc.IntType), np.arange(sizes[j], dtype=PETSc.IntType),
+                                   np.ascontiguousarray(block[:sizes[i], :sizes[j]]), addv=PETSc.InsertMode.ADD_VALUES)
+                J.restoreLocalSubMatrix(iss[i], iss[j], sub)
+        J.assemble()
 
 
 def _quaternion_rate(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """``dq/dt = 1/2 q (x) (0, omega)``, omega in body axes (:func:`dolfmb.rotations.quaternion_rate`)."""
-    q0, qv = q[0], q[1:]
-    return np.concatenate([[-0.5 * qv @ omega], 0.5 * (q0 * omega + np.cross(qv, omega))])
+    """``dq/dt = 1/2 q (x) (0, omega)``, omega in body axes (:func:`dolfmb.rotations.quaternion_rate`);
+    q (..., 4), omega (..., 3)."""
+    q0, qv = q[..., :1], q[..., 1:]
+    return np.concatenate([-0.5 * np.sum(qv * omega, axis=-1, keepdims=True),
+                           0.5 * (q0 * omega + chain.cross(qv, omega))], axis=-1)
 
 
 def _constant_value(expr) -> float:
@@ -790,3 +984,112 @@ def _rigid_mass_matrix(body: RigidBody) -> np.ndarray:
                                    ufl.as_vector([speeds[k] for k in range(3, 6)]))
     H = ufl.diff(ufl.diff(T, speeds), speeds)
     return np.array([[_constant_value(H[i, j]) for j in range(6)] for i in range(6)])
+
+
+class BodyOutputs:
+    """The results channels of a :class:`BodySystem` at its current state: energies, power and
+    dissipation from the body forms of :mod:`dolfmb.forms` on the port data plus the rigid bodies and
+    hinges in numpy; the base's momenta from the backward sweep; positions from the forward sweep.
+
+    Every method evaluates at the state in ``system.u`` (and the loads and base motion last set)."""
+
+    def __init__(self, system: BodySystem):
+        self.system, self.comm = system, system.comm
+        msh = system.bm.mesh
+        self.forms = {name: None if form is None else fem.form((2.0 if name == "dissipation" else 1.0) * form,
+                                                               jit_options=RESIDUAL_JIT_OPTIONS)
+                      for name, form in system.energy_forms.items()}
+        # centreline R_o + A^T (x + u_x, u_y, u_z) with each body's frame as cellwise data
+        self.frame = fem.Function(_dg0(msh, 12), name="frame")
+        self.centre = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (3,))))
+        lay, nf = system.port, system.bm.n_fields
+        port = system.port_values
+        f, _ = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
+        x = ufl.SpatialCoordinate(msh)[0] - system.section[SECTION.index("origin")]
+        along = x + f[U_X] if nf > U_X else x
+        R = ufl.as_vector([self.frame[k] for k in range(3)])
+        A = ufl.as_matrix([[self.frame[3 + 3 * i + j] for j in range(3)] for i in range(3)])
+        self._centre_expr = fem.Expression(R + ufl.dot(A.T, ufl.as_vector([along, f[0], f[1]])),
+                                           self.centre.function_space.element.interpolation_points)
+        self._flex_cells = np.flatnonzero(system.body_of_cell >= 0).astype(np.int32)
+        self._state_id = None
+
+    def _refresh(self):
+        """Sweep at the state and set the port data; the frames of the last sweep."""
+        system = self.system
+        q, w, _, _ = system._globals()
+        frames = chain.sweep(system.topology, q, w, system.prescribed)
+        system._set_port(system.port_values, system._port_rows(frames, q, w))
+        return frames, q, w
+
+    def _scalar(self, name: str) -> float:
+        form = self.forms[name]
+        return 0.0 if form is None else self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
+
+    def energies(self) -> tuple[float, float, float]:
+        """Kinetic, strain and potential energy (J); hinge springs count as potential."""
+        system = self.system
+        frames, q, _ = self._refresh()
+        R, M = system._rig, system._rigid_masses
+        s = frames.s[R]
+        kinetic = self._scalar("kinetic") + 0.5 * float(np.einsum("ni,nij,nj->", s, M, s))
+        potential = self._scalar("potential")
+        if system.scene.model.has_gravity and R.size:
+            g = system._gravity
+            dP = system._rigid_gravities
+            potential += float(np.einsum("ni,nij,j->", dP[:, :3], frames.A[R], g) + dP[:, 3] @ (frames.R[R] @ g))
+        index, stiffness, neutral = system._springs
+        potential += 0.5 * float(stiffness @ (q[index] - neutral) ** 2)
+        return kinetic, self._scalar("strain"), potential
+
+    def power(self) -> float:
+        """Power of the applied loads (W): distributed loads and actuators, hinge torques, base loads."""
+        system = self.system
+        frames, _, w = self._refresh()
+        out = self._scalar("power") + float(system._torques @ w[system._torque_rows])
+        if system.base_load is not None:
+            out += float(system.base_load @ frames.s[0])
+        return out
+
+    def dissipation_rate(self) -> float:
+        """2 R: the power taken by structural damping and hinge dampers (W)."""
+        system = self.system
+        _, _, w = self._refresh()
+        index, damping = system._dampers
+        return self._scalar("dissipation") + float(damping @ w[index] ** 2)
+
+    def momenta(self) -> np.ndarray:
+        """Linear and angular momentum ``P = C_1^T dT/dV_o1``, ``H = C_1^T dT/domega_1 + R_o1 x P`` (the
+        conjugates of the base frame's speeds, carried from every body by the backward sweep (78))."""
+        system = self.system
+        frames, _, w = self._refresh()
+        cot = np.zeros((len(system.scene.bodies), 6))
+        cot[system._flex] = system.resultants()["momentum"][system._flex, :6]
+        if system._rig.size:
+            cot[system._rig] = np.einsum("nij,nj->ni", system._rigid_masses, frames.s[system._rig])
+        base = chain.pullback(system.topology, frames, w, cot, base=True)[2]
+        A1, R1 = frames.A[0], frames.R[0]
+        P = A1.T @ base[:3]
+        return np.concatenate([P, A1.T @ base[3:] + chain.cross(R1, P)])
+
+    def points(self):
+        """(hinge points and end point (N + 1, 3), C_1, V_o1, omega_1)."""
+        system = self.system
+        frames, q, w = self._refresh()
+        top, last = system.topology, len(system.scene.bodies) - 1
+        offset = chain._tip(top, last, q, w)[0] if top.tip_select[last] is not None else top.next_hinge[last]
+        points = np.vstack([frames.R, frames.R[last] + frames.A[last].T @ offset])
+        return points, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
+
+    def centreline(self) -> fem.Function:
+        """Inertial positions of the flexible bodies' nodes (a vector Lagrange function)."""
+        system = self.system
+        frames, _, _ = self._refresh()
+        values = self.frame.x.array.reshape(-1, 12)
+        inside = system.body_of_cell >= 0
+        rows = np.hstack([frames.R, frames.A.reshape(-1, 9)])
+        values[inside] = rows[system.body_of_cell[inside]]
+        if self._flex_cells.size:
+            self.centre.interpolate(self._centre_expr, cells0=self._flex_cells)
+        return self.centre
+

@@ -14,13 +14,14 @@ the next hinge):
 * ``A_i = C*_i A_p``, ``R_oi = R_op + A_p^T (r + u)_p(l)`` (3).
 
 The frame speeds ``s_i = (V_oi, Omega_ri)`` are linear in the global speeds
-``w`` (38, 62): ``s_i = T_i(q) w``. The sweep returns ``T_i`` and, with
-``derivatives=True``, the derivatives with respect to the global
+``w`` (38, 62): ``s_i = T_i(q) w``. The sweep returns ``T_i``, with a coordinate
+rate and a speed rate also ``dT_i/dt`` and ``ds_i/dt`` (the bias term of (63)), and,
+with ``derivatives=True``, the derivatives with respect to the global
 coordinates ``z = (q, pi)`` - the coordinates ``gq`` and the virtual
 rotations ``pi`` of 3-axis rotations (always zero, see
 :mod:`dolfmb.coupling`) - at fixed ``w``: ``Z_i = ds_i/dz``, ``dA_i/dz`` and
-``dR_oi/dz``. :func:`rate_sweep` gives the time rate ``dT_i/dt`` along a
-coordinate rate ``dz/dt`` (the bias term of (63)).
+``dR_oi/dz`` (explicit, O(N^2); the system uses the O(N) backward sweep
+:func:`pullback` instead, and the tests check one against the other).
 
 The global unknowns keep the layout of :func:`dolfmb.coupling.build_layout`;
 bodies are indexed as in ``scene.bodies`` and ``parent[i] = i - 1`` for a
@@ -50,23 +51,81 @@ def skew(a: np.ndarray) -> np.ndarray:
     return np.array([[z, -a[2], a[1]], [a[2], z, -a[0]], [-a[1], a[0], z]])
 
 
-def revolute_dcm(axis: np.ndarray, angle: float) -> tuple[np.ndarray, np.ndarray]:
-    """``C = cos I - sin skew(a) + (1 - cos) a a^T`` and ``dC/dtheta``."""
-    c, s = np.cos(angle), np.sin(angle)
-    K, P = skew(axis), np.outer(axis, axis)
+# --- batch-agnostic small algebra ----------------------------------------------------
+# The sweep and its pullback take inputs with leading batch axes (q of shape (..., nq)): the
+# Jacobian evaluates all its complex-step columns in one call. Vectors are (..., 3), matrices
+# (..., 3, 3); per-body arrays are (N, ..., components).
+
+
+def hat(a: np.ndarray) -> np.ndarray:
+    """``skew`` of vectors (..., 3) -> (..., 3, 3)."""
+    if a.ndim == 1:
+        return skew(a)
+    out = np.zeros(a.shape + (3,), dtype=np.result_type(a, float))
+    out[..., 0, 1], out[..., 0, 2] = -a[..., 2], a[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = a[..., 2], -a[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -a[..., 1], a[..., 0]
+    return out
+
+
+def mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M v`` over leading axes: M (..., m, n), v (..., n) -> (..., m)."""
+    if M.ndim == 2 and v.ndim == 1:
+        return M @ v
+    return np.matmul(M, v[..., None])[..., 0]
+
+
+def tr(M: np.ndarray) -> np.ndarray:
+    """Transpose of the last two axes."""
+    return np.swapaxes(M, -1, -2)
+
+
+def outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., :, None] * b[..., None, :]
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of 3-vectors (..., 3) (``np.cross`` costs several times more on one pair)."""
+    c = (a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+         a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
+    return np.array(c) if a.ndim == 1 and b.ndim == 1 else np.stack(c, axis=-1)
+
+
+def _scale(x) -> np.ndarray:
+    """A scalar or a batch of scalars (...,) to multiply matrices (..., 3, 3) with."""
+    x = np.asarray(x)
+    return x if x.ndim == 0 else x[..., None, None]
+
+
+def revolute_dcm(axis: np.ndarray, angle, K: np.ndarray | None = None,
+                 P: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``C = cos I - sin skew(a) + (1 - cos) a a^T`` and ``dC/dtheta`` (``K = skew(a)`` and
+    ``P = a a^T`` may be given: they are constant for a joint); ``angle`` a scalar or a batch."""
+    c, s = _scale(np.cos(angle)), _scale(np.sin(angle))
+    if K is None:
+        K, P = skew(axis), np.outer(axis, axis)
     return c * I3 - s * K + (1 - c) * P, -s * I3 - c * K + s * P
 
 
-def quaternion_dcm(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``C = R(q)^T`` of Euler parameters ``q`` (not normalised, as in the UFL) and ``dC/dq`` (3, 3, 4)."""
-    q0, qv = q[0], q[1:]
-    R = (q0 * q0 - qv @ qv) * I3 + 2 * np.outer(qv, qv) + 2 * q0 * skew(qv)
-    dR = np.empty((3, 3, 4), dtype=np.result_type(q, float))
-    dR[:, :, 0] = 2 * q0 * I3 + 2 * skew(qv)
+def quaternion_dcm(q: np.ndarray, derivative: bool = True):
+    """``C = R(q)^T`` of Euler parameters ``q`` (..., 4) (not normalised, as in the UFL) and ``dC/dq``
+    (..., 3, 3, 4); with ``derivative=False`` only C."""
+    q0, qv = q[..., 0], q[..., 1:]
+    if q.ndim == 1:
+        R = (q0 * q0 - qv @ qv) * I3 + 2 * np.outer(qv, qv) + 2 * q0 * skew(qv)
+    else:
+        R = _scale(q0 * q0 - np.sum(qv * qv, axis=-1)) * I3 + 2 * outer(qv, qv) + 2 * _scale(q0) * hat(qv)
+    if not derivative:
+        return tr(R)
+    dR = np.empty(q.shape[:-1] + (3, 3, 4), dtype=np.result_type(q, float))
+    dR[..., 0] = 2 * _scale(q0) * I3 + 2 * hat(qv)
     for k in range(3):
         e = I3[k]
-        dR[:, :, k + 1] = -2 * qv[k] * I3 + 2 * (np.outer(e, qv) + np.outer(qv, e)) + 2 * q0 * skew(e)
-    return R.T, dR.transpose(1, 0, 2)
+        dR[..., k + 1] = -2 * _scale(qv[..., k]) * I3 + 2 * (outer(e, qv) + outer(qv, e)) + 2 * _scale(q0) * _SKEW_E[k]
+    return tr(R), np.swapaxes(dR, -3, -2)
+
+
+_SKEW_E = [skew(e) for e in I3]
 
 
 @dataclass
@@ -75,8 +134,9 @@ class JointMap:
 
     kind: str  # "clamped", "revolute", "universal", "spherical", "fixed", "prescribed", "free"
     axes: np.ndarray | None = None  # (n, 3) unit axes (revolute, universal)
-    constant: np.ndarray | None = None  # fixed joint: mounting DCM
+    constant: np.ndarray | None = None  # fixed joint: mounting DCM; revolute: domega/dw (set by _joint)
     slot: Slot | None = None
+    skews: list[tuple[np.ndarray, np.ndarray]] | None = None  # per axis (skew(a), a a^T)
 
 
 @dataclass
@@ -89,6 +149,7 @@ class Topology:
     tip_w: list[np.ndarray | None]  # same in gw
     length: np.ndarray  # (N,) body length (flexible) [m]
     next_hinge: list[np.ndarray | None]  # per rigid body: the offset of the next hinge [m]
+    tip_select: list[tuple | None]  # per flexible body: selection of its tip (Sq (6, nq), Sw (6, nw), present)
     ground: np.ndarray  # base attitude (3, 3)
     position: np.ndarray  # base position (3,) [m]
     nq: int
@@ -141,8 +202,19 @@ def topology(scene: Scene, layout: Layout) -> Topology:
             tip_w.append(None)
             next_hinge.append(np.asarray(body.next_hinge, dtype=float))
     length = np.array([getattr(b, "length", 0.0) for b in scene.bodies])
-    return Topology(np.arange(n) - 1, joints, tip_q, tip_w, length, next_hinge, np.asarray(base.attitude, float),
-                    np.asarray(base.position, float), layout.nq, layout.nw, layout.npert)
+    tip_select = []
+    for iq, iw in zip(tip_q, tip_w):
+        if iq is None:
+            tip_select.append(None)
+            continue
+        Sq, Sw = np.zeros((6, layout.nq)), np.zeros((6, layout.nw))
+        present = iq >= 0
+        Sq[np.flatnonzero(present), iq[present]] = 1.0
+        Sw[np.flatnonzero(present), iw[present]] = 1.0
+        tip_select.append((Sq, Sw, present))
+    return Topology(np.arange(n) - 1, joints, tip_q, tip_w, length, next_hinge, tip_select,
+                    np.asarray(base.attitude, float), np.asarray(base.position, float), layout.nq, layout.nw,
+                    layout.npert)
 
 
 def _joint_map(joint, slot: Slot | None) -> JointMap:
@@ -150,7 +222,8 @@ def _joint_map(joint, slot: Slot | None) -> JointMap:
         return JointMap("fixed", constant=joint.mounting_dcm())
     if joint.kind == "spherical":
         return JointMap("spherical", slot=slot)
-    return JointMap(joint.kind, axes=np.asarray(joint.axes, dtype=float), slot=slot)
+    axes = np.asarray(joint.axes, dtype=float)
+    return JointMap(joint.kind, axes=axes, slot=slot, skews=[(skew(a), np.outer(a, a)) for a in axes])
 
 
 @dataclass
@@ -177,36 +250,41 @@ def _joint(top: Topology, jm: JointMap, q: np.ndarray, w: np.ndarray):
     """``C``, ``domega/dw`` (3, nw) and the partials of both in the joint's own coordinates.
 
     ``omega = Tw @ w``; ``partials`` is a list of ``(z index, dC/dz_k, dTw/dz_k or None)``
-    over the joint's coordinates (angles, Euler parameters, virtual rotations).
+    over the joint's coordinates (angles, Euler parameters, virtual rotations). Batched ``q``
+    (..., nq) gives batched C (..., 3, 3) and partials.
     """
-    Tw = np.zeros((3, top.nw), dtype=np.result_type(q, w))
     if jm.kind == "fixed":
-        return jm.constant, Tw, []
+        return jm.constant, np.zeros((3, top.nw)), []
     slot = jm.slot
     if jm.kind == "spherical":
-        C, dCq = quaternion_dcm(q[slot.q])
-        Tw[:, slot.w] = I3
-        partials = [(slot.q.start + k, dCq[:, :, k], None) for k in range(4)]
+        C, dCq = quaternion_dcm(q[..., slot.q])
+        if jm.constant is None:
+            jm.constant = np.zeros((3, top.nw))
+            jm.constant[:, slot.w] = I3
+        partials = [(slot.q.start + k, dCq[..., k], None) for k in range(4)]
         # d/dpi_k of (I - skew(pi)) C at pi = 0
         partials += [(int(z), -skew(I3[k]) @ C, None) for k, z in enumerate(top.pert(slot))]
-        return C, Tw, partials
-    angles = q[slot.q]
+        return C, jm.constant, partials
+    angles = q[..., slot.q]
     a1 = jm.axes[0]
-    C1, dC1 = revolute_dcm(a1, angles[0])
-    if jm.kind == "revolute":
-        Tw[:, slot.w.start] = a1
-        return C1, Tw, [(slot.q.start, dC1, None)]
+    C1, dC1 = revolute_dcm(a1, angles[..., 0], *jm.skews[0])
+    if jm.kind == "revolute":  # omega = a rate: a constant map (shared, never written to)
+        if jm.constant is None:
+            jm.constant = np.zeros((3, top.nw))
+            jm.constant[:, slot.w.start] = a1
+        return C1, jm.constant, [(slot.q.start, dC1, None)]
     a2 = jm.axes[1]  # universal: C = C2 C1, omega = C2 a1 rate1 + a2 rate2
-    C2, dC2 = revolute_dcm(a2, angles[1])
-    Tw[:, slot.w.start] = C2 @ a1
-    Tw[:, slot.w.start + 1] = a2
-    dTw = np.zeros((3, top.nw), dtype=Tw.dtype)
-    dTw[:, slot.w.start] = dC2 @ a1
+    C2, dC2 = revolute_dcm(a2, angles[..., 1], *jm.skews[1])
+    Tw = np.zeros(C2.shape[:-2] + (3, top.nw), dtype=C2.dtype)
+    Tw[..., :, slot.w.start] = mv(C2, a1)
+    Tw[..., :, slot.w.start + 1] = a2
+    dTw = np.zeros_like(Tw)
+    dTw[..., :, slot.w.start] = mv(dC2, a1)
     return C2 @ C1, Tw, [(slot.q.start, C2 @ dC1, None), (slot.q.start + 1, dC2 @ C1, dTw)]
 
 
 def _joint_derivatives(top: Topology, partials, w: np.ndarray):
-    """``dC/dz`` (3, 3, nz) and ``domega/dz`` at fixed w (3, nz) from a joint's partials."""
+    """``dC/dz`` (3, 3, nz) and ``domega/dz`` at fixed w (3, nz) from a joint's partials (no batch)."""
     dtype = np.result_type(w, *(p[1] for p in partials))
     dC, dom = np.zeros((3, 3, top.nz), dtype=dtype), np.zeros((3, top.nz), dtype=dtype)
     for k, dCk, dTk in partials:
@@ -218,30 +296,24 @@ def _joint_derivatives(top: Topology, partials, w: np.ndarray):
 
 def _joint_rates(top: Topology, partials, z_rate: np.ndarray):
     """``dC/dt`` and ``d(domega/dw)/dt`` along the coordinate rate ``z_rate``."""
-    dtype = np.result_type(z_rate, *(p[1] for p in partials))
-    C_rate, Tw_rate = np.zeros((3, 3), dtype=dtype), np.zeros((3, top.nw), dtype=dtype)
+    C_rate, Tw_rate = np.zeros((3, 3)), 0.0
     for k, dCk, dTk in partials:
-        C_rate += dCk * z_rate[k]
+        C_rate = C_rate + dCk * _scale(z_rate[..., k])
         if dTk is not None:
-            Tw_rate += dTk * z_rate[k]
+            Tw_rate = Tw_rate + dTk * _scale(z_rate[..., k])
     return C_rate, Tw_rate
 
 
 def _tip(top: Topology, p: int, q: np.ndarray, w: np.ndarray):
     """Offset ``(r + u)(l)``, tip rotation, their selection matrices, and the tip rates of parent ``p``.
 
-    Returns ``offset`` (3,), ``psi`` (3,), ``Sq_u`` (3, nq) = d offset/dq, ``Sq_psi`` (3, nq),
+    Returns ``offset`` (..., 3), ``psi`` (..., 3), ``Sq_u`` (3, nq) = d offset/dq, ``Sq_psi`` (3, nq),
     ``Sw_u`` (3, nw) = d v(l)/dw, ``Sw_psi`` (3, nw) = d Omega_e(l)/dw.
     """
-    iq, iw = top.tip_q[p], top.tip_w[p]
-    Sq, Sw = np.zeros((6, top.nq)), np.zeros((6, top.nw))
-    for k in range(6):
-        if iq[k] >= 0:
-            Sq[k, iq[k]] = 1.0
-            Sw[k, iw[k]] = 1.0
-    values = Sq @ q
-    offset = values[:3] + np.array([top.length[p], 0.0, 0.0])
-    return offset, values[3:], Sq[:3], Sq[3:], Sw[:3], Sw[3:]
+    Sq, Sw, _ = top.tip_select[p]
+    values = q @ Sq.T
+    offset = values[..., :3] + np.array([top.length[p], 0.0, 0.0])
+    return offset, values[..., 3:], Sq[:3], Sq[3:], Sw[:3], Sw[3:]
 
 
 def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | None = None,
@@ -254,22 +326,29 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     ``prescribed_rate`` its time rate. With ``derivatives`` the z-derivatives
     ``Z``, ``dA``, ``dR`` are returned; with ``q_rate`` and ``w_rate`` the time
     rates ``T_rate`` and ``s_rate`` (63): the virtual rotations have no rate.
+
+    ``q``, ``w`` and the rates may carry leading batch axes (..., nq): then every per-body
+    output is (N, ..., components) - many states in one sweep (not with ``derivatives``).
     """
     n, nz, nw, nq = len(top.parent), top.nz, top.nw, top.nq
     rates = q_rate is not None
+    batch = np.broadcast_shapes(q.shape[:-1], w.shape[:-1], *(x.shape[:-1] for x in (q_rate, w_rate)
+                                                              if x is not None))
+    if derivatives and batch:
+        raise ValueError("sweep: derivatives=True takes one state, not a batch")
     # complex inputs give complex outputs (complex-step derivatives of the sweep)
     dt = np.result_type(q, w, float, *(x for x in (prescribed, q_rate, w_rate, prescribed_rate) if x is not None))
-    z_rate = np.concatenate([q_rate, np.zeros(top.npert)]) if rates else None
-    A = np.empty((n, 3, 3), dtype=dt)
-    R = np.empty((n, 3), dtype=dt)
-    T = np.zeros((n, 6, nw), dtype=dt)
+    z_rate = np.concatenate([q_rate, np.zeros(q_rate.shape[:-1] + (top.npert,))], axis=-1) if rates else None
+    A = np.empty((n,) + batch + (3, 3), dtype=dt)
+    R = np.empty((n,) + batch + (3,), dtype=dt)
+    T = np.zeros((n,) + batch + (6, nw), dtype=dt)
     Z = np.zeros((n, 6, nz), dtype=dt) if derivatives else None
     dA = np.zeros((n, 3, 3, nz), dtype=dt) if derivatives else None
     dR = np.zeros((n, 3, nz), dtype=dt) if derivatives else None
-    T_rate = np.zeros((n, 6, nw), dtype=dt) if rates else None
+    T_rate = np.zeros((n,) + batch + (6, nw), dtype=dt) if rates else None
     # the prescribed base's speeds are data, not a part of T w: carried apart (and their rate)
-    s_extra = np.zeros((n, 6), dtype=dt)
-    s_extra_rate = np.zeros((n, 6), dtype=dt)
+    s_extra = np.zeros((n,) + batch + (6,), dtype=dt)
+    s_extra_rate = np.zeros((n,) + batch + (6,), dtype=dt)
     records = [None] * n
     for i in range(n):
         jm, p = top.joints[i], top.parent[i]
@@ -280,24 +359,25 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
         C, Tom, partials = _joint(top, jm, q, w)
         if top.tip_q[p] is not None:
             offset, psi, Squ, Sqpsi, Swu, Swpsi = _tip(top, p, q, w)
-            E = I3 - skew(psi)
+            E = I3 - hat(psi)
         else:
             offset, E = top.next_hinge[p], I3
             Squ = Sqpsi = np.zeros((3, nq))
             Swu = Swpsi = np.zeros((3, nw))
         Cs = C @ E
-        Ko = skew(offset)
-        TV = T[p, :3] - Ko @ T[p, 3:] + Swu  # d/dw of V_op + Omega_rp x (r + u)(l) + v(l)
-        TW = T[p, 3:] + Swpsi  # d/dw of Omega_rp + Omega_e(l)
-        T[i, :3] = Cs @ TV
-        T[i, 3:] = Cs @ TW + Tom
-        eV = s_extra[p, :3] - Ko @ s_extra[p, 3:]
-        s_extra[i, :3] = Cs @ eV
-        s_extra[i, 3:] = Cs @ s_extra[p, 3:]
+        Ko = hat(offset)
+        Tp, ep = T[p], s_extra[p]
+        TV = Tp[..., :3, :] - Ko @ Tp[..., 3:, :] + Swu  # d/dw of V_op + Omega_rp x (r + u)(l) + v(l)
+        TW = Tp[..., 3:, :] + Swpsi  # d/dw of Omega_rp + Omega_e(l)
+        T[i, ..., :3, :] = Cs @ TV
+        T[i, ..., 3:, :] = Cs @ TW + Tom
+        eV = ep[..., :3] - mv(Ko, ep[..., 3:])
+        s_extra[i, ..., :3] = mv(Cs, eV)
+        s_extra[i, ..., 3:] = mv(Cs, ep[..., 3:])
         A[i] = Cs @ A[p]
-        R[i] = R[p] + A[p].T @ offset
-        a = TV @ w + eV  # V_op + Omega_rp x (r + u)(l) + v(l)
-        b = TW @ w + s_extra[p, 3:]  # Omega_rp + Omega_e(l)
+        R[i] = R[p] + mv(tr(A[p]), offset)
+        a = mv(TV, w) + eV  # V_op + Omega_rp x (r + u)(l) + v(l)
+        b = mv(TW, w) + ep[..., 3:]  # Omega_rp + Omega_e(l)
         records[i] = (C, Tom, partials, E, Cs, offset, a, b)
         if derivatives:
             # dC* = dC E + C dE, dE = -skew(dpsi); psi and the offset depend on q only
@@ -315,18 +395,19 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
             dR[i] = dR[p] + np.einsum("jik,j->ik", dA[p], offset) + A[p].T @ doff
         if rates:
             C_rate, Tom_rate = _joint_rates(top, partials, z_rate)
-            Cs_rate = C_rate @ E - C @ skew(Sqpsi @ q_rate)
-            Ko_rate = skew(Squ @ q_rate)
-            TV_rate = T_rate[p, :3] - Ko_rate @ T[p, 3:] - Ko @ T_rate[p, 3:]
-            T_rate[i, :3] = Cs_rate @ TV + Cs @ TV_rate
-            T_rate[i, 3:] = Cs_rate @ TW + Cs @ T_rate[p, 3:] + Tom_rate
-            eV_rate = s_extra_rate[p, :3] - Ko_rate @ s_extra[p, 3:] - Ko @ s_extra_rate[p, 3:]
-            s_extra_rate[i, :3] = Cs_rate @ eV + Cs @ eV_rate
-            s_extra_rate[i, 3:] = Cs_rate @ s_extra[p, 3:] + Cs @ s_extra_rate[p, 3:]
-    s = np.einsum("nij,j->ni", T, w) + s_extra
+            Cs_rate = C_rate @ E - C @ hat(q_rate @ Sqpsi.T)
+            Ko_rate = hat(q_rate @ Squ.T)
+            Tp_rate, ep_rate = T_rate[p], s_extra_rate[p]
+            TV_rate = Tp_rate[..., :3, :] - Ko_rate @ Tp[..., 3:, :] - Ko @ Tp_rate[..., 3:, :]
+            T_rate[i, ..., :3, :] = Cs_rate @ TV + Cs @ TV_rate
+            T_rate[i, ..., 3:, :] = Cs_rate @ TW + Cs @ Tp_rate[..., 3:, :] + Tom_rate
+            eV_rate = ep_rate[..., :3] - mv(Ko_rate, ep[..., 3:]) - mv(Ko, ep_rate[..., 3:])
+            s_extra_rate[i, ..., :3] = mv(Cs_rate, eV) + mv(Cs, eV_rate)
+            s_extra_rate[i, ..., 3:] = mv(Cs_rate, ep[..., 3:]) + mv(Cs, ep_rate[..., 3:])
+    s = np.einsum("n...ij,...j->n...i", T, w) + s_extra
     s_rate = None
     if rates:
-        s_rate = np.einsum("nij,j->ni", T, w_rate) + np.einsum("nij,j->ni", T_rate, w) + s_extra_rate
+        s_rate = np.einsum("n...ij,...j->n...i", T, w_rate) + np.einsum("n...ij,...j->n...i", T_rate, w) + s_extra_rate
     return Frames(A, R, s, T, Z, dA, dR, T_rate, s_rate, records)
 
 
@@ -349,11 +430,11 @@ def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA,
         return None
     if jm.kind == "free":
         slot = jm.slot
-        qs = q[slot.q]
-        C, dCq = quaternion_dcm(qs[3:7])
+        qs = q[..., slot.q]
+        C, dCq = quaternion_dcm(qs[..., 3:7])
         A[i] = C
-        R[i] = qs[:3]
-        T[i, :, slot.w] = np.eye(6)
+        R[i] = qs[..., :3]
+        T[i, ..., :, slot.w] = np.eye(6)
         if derivatives:
             dA[i][:, :, slot.q.start + 3:slot.q.start + 7] = dCq
             dA[i][:, :, top.pert(slot)] = -np.einsum("ijk,jl->ilk", skew(I3), C)
@@ -361,68 +442,76 @@ def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA,
         return C, dCq
     C, Tom, partials = _joint(top, jm, q, w)
     A[i] = C @ top.ground
-    T[i, 3:] = Tom
+    T[i, ..., 3:, :] = Tom
     if derivatives:
         dC, dom = _joint_derivatives(top, partials, w)
         dA[i] = np.einsum("ijk,jl->ilk", dC, top.ground)
         Z[i, 3:] = dom
     if z_rate is not None:
-        T_rate[i, 3:] = _joint_rates(top, partials, z_rate)[1]
+        T_rate[i, ..., 3:, :] = _joint_rates(top, partials, z_rate)[1]
     return C, Tom, partials
 
 
 def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, cot_A: np.ndarray | None = None,
-             cot_R: np.ndarray | None = None):
+             cot_R: np.ndarray | None = None, base: bool = False):
     """The backward recursion (78): vector-Jacobian products of a :func:`sweep` in O(N).
 
-    With cotangents ``cot_s`` (N, 6) on the frame speeds ``s_i = (V_oi, Omega_ri)``
-    and, optionally, ``cot_A`` (N, 3, 3) and ``cot_R`` (N, 3) on the attitudes and
-    origins, returns ``(w_bar, z_bar)``:
+    With cotangents ``cot_s`` (N, ..., 6) on the frame speeds ``s_i = (V_oi, Omega_ri)``
+    and, optionally, ``cot_A`` (N, ..., 3, 3) and ``cot_R`` (N, ..., 3) on the attitudes and
+    origins, returns ``(w_bar, z_bar)`` ((..., nw), (..., nz)):
 
-        w_bar = sum_i T_i^T cot_s_i                                   (nw)
-        z_bar = sum_i Z_i^T cot_s_i + dA_i/dz : cot_A_i + dR_i/dz . cot_R_i   (nz)
+        w_bar = sum_i T_i^T cot_s_i
+        z_bar = sum_i Z_i^T cot_s_i + dA_i/dz : cot_A_i + dR_i/dz . cot_R_i
 
-    the same numbers as contracting the sweep's ``T``, ``Z``, ``dA``, ``dR`` (which it does not
+    (with ``base``, also the cotangent carried to the base frame's speeds ``(V_o1, Omega_r1)``: for
+    the kinetic energy's speed derivatives, the system's momenta in base axes), the same numbers as
+    contracting the sweep's ``T``, ``Z``, ``dA``, ``dR`` (which it does not
     need: ``frames`` may come from a sweep without derivatives), without forming them: the
     cotangents travel from the tips to the base as a force and a moment do through the hinges (a
-    force ``a`` at the next hinge adds ``offset x a`` to the moment of the parent).
+    force ``a`` at the next hinge adds ``offset x a`` to the moment of the parent). Batch axes (...)
+    of the sweep and of the cotangents broadcast.
     """
     n, nz, nw = len(top.parent), top.nz, top.nw
     A, s, records = frames.A, frames.s, frames.records
+    batch = np.broadcast_shapes(A.shape[1:-2], cot_s.shape[1:-1], w.shape[:-1])
     dtype = np.result_type(A, w, cot_s, float)
-    Vb = np.array(cot_s[:, :3], dtype=dtype)
-    Wb = np.array(cot_s[:, 3:], dtype=dtype)
-    Ab = np.zeros((n, 3, 3), dtype=dtype) if cot_A is None else np.array(cot_A, dtype=dtype)
-    Rb = np.zeros((n, 3), dtype=dtype) if cot_R is None else np.array(cot_R, dtype=dtype)
-    w_bar = np.zeros(nw, dtype=dtype)
-    z_bar = np.zeros(nz, dtype=dtype)
+    def per_body(x, tail):  # (N, [batch], *tail) -> a writable (N, *batch, *tail) copy
+        x = x.reshape((n,) + (1,) * (len(batch) + 1 + len(tail) - x.ndim) + x.shape[1:])
+        return np.array(np.broadcast_to(x, (n,) + batch + tail), dtype=dtype)
+
+    Vb, Wb = per_body(cot_s[..., :3], (3,)), per_body(cot_s[..., 3:], (3,))
+    Ab = np.zeros((n,) + batch + (3, 3), dtype=dtype) if cot_A is None else per_body(cot_A, (3, 3))
+    Rb = np.zeros((n,) + batch + (3,), dtype=dtype) if cot_R is None else per_body(cot_R, (3,))
+    w_bar = np.zeros(batch + (nw,), dtype=dtype)
+    z_bar = np.zeros(batch + (nz,), dtype=dtype)
+    base_bar = None
     for i in reversed(range(n)):  # backward: children before parents
         jm, p = top.joints[i], top.parent[i]
         if p < 0:
             _base_pullback(top, jm, w, records[i], Vb[i], Wb[i], Ab[i], Rb[i], w_bar, z_bar)
+            base_bar = np.concatenate([Vb[i], Wb[i]], axis=-1)
             continue
         C, Tw, partials, E, Cs, offset, a, b = records[i]
-        w_bar += Tw.T @ Wb[i]  # Omega_ri = C* b + omega_i
-        Cs_bar = np.outer(Wb[i], b) + np.outer(Vb[i], a) + Ab[i] @ A[p].T  # V_oi = C* a, A_i = C* A_p
-        a_bar, b_bar = Cs.T @ Vb[i], Cs.T @ Wb[i]
-        Ab[p] += Cs.T @ Ab[i] + np.outer(offset, Rb[i])  # R_oi = R_op + A_p^T offset
+        w_bar += mv(tr(Tw), Wb[i])  # Omega_ri = C* b + omega_i
+        Cs_bar = outer(Wb[i], b) + outer(Vb[i], a) + Ab[i] @ tr(A[p])  # V_oi = C* a, A_i = C* A_p
+        a_bar, b_bar = mv(tr(Cs), Vb[i]), mv(tr(Cs), Wb[i])
+        Ab[p] += tr(Cs) @ Ab[i] + outer(offset, Rb[i])  # R_oi = R_op + A_p^T offset
         Rb[p] += Rb[i]
-        offset_bar = A[p] @ Rb[i] + np.cross(a_bar, s[p, 3:])  # a = V_op + Omega_rp x offset + v(l)
+        offset_bar = mv(A[p], Rb[i]) + cross(a_bar, s[p][..., 3:])  # a = V_op + Omega_rp x offset + v(l)
         Vb[p] += a_bar
-        Wb[p] += np.cross(offset, a_bar) + b_bar  # b = Omega_rp + Omega_e(l)
-        C_bar, E_bar = Cs_bar @ E.T, C.T @ Cs_bar  # C* = C E
+        Wb[p] += cross(offset, a_bar) + b_bar  # b = Omega_rp + Omega_e(l)
+        C_bar, E_bar = Cs_bar @ tr(E), tr(C) @ Cs_bar  # C* = C E
         for k, dCk, dTk in partials:
-            z_bar[k] += np.sum(C_bar * dCk)
+            z_bar[..., k] += np.sum(C_bar * dCk, axis=(-2, -1))
             if dTk is not None:
-                z_bar[k] += Wb[i] @ (dTk @ w)
+                z_bar[..., k] += np.sum(Wb[i] * mv(dTk, w), axis=-1)
         if top.tip_q[p] is not None:  # E = I - skew(psi): psi_bar = -vee-part of E_bar
-            psi_bar = np.array([E_bar[1, 2] - E_bar[2, 1], E_bar[2, 0] - E_bar[0, 2], E_bar[0, 1] - E_bar[1, 0]])
-            tip_bar = np.concatenate([offset_bar, psi_bar])
-            iq, iw = top.tip_q[p], top.tip_w[p]
-            present = iq >= 0
-            np.add.at(z_bar, iq[present], tip_bar[present])
-            np.add.at(w_bar, iw[present], np.concatenate([a_bar, b_bar])[present])
-    return w_bar, z_bar
+            psi_bar = np.stack([E_bar[..., 1, 2] - E_bar[..., 2, 1], E_bar[..., 2, 0] - E_bar[..., 0, 2],
+                                E_bar[..., 0, 1] - E_bar[..., 1, 0]], axis=-1)
+            Sq, Sw, _ = top.tip_select[p]
+            z_bar[..., :top.nq] += np.concatenate([offset_bar, psi_bar], axis=-1) @ Sq
+            w_bar += np.concatenate([a_bar, b_bar], axis=-1) @ Sw
+    return (w_bar, z_bar, base_bar) if base else (w_bar, z_bar)
 
 
 def _base_pullback(top, jm, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
@@ -431,16 +520,16 @@ def _base_pullback(top, jm, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
     if jm.kind == "free":
         slot = jm.slot
         C, dCq = record
-        w_bar[slot.w] += np.concatenate([Vb, Wb])
-        z_bar[slot.q.start:slot.q.start + 3] += Rb
-        z_bar[slot.q.start + 3:slot.q.start + 7] += np.einsum("ij,ijk->k", Ab, dCq)
+        w_bar[..., slot.w] += np.concatenate([Vb, Wb], axis=-1)
+        z_bar[..., slot.q.start:slot.q.start + 3] += Rb
+        z_bar[..., slot.q.start + 3:slot.q.start + 7] += np.einsum("...ij,...ijk->...k", Ab, dCq)
         for k, z in enumerate(top.pert(slot)):  # A = (I - skew(pi)) C at pi = 0
-            z_bar[z] += np.sum(Ab * (-skew(I3[k]) @ C))
+            z_bar[..., z] += np.sum(Ab * (-skew(I3[k]) @ C), axis=(-2, -1))
         return
     C, Tw, partials = record
-    w_bar += Tw.T @ Wb
+    w_bar += mv(tr(Tw), Wb)
     C_bar = Ab @ top.ground.T
     for k, dCk, dTk in partials:
-        z_bar[k] += np.sum(C_bar * dCk)
+        z_bar[..., k] += np.sum(C_bar * dCk, axis=(-2, -1))
         if dTk is not None:
-            z_bar[k] += Wb @ (dTk @ w)
+            z_bar[..., k] += np.sum(Wb * mv(dTk, w), axis=-1)

@@ -281,11 +281,9 @@ class Integrator:
         scene = system.scene
         self.solver = scene.solver
         comm = system.comm
-        self.x = fem_petsc.create_vector(system.spaces, kind="mpi")
-        self.F = fem_petsc.create_vector(system.spaces, kind="mpi")
-        self.blocks = self.F.getAttr("_blocks")
-        self.J = fem_petsc.create_matrix(system.J_form, kind="mpi")
-        self.bcs_rows = fem_petsc._bcs_by_block(fem_petsc._extract_function_spaces(system.F_form), system.bcs)
+        self.x = system.create_vector()
+        self.F = system.create_vector()
+        self.J = system.create_matrix()
         system.dt.value = self.solver.dt
         system.inv_dt.value = 1.0 / self.solver.dt
         # feedback torques f(t, state) see the state being solved for (the stage state)
@@ -344,11 +342,7 @@ class Integrator:
 
     # -- callbacks -------------------------------------------------------------
     def _load_state(self, Y, Ydot):
-        u = self.system.u
-        for v in (Y, Ydot):
-            v.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-        fem_petsc.assign(Y, u.state)
-        fem_petsc.assign(Ydot, u.rates)
+        self.system.load(Y, Ydot)
 
     def set_time(self, t: float) -> None:
         """Time-dependent data at the evaluation time ``t``.
@@ -364,13 +358,12 @@ class Integrator:
         system.time.value = t
         system.update_loads(t, self.callback_state, laws=new_time)
         if system.scene.base.kind == "prescribed" and new_time:
-            u = system.u
             value, rate = prescribed_motion(system.scene, t)
-            u.gp.x.array[:], u.gp_rate.x.array[:] = value, rate
+            ends = (None, None)
             if system.conservative:  # the midpoint rule's momentum difference needs t -+ dt/2
                 h = 0.5 * self.solver.dt
-                u.gp_minus.x.array[:] = prescribed_motion(system.scene, t - h)[0]
-                u.gp_plus.x.array[:] = prescribed_motion(system.scene, t + h)[0]
+                ends = (prescribed_motion(system.scene, t - h)[0], prescribed_motion(system.scene, t + h)[0])
+            system.set_base_motion(value, rate, *ends)
         self._data_time = t  # only once everything at t was evaluated: a failure is met again at t
 
     def _set_time_in_callback(self, t) -> bool:
@@ -396,14 +389,7 @@ class Integrator:
 
     def assemble_residual(self, Y, F) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
-        F.setAttr("_blocks", self.blocks)
-        Y.setAttr("_blocks", self.blocks)
-        with F.localForm() as local:
-            local.set(0.0)
-        fem_petsc.assemble_vector(F, self.system.F_form)
-        F.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
-        fem_petsc.set_bc(F, self.bcs_rows, x0=Y, alpha=-1.0)
-        F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        self.system.assemble_residual(Y, F)
 
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
         self.jacobian_refreshes += 1
@@ -413,10 +399,7 @@ class Integrator:
 
     def assemble_jacobian(self, shift: float, J) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""
-        self.system.shift.value = shift
-        J.zeroEntries()
-        fem_petsc.assemble_matrix(J, self.system.J_form, self.system.bcs, diag=1.0)
-        J.assemble()
+        self.system.assemble_jacobian(shift, J)
 
     # -- stepping --------------------------------------------------------------
     @property

@@ -43,12 +43,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import ufl
-from dolfinx import fem
-from mpi4py import MPI
 
 from .bodies import U_X
-from .coupling import slot_names, tip_offset
+from .coupling import slot_names
 from .scene import FlexibleBody, RigidBody
 from .system import System
 
@@ -223,38 +220,9 @@ class Recorder:
         self._dissipation_prev = 0.0
         self._power_prev: float | None = None
         self._t_prev: float | None = None
-        scene, msh = system.scene, system.bm.mesh
-        self.energy_forms = [fem.form(f) for f in (system.T, system.V, system.power)]
-        self.potential_form = None if system.potential is None else fem.form(system.potential)
-        # the dissipation function R is half the dissipated power
-        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
-        self.momentum_forms = [fem.form(f) for f in system.momentum_forms]
-
-        # globals-only outputs: hinge points, end point, C1, base velocities
-        frames = system.frames
-        points = [fr.R_o for fr in frames]
-        last = len(scene.bodies) - 1
-        points.append(frames[last].R_o + ufl.dot(frames[last].A.T, tip_offset(scene.bodies[last], system.globals, last)))
-        A1 = frames[0].A
-        items = [p[k] for p in points for k in range(3)]
-        items += [A1[i, j] for i in range(3) for j in range(3)]
-        items += [frames[0].V_o[k] for k in range(3)] + [frames[0].Omega_r[k] for k in range(3)]
-        self._n_points = len(points)
-        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]))
-        n_local = msh.topology.index_map(1).size_local
-        self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
-
-        # centreline of the flexible bodies: R_oi + A_i^T (r + u(x))
-        Vx = fem.functionspace(msh, ("Lagrange", system.bm.degree, (3,)))
-        self.centre = fem.Function(Vx)
-        self.centre_exprs = []
-        for b, body in enumerate(scene.bodies):
-            if isinstance(body, FlexibleBody):
-                g = system.globals
-                f, _ = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
-                along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
-                pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
-                self.centre_exprs.append((fem.Expression(pos, Vx.element.interpolation_points), system.bm.cells[b]))
+        scene = system.scene
+        self.outputs = system.outputs()
+        Vx = self.outputs.centre.function_space
         n_owned = Vx.dofmap.index_map.size_local
         X = Vx.tabulate_dof_coordinates()[:n_owned, 0]
         body_of = np.full(n_owned, -1)
@@ -292,15 +260,12 @@ class Recorder:
         return names, rate_names
 
     # -- evaluation --------------------------------------------------------------
-    def _scalar(self, form) -> float:
-        return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
-
     def power(self) -> float:
-        return self._scalar(self.energy_forms[2])
+        return self.outputs.power()
 
     def dissipation_rate(self) -> float:
         """2 R: the power taken by the dampers at the current state (W)."""
-        return 0.0 if self.dissipation_form is None else self._scalar(self.dissipation_form)
+        return self.outputs.dissipation_rate()
 
     def accumulate_work(self, t: float, midpoint_dissipation: float | None = None) -> None:
         """Work of the loads (trapezoidal rule) and dissipated energy since the last call (after each step).
@@ -323,27 +288,18 @@ class Recorder:
     def record(self, t: float) -> None:
         system, scene = self.system, self.system.scene
         u, lay = system.u, system.layout
-        kinetic, strain = self._scalar(self.energy_forms[0]), self._scalar(self.energy_forms[1])
-        potential = 0.0 if self.potential_form is None else self._scalar(self.potential_form)
-        momenta = np.array([self._scalar(f) for f in self.momentum_forms])
-        if len(self._eval_cells):
-            gvals = self.global_expr.eval(system.bm.mesh, self._eval_cells).ravel()
-        else:
-            gvals = None
-        for expr, cells in self.centre_exprs:
-            self.centre.interpolate(expr, cells0=cells)
-        owned = self.centre.x.array.reshape(-1, 3)[: self._n_owned]
+        out = self.outputs
+        kinetic, strain, potential = out.energies()
+        momenta = out.momenta()
+        gvals = out.points()
+        owned = out.centreline().x.array.reshape(-1, 3)[: self._n_owned]
         centre_parts = self.comm.gather(owned, root=0)
         gvals_all = self.comm.gather(gvals, root=0)
         if self.comm.rank != 0:
             if self.path is not None:
                 self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
             return
-        gvals = next(v for v in gvals_all if v is not None)
-        npnt = self._n_points
-        points = gvals[: 3 * npnt].reshape(npnt, 3)
-        A1 = gvals[3 * npnt: 3 * npnt + 9].reshape(3, 3)
-        V1, W1 = gvals[3 * npnt + 9: 3 * npnt + 12], gvals[3 * npnt + 12: 3 * npnt + 15]
+        points, A1, V1, W1 = next(v for v in gvals_all if v is not None)
         centre = np.concatenate(centre_parts)[self._order]
         pts = []
         for kind, b in self._centre_layout:

@@ -15,6 +15,7 @@ from .coupling import active_fields
 from .integrate import Integrator
 from .results import Recorder, on_every_rank, scene_digest, start_output
 from .scene import FlexibleBody, RigidBody, Scene, SceneError
+from .bodysystem import BodySystem
 from .system import System
 
 
@@ -102,7 +103,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
         digest = scene_sha256 or getattr(output, "scene_sha256", None) or scene_digest(scene)
         output = start_output(output, digest, comm)
     build_start = time.perf_counter()
-    system = System(scene, comm, conservative=midpoint)
+    system = build_system(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
     recorder = Recorder(system, output, scene_sha256=digest)
     bar = Progress(integrator.n_steps, progress and comm.rank == 0)
@@ -122,7 +123,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
             steps_done = n
             # damping forces act at the midpoint state in the midpoint rule: count the dissipation there
             mid = (integrator.at_midpoint(recorder.dissipation_rate)
-                   if midpoint and system.dissipation is not None else None)
+                   if midpoint and system.has_dissipation else None)
             integrator.set_time(t)
             recorder.accumulate_work(t, mid)
             if n % scene.solver.output_every == 0 or n == integrator.n_steps:
@@ -151,6 +152,22 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     for message in quality_warnings(scene, recorder.meta):
         warnings.warn(message, AccuracyWarning, stacklevel=2)
     return recorder.arrays()
+
+
+#: From this many bodies on, a serial run uses the body-local system (issue 8): its build takes seconds
+#: at any size, where the whole-chain system's grows with the square of the chain (minutes cold from
+#: three bodies on, more than 15 minutes from five); below it the whole-chain system, once compiled,
+#: steps 3-6 times faster (README, "Speed").
+BODY_LOCAL_FROM = 4
+
+
+def build_system(scene: Scene, comm, conservative: bool):
+    """The monolithic system of a run: the body-local :class:`~dolfmb.bodysystem.BodySystem` for a
+    serial run of :data:`BODY_LOCAL_FROM` or more bodies, else the whole-chain
+    :class:`~dolfmb.system.System` (also under MPI: the body-local Jacobian is serial yet). Both give
+    the same residual and Jacobian to round-off (``tests/test_bodysystem.py``)."""
+    body_local = comm.size == 1 and len(scene.bodies) >= BODY_LOCAL_FROM
+    return (BodySystem if body_local else System)(scene, comm, conservative=conservative)
 
 
 class PhysicsWarning(UserWarning):

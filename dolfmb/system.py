@@ -40,10 +40,12 @@ import numpy as np
 import ufl
 import ufl.algorithms
 from dolfinx import fem
+from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from . import forms
-from .bodies import ROOT, BodyMesh, build_body_mesh, end_dofs
+from .bodies import ROOT, U_X, BodyMesh, build_body_mesh, end_dofs
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
 from .rotations import quaternion_rate
 from .scene import RigidBody, Scene
@@ -66,11 +68,11 @@ class Unknowns:
     gq: fem.Function
     gw: fem.Function
     rates: list[fem.Function]
-    pert: fem.Function
-    gp: fem.Function  # prescribed base motion at the evaluation time
-    gp_rate: fem.Function
-    gp_minus: fem.Function  # ... at t - dt/2 and t + dt/2 (midpoint rule)
-    gp_plus: fem.Function
+    pert: fem.Function | None = None  # (whole-chain system only: the body-local one keeps these in numpy)
+    gp: fem.Function | None = None  # prescribed base motion at the evaluation time
+    gp_rate: fem.Function | None = None
+    gp_minus: fem.Function | None = None  # ... at t - dt/2 and t + dt/2 (midpoint rule)
+    gp_plus: fem.Function | None = None
 
     @property
     def state(self) -> list[fem.Function]:
@@ -409,16 +411,144 @@ class System:
         return None if expanded.empty() else expanded
 
     def _boundary_conditions(self) -> list[fem.DirichletBC]:
-        """Interior parts vanish at roots (36a, b) and tips (tip values are globals)."""
-        bcs = []
-        self.bc_blocks = []  # the block (0 = fq, 1 = fw) of each condition
-        for block, V in enumerate(self.spaces[:2]):
-            dofs = end_dofs(V, self.bm, self.scene)
-            bcs.append(fem.dirichletbc(np.zeros(self.bm.n_fields), dofs, V))
-            self.bc_blocks.append(block)
-            if 2 not in active_fields(self.scene):
-                sub, _ = V.sub(2).collapse()
-                all_dofs = fem.locate_dofs_geometrical((V.sub(2), sub), lambda x: np.full(x.shape[1], True))
-                bcs.append(fem.dirichletbc(0.0, all_dofs[0], V.sub(2)))
-                self.bc_blocks.append(block)
+        bcs, self.bc_blocks = interior_conditions(self.spaces, self.bm, self.scene)
         return bcs
+
+    # --- the integrator's PETSc objects ------------------------------------------
+    def set_base_motion(self, value, rate, minus=None, plus=None) -> None:
+        """The driven base's motion at the evaluation time, its rate and (midpoint) at ``t -+ dt/2``."""
+        u = self.u
+        u.gp.x.array[:], u.gp_rate.x.array[:] = value, rate
+        if minus is not None:
+            u.gp_minus.x.array[:], u.gp_plus.x.array[:] = minus, plus
+
+    def create_vector(self):
+        return fem_petsc.create_vector(self.spaces, kind="mpi")
+
+    def create_matrix(self):
+        return fem_petsc.create_matrix(self.J_form, kind="mpi")
+
+    def load(self, Y, Ydot) -> None:
+        """The state and its rate from the integrator's vectors into the block functions."""
+        for v in (Y, Ydot):
+            v.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        fem_petsc.assign(Y, self.u.state)
+        fem_petsc.assign(Ydot, self.u.rates)
+
+    def assemble_residual(self, Y, F) -> None:
+        """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
+        if not hasattr(self, "_bcs_rows"):
+            self._bcs_rows = fem_petsc._bcs_by_block(fem_petsc._extract_function_spaces(self.F_form), self.bcs)
+            probe = self.create_vector()
+            self._vector_blocks = probe.getAttr("_blocks")
+            probe.destroy()
+        F.setAttr("_blocks", self._vector_blocks)
+        Y.setAttr("_blocks", self._vector_blocks)
+        with F.localForm() as local:
+            local.set(0.0)
+        fem_petsc.assemble_vector(F, self.F_form)
+        F.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+        fem_petsc.set_bc(F, self._bcs_rows, x0=Y, alpha=-1.0)
+        F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+
+    @property
+    def has_dissipation(self) -> bool:
+        """Structural damping or a hinge damper: the run dissipates energy."""
+        return self.dissipation is not None
+
+    def outputs(self) -> WholeChainOutputs:
+        """The evaluator of the results channels (:class:`dolfmb.results.Recorder`)."""
+        return WholeChainOutputs(self)
+
+    def assemble_jacobian(self, shift: float, J) -> None:
+        """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""
+        self.shift.value = shift
+        J.zeroEntries()
+        fem_petsc.assemble_matrix(J, self.J_form, self.bcs, diag=1.0)
+        J.assemble()
+
+
+def interior_conditions(spaces, bm: BodyMesh, scene: Scene) -> tuple[list[fem.DirichletBC], list[int]]:
+    """Interior parts vanish at roots (36a, b) and tips (tip values are globals); without the axial
+    field its component is zero. Returns the conditions and the block (0 = fq, 1 = fw) of each."""
+    bcs, blocks = [], []
+    for block, V in enumerate(spaces[:2]):
+        dofs = end_dofs(V, bm, scene)
+        bcs.append(fem.dirichletbc(np.zeros(bm.n_fields), dofs, V))
+        blocks.append(block)
+        if 2 not in active_fields(scene):
+            sub, _ = V.sub(2).collapse()
+            all_dofs = fem.locate_dofs_geometrical((V.sub(2), sub), lambda x: np.full(x.shape[1], True))
+            bcs.append(fem.dirichletbc(0.0, all_dofs[0], V.sub(2)))
+            blocks.append(block)
+    return bcs, blocks
+
+
+class WholeChainOutputs:
+    """The results channels of a :class:`System` from its whole-chain UFL expressions (see
+    :class:`dolfmb.bodysystem.BodyOutputs` for the interface)."""
+
+    def __init__(self, system: System):
+        from .coupling import tip_offset
+
+        self.system, self.comm = system, system.comm
+        scene, msh = system.scene, system.bm.mesh
+        self.energy_forms = [fem.form(f) for f in (system.T, system.V, system.power)]
+        self.potential_form = None if system.potential is None else fem.form(system.potential)
+        # the dissipation function R is half the dissipated power
+        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
+        self.momentum_forms = [fem.form(f) for f in system.momentum_forms]
+        # globals-only outputs: hinge points, end point, C1, base velocities
+        frames = system.frames
+        points = [fr.R_o for fr in frames]
+        last = len(scene.bodies) - 1
+        points.append(frames[last].R_o + ufl.dot(frames[last].A.T, tip_offset(scene.bodies[last], system.globals, last)))
+        A1 = frames[0].A
+        items = [p[k] for p in points for k in range(3)]
+        items += [A1[i, j] for i in range(3) for j in range(3)]
+        items += [frames[0].V_o[k] for k in range(3)] + [frames[0].Omega_r[k] for k in range(3)]
+        self._n_points = len(points)
+        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]))
+        n_local = msh.topology.index_map(1).size_local
+        self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
+        # centreline of the flexible bodies: R_oi + A_i^T (r + u(x))
+        self.centre = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (3,))))
+        self.centre_exprs = []
+        Vx = self.centre.function_space
+        for b, body in enumerate(scene.bodies):
+            if not isinstance(body, RigidBody):
+                g = system.globals
+                f, _ = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
+                along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
+                pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
+                self.centre_exprs.append((fem.Expression(pos, Vx.element.interpolation_points), system.bm.cells[b]))
+
+    def _scalar(self, form) -> float:
+        return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
+
+    def energies(self) -> tuple[float, float, float]:
+        potential = 0.0 if self.potential_form is None else self._scalar(self.potential_form)
+        return self._scalar(self.energy_forms[0]), self._scalar(self.energy_forms[1]), potential
+
+    def power(self) -> float:
+        return self._scalar(self.energy_forms[2])
+
+    def dissipation_rate(self) -> float:
+        return 0.0 if self.dissipation_form is None else self._scalar(self.dissipation_form)
+
+    def momenta(self) -> np.ndarray:
+        return np.array([self._scalar(f) for f in self.momentum_forms])
+
+    def points(self):
+        """(hinge points and end point (N + 1, 3), C_1, V_o1, omega_1), or None on a rank without cells."""
+        if not len(self._eval_cells):
+            return None
+        values = self.global_expr.eval(self.system.bm.mesh, self._eval_cells).ravel()
+        n = self._n_points
+        return (values[:3 * n].reshape(n, 3), values[3 * n:3 * n + 9].reshape(3, 3), values[3 * n + 9:3 * n + 12],
+                values[3 * n + 12:3 * n + 15])
+
+    def centreline(self) -> fem.Function:
+        for expr, cells in self.centre_exprs:
+            self.centre.interpolate(expr, cells0=cells)
+        return self.centre

@@ -152,3 +152,76 @@ def test_forms_do_not_depend_on_the_number_of_bodies(midpoint):
     signatures = [{name: form.signature() for name, form in BodySystem(revolute_chain(n), conservative=midpoint)
                    .ufl_forms.items()} for n in (1, 3, 30)]
     assert signatures[0] == signatures[1] == signatures[2]
+
+
+RUN_CASES = {  # short runs through simulate(): the integrator and the results recorder on both systems
+    "free_chain": lambda: golden_scenes()["free_chain"],  # midpoint, free base, spherical + universal
+    "hub": lambda: golden_scenes()["hub"],
+    "stiff_chain": lambda: golden_scenes()["stiff_chain"],  # alpha, hinge torques
+    "spin": lambda: golden_scenes()["spin"],  # alpha, prescribed base
+    "all_terms": lambda: scenes.loaded_arm_all_terms(1e-3, 5e-3),  # gravity, damping, springs, loads
+}
+
+
+@pytest.mark.parametrize("name", list(RUN_CASES))
+def test_runs_equal_the_whole_chain_system(name, monkeypatch):
+    """Every results channel of a run (positions, energies, work, momenta, centreline) is the same
+    with the body-local system as with the whole-chain one: both solve the same equations with the
+    same number of Newton iterations. Each step's solution is fixed only to Newton's tolerance (rtol
+    1e-10 of the step's first residual), and round-off in the two assemblies differs, so the channels
+    agree to that tolerance, not to round-off. Measured, largest difference over the channels
+    relative to each channel's largest value: free_chain 1.8e-10 (hinge rates), hub 1.1e-12,
+    all_terms 4.9e-13, stiff_chain 2.4e-15, spin 9.7e-16; tolerance 1e-9, as for the golden file
+    (tests/test_switches.py)."""
+    import dolfmb.simulate as simulate_module
+
+    runs = {}
+    for cls in (System, BodySystem):
+        monkeypatch.setattr(simulate_module, "build_system",
+                            lambda scene, comm, conservative, cls=cls: cls(scene, comm, conservative=conservative))
+        runs[cls] = simulate_module.simulate(RUN_CASES[name]())
+    old, new = runs[System], runs[BodySystem]
+    assert int(old["cost_newton_iterations"]) == int(new["cost_newton_iterations"])
+    for key, a in old.items():
+        if key.startswith(("cost_", "quality_")) or a.dtype.kind != "f" or not a.size:
+            continue
+        scale = np.abs(a).max()
+        assert np.abs(new[key] - a).max() <= 1e-9 * max(scale, 1e-300), key
+
+
+def long_free_chain(n: int) -> Scene:
+    """A free-floating chain of ``n`` flexible bars with revolute, universal and spherical hinges in
+    turn, rigid and elastic initial velocities, no load: its momenta are conserved exactly."""
+    bodies = [scenes.aluminium_bar(f"bar{i + 1}", 1.0 - 0.1 * i, 2, 1e8,
+                                   initial_velocity=(0.02 * (-1) ** i, 0.01, 0.0, 0.01, 0.0)) for i in range(n)]
+    kinds = [Joint(kind="revolute", axes=((0, 0, 1),), angles=(0.2,), rates=(0.3,)),
+             Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.1, -0.2), rates=(0.2, -0.3)),
+             Joint(kind="spherical", rotation=(0.1, -0.1, 0.2), angular_velocity=(0.2, 0.1, -0.3))]
+    hinges = [kinds[i % 3] for i in range(n - 1)]
+    base = Base(kind="free", velocity=(0.1, -0.1, 0.05), angular_velocity=(0.2, -0.3, 0.4))
+    return Scene(name=f"free chain of {n}", solver=Solver(t_end=0.02, dt=2e-3, method="midpoint"),
+                 base=base, bodies=bodies, hinges=hinges)
+
+
+def test_a_long_chain_runs_body_local_and_conserves_its_momenta(monkeypatch):
+    """Six bodies (a chain the whole-chain forms take more than 15 minutes to compile): simulate()
+    builds the body-local system, and the implicit midpoint rule keeps the linear and angular momentum
+    of the free chain, assembled from the backward sweep, to the Newton tolerance. Measured: 2.7e-11
+    relative (linear), 2.3e-11 (angular); tolerance 1e-9 as in tests/test_stiffening.py."""
+    import dolfmb.simulate as simulate_module
+
+    built = []
+    original = simulate_module.build_system
+
+    def spy(*args, **kwargs):
+        built.append(original(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(simulate_module, "build_system", spy)
+    r = simulate_module.simulate(long_free_chain(6))
+    assert isinstance(built[0], BodySystem)
+    for key in ("linear_momentum", "angular_momentum"):
+        p = r[key]
+        assert np.abs(p[0]).max() > 1e-2
+        assert np.abs(p - p[0]).max() <= 1e-9 * np.abs(p[0]).max(), key
+    assert np.abs(r["tip_u"]).max() > 1e-5  # the bodies deform

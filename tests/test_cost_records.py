@@ -75,7 +75,7 @@ class CountingIntegrator(Integrator):
 def counted(monkeypatch):
     """simulate() with the CountingIntegrator and the System construction timed; returns the clocks."""
     clocks = {"system_s": 0.0}
-    system_class = simulate_module.System
+    system_class = simulate_module.build_system
 
     def timed_system(*args, **kwargs):
         start = time.perf_counter()
@@ -85,7 +85,7 @@ def counted(monkeypatch):
             clocks["system_s"] += time.perf_counter() - start
 
     monkeypatch.setattr(simulate_module, "Integrator", CountingIntegrator)
-    monkeypatch.setattr(simulate_module, "System", timed_system)
+    monkeypatch.setattr(simulate_module, "build_system", timed_system)
     return clocks
 
 

@@ -387,7 +387,7 @@ def test_marker_is_written_before_the_system_is_built(tmp_path, monkeypatch):
         assert str(marker["scene_sha256"]) == results.scene_digest(scene)
         raise Stop
 
-    monkeypatch.setattr(simulate_module, "System", system)
+    monkeypatch.setattr(simulate_module, "build_system", system)
     with pytest.raises(Stop):
         simulate_module.simulate(scene, out, progress=False)
     assert results.scene_digest(scene) != results.scene_digest(load_scene(write_scene(tmp_path, "b", t_end=0.1)))
