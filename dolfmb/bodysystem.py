@@ -1015,10 +1015,14 @@ class BodyOutputs:
         self._state_id = None
 
     def _refresh(self):
-        """Sweep at the state and set the port data; the frames of the last sweep."""
+        """Sweep at the state (once per state: a record asks for several channels) and set the port
+        data (always: residual evaluations in between overwrite it); the frames of the sweep."""
         system = self.system
         q, w, _, _ = system._globals()
-        frames = chain.sweep(system.topology, q, w, system.prescribed)
+        key = (q.tobytes(), w.tobytes(), system.prescribed.tobytes())
+        if key != self._state_id:
+            self._frames, self._state_id = chain.sweep(system.topology, q, w, system.prescribed), key
+        frames = self._frames
         system._set_port(system.port_values, system._port_rows(frames, q, w))
         return frames, q, w
 
