@@ -70,6 +70,9 @@ from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
 from .system import JIT_OPTIONS, RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
 
+#: Complex-step columns of the Jacobian evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
+COLUMN_CHUNK = 64
+
 SECTION = ("mass_per_length", "Jxx", "Jyy", "Jzz", "torsion_rigidity", "EIy", "EIz", "kGAy", "kGAz",
            "axial_rigidity", "mass_damping", "stiffness_damping", "origin")
 
@@ -763,29 +766,35 @@ class BodySystem:
 
     def port_derivatives(self, q, w, q_rate, w_rate, shift: float):
         """d(port data)/d(gq, gw) + shift d/d(dgq/dt, dgw/dt), (N, P, nq + nw) per port function,
-        and the columns of the global rows at fixed resultants: by complex step, all columns in one
-        batched evaluation (exact to round-off: no subtraction)."""
+        and the columns of the global rows at fixed resultants: by complex step (exact to round-off: no
+        subtraction), the columns in batched evaluations of :data:`COLUMN_CHUNK` at a time (a batched
+        sweep holds N x chunk x 6 x nw numbers)."""
         nq, nw = self.layout.nq, self.layout.nw
+        n_columns = nq + nw
         h = 1e-30
         res = self.resultants()
-        e = 1j * h * np.eye(nq + nw)  # one row per column of the Jacobian
-        qc, wc = q + e[:, :nq], w + e[:, nq:]
-        qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
-        kin = self.kinematics(qc, wc, qrc, wrc)
-        frames = kin["y"][0]
-
-        def columns_of(rows):  # (N, columns, P) -> (N, P, columns)
-            return np.moveaxis(rows.imag / h, 1, 2)
-
-        columns = {"port": columns_of(self._port_rows(frames, qc, wc))}
-        if self.conservative:
-            for key in ("plus", "minus"):
-                fr, qs, ws = kin[key]
-                columns[f"port_{key}"] = columns_of(self._port_rows(fr, qs, ws))
-        else:
-            columns["port_rate"] = columns_of(self.port_rate_rows(frames, qrc, wrc))
-        kinematic = (self.kinematic_rows(qc, wc, qrc).imag / h).T
-        dynamic = (self.global_dynamics(kin, qrc, res).imag / h).T
+        names = list(self.port_functions())
+        N, P = len(self.scene.bodies), self.port.size
+        columns = {name: np.zeros((N, P, n_columns)) for name in names}
+        kinematic, dynamic = np.zeros((nq, n_columns)), np.zeros((nw, n_columns))
+        for start in range(0, n_columns, COLUMN_CHUNK):
+            chunk = slice(start, min(start + COLUMN_CHUNK, n_columns))
+            e = 1j * h * np.eye(n_columns)[chunk]  # one row per column of the Jacobian
+            qc, wc = q + e[:, :nq], w + e[:, nq:]
+            qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
+            kin = self.kinematics(qc, wc, qrc, wrc)
+            frames = kin["y"][0]
+            rows = {"port": self._port_rows(frames, qc, wc)}
+            if self.conservative:
+                for key in ("plus", "minus"):
+                    fr, qs, ws = kin[key]
+                    rows[f"port_{key}"] = self._port_rows(fr, qs, ws)
+            else:
+                rows["port_rate"] = self.port_rate_rows(frames, qrc, wrc)
+            for name in names:  # (N, chunk, P) -> (N, P, chunk)
+                columns[name][:, :, chunk] = np.moveaxis(rows[name].imag / h, 1, 2)
+            kinematic[:, chunk] = (self.kinematic_rows(qc, wc, qrc).imag / h).T
+            dynamic[:, chunk] = (self.global_dynamics(kin, qrc, res).imag / h).T
         return columns, kinematic, dynamic
 
     def jacobian_blocks(self, shift: float, fe_blocks: bool = True) -> list[list[object]]:
