@@ -380,6 +380,17 @@ class BodySystem:
                              for target, k, _ in self.load_laws]
         self.actuator_sources = [load_source(f"actuator.{name}", self.scene) for name, _ in self.actuator_signals]
 
+    def inputs(self) -> list[tuple[str, object]]:
+        """The named inputs of the linear models (as :meth:`dolfmb.system.System.inputs`, same names and
+        order): hinge torques (N m), base force (N) and torque (N m), actuator signals; each with a
+        settable ``value``."""
+        out = [(f"{name}.torque{k + 1}", _Entry(values, k)) for name, values in self.joint_torque.items()
+               for k in range(values.size)]
+        if self.base_load is not None:
+            out += [(f"base.{kind}_{axis}", _Entry(self.base_load, 3 * i + a))
+                    for i, kind in enumerate(("force", "torque")) for a, axis in enumerate("xyz")]
+        return out + [(f"actuator.{name}", c) for name, c in self.actuator_signals]
+
     def joints(self) -> list[tuple[str, object]]:
         """(slot name, Joint) of the ground hinge and the hinges between bodies with degrees of freedom."""
         joints = [("joint1", self.scene.base.joint)] if self.layout.has("joint1") else []
@@ -953,6 +964,21 @@ class BodySystem:
                                    np.ascontiguousarray(block[:sizes[i], :sizes[j]]), addv=PETSc.InsertMode.ADD_VALUES)
                 J.restoreLocalSubMatrix(iss[i], iss[j], sub)
         J.assemble()
+
+
+class _Entry:
+    """One entry of a load array, with the ``value`` attribute of a :class:`dolfinx.fem.Constant`."""
+
+    def __init__(self, array: np.ndarray, index: int):
+        self.array, self.index = array, index
+
+    @property
+    def value(self) -> float:
+        return float(self.array[self.index])
+
+    @value.setter
+    def value(self, value: float) -> None:
+        self.array[self.index] = value
 
 
 def _quaternion_rate(q: np.ndarray, omega: np.ndarray) -> np.ndarray:

@@ -46,14 +46,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-import ufl
-from dolfinx import fem
-
 from .bodies import FIELD_NAMES
-from .coupling import slot_names, tip_offset
+from .bodysystem import BodySystem
+from .coupling import slot_names
 from .integrate import Integrator
 from .scene import Scene, SceneError
+from . import simulate
 from .system import System
+
+#: Either monolithic system (the body-local one for long chains, :func:`dolfmb.simulate.build_system`).
+Plant = System | BodySystem
 
 ZERO_ROOT = 1e-7  # |lambda| below ZERO_ROOT * (typical |lambda|) counts as a zero root
 NEUTRAL = 1e-6  # |Re lambda| below NEUTRAL * |lambda| counts as undamped (the roots' round-off is ~1e-9 |lambda|)
@@ -76,7 +78,7 @@ class LinearModel:
     A: np.ndarray | None = None  # state form (None if E is singular)
     B: np.ndarray | None = None
     E_condition: float = 1.0  # 2-norm condition number of E: A = E^-1 A_d loses about log10 of it in digits
-    system: System | None = field(default=None, repr=False)  # kept for mode pictures
+    system: Plant | None = field(default=None, repr=False)  # kept for mode pictures
     free: np.ndarray | None = field(default=None, repr=False)  # free indices of the blocked state
 
     @property
@@ -87,12 +89,12 @@ class LinearModel:
 # --- indexing of the blocked state (serial) ------------------------------------------
 
 
-def _block_offsets(system: System) -> np.ndarray:
+def _block_offsets(system: Plant) -> np.ndarray:
     sizes = [V.dofmap.index_map.size_local * V.dofmap.index_map_bs for V in system.spaces]
     return np.concatenate([[0], np.cumsum(sizes)])
 
 
-def _free_indices(system: System) -> np.ndarray:
+def _free_indices(system: Plant) -> np.ndarray:
     """Indices of the blocked state that are not Dirichlet dofs."""
     off = _block_offsets(system)
     fixed = [off[block] + bc.dof_indices()[0] for bc, block in zip(system.bcs, system.bc_blocks)]
@@ -108,7 +110,7 @@ def _dense(mat) -> np.ndarray:
     return array
 
 
-def _state_names(system: System) -> list[str]:
+def _state_names(system: Plant) -> list[str]:
     """A name for every entry of the blocked state (fields: body.field(x), globals: slot.name)."""
     scene, lay, n = system.scene, system.layout, system.bm.n_fields
     X = system.spaces[0].tabulate_dof_coordinates()[:, 0]
@@ -129,7 +131,7 @@ def _state_names(system: System) -> list[str]:
     return fields + [f + "_rate" for f in fields] + q_names + w_names
 
 
-def _rigid_indices(system: System) -> tuple[np.ndarray, np.ndarray]:
+def _rigid_indices(system: Plant) -> tuple[np.ndarray, np.ndarray]:
     """Blocked indices of the rigid coordinates and speeds (all globals but the tip values)."""
     off = _block_offsets(system)
     q, w = [], []
@@ -172,7 +174,7 @@ class _Evaluator:
             v.destroy()
 
 
-def operating_point(ev: _Evaluator, system: System, tol: float = 1e-11, max_it: int = 30) -> dict[str, float]:
+def operating_point(ev: _Evaluator, system: Plant, tol: float = 1e-11, max_it: int = 30) -> dict[str, float]:
     """Hold the rigid motion of the current state, solve the elastic unknowns; return the hold forces.
 
     The rigid coordinates advance at the rates their kinematic rows give
@@ -210,7 +212,7 @@ def operating_point(ev: _Evaluator, system: System, tol: float = 1e-11, max_it: 
 # --- outputs ------------------------------------------------------------------------
 
 
-def _output_rows(system: System, ev: _Evaluator) -> tuple[np.ndarray, list[str]]:
+def _output_rows(system: Plant, ev: _Evaluator) -> tuple[np.ndarray, list[str]]:
     """C over the blocked state: hinge coordinates and speeds, tip values, tip positions, sensors."""
     scene, lay = system.scene, system.layout
     off = _block_offsets(system)
@@ -236,22 +238,20 @@ def _output_rows(system: System, ev: _Evaluator) -> tuple[np.ndarray, list[str]]
             for i in range(slot.q.start, slot.q.stop):
                 rows.append(unit(off[2] + i))
                 names.append(all_names[off[2] + i])
-    # inertial tip positions: central differences of the kinematics in the coordinates
-    frames = system.frames
-    points = [frames[b].R_o + ufl.dot(frames[b].A.T, tip_offset(body, system.globals, b))
-              for b, body in enumerate(scene.bodies)]
-    expr = fem.Expression(ufl.as_vector([p[k] for p in points for k in range(3)]), np.array([[0.5]]))
-    cell = np.array([0], dtype=np.int32)
+    # inertial tip positions (the results' tip_position: each body's outboard hinge point, the last
+    # body's end point): central differences of the kinematics in the coordinates
+    outputs = system.outputs()
     gq = system.u.gq
     base = gq.x.array.copy()
-    jac = np.zeros((3 * len(points), size))
+    n_bodies = len(scene.bodies)
+    jac = np.zeros((3 * n_bodies, size))
     h = 1e-6
     for i in range(lay.nq):
         values = []
         for sign in (1.0, -1.0):
             gq.x.array[:] = base
             gq.x.array[i] += sign * h
-            values.append(expr.eval(system.bm.mesh, cell).ravel())
+            values.append(outputs.points()[0][1:].ravel())
         jac[:, off[2] + i] = (values[0] - values[1]) / (2 * h)
     gq.x.array[:] = base
     for b, body in enumerate(scene.bodies):
@@ -264,7 +264,7 @@ def _output_rows(system: System, ev: _Evaluator) -> tuple[np.ndarray, list[str]]
     return np.array(rows).reshape(len(rows), size), names
 
 
-def _sensor_row(system: System, sensor, off: np.ndarray) -> np.ndarray:
+def _sensor_row(system: Plant, sensor, off: np.ndarray) -> np.ndarray:
     """Coefficients of one field (or its rate) at a point: interior part + tip basis times the tip value."""
     scene = system.scene
     b = next(k for k, body in enumerate(scene.bodies) if body.name == sensor.body)
@@ -305,7 +305,7 @@ def linearize(scene: Scene, t: float = 0.0) -> LinearModel:
 
     if MPI.COMM_WORLD.size > 1:
         raise SceneError("", "linearize and modes run in serial (the systems are small): run without mpirun")
-    system = System(scene, MPI.COMM_SELF, conservative=False)
+    system = simulate.build_system(scene, MPI.COMM_SELF, conservative=False)
     integrator = Integrator(system)
     ev = _Evaluator(integrator)
     try:

@@ -225,3 +225,70 @@ def test_a_long_chain_runs_body_local_and_conserves_its_momenta(monkeypatch):
         assert np.abs(p[0]).max() > 1e-2
         assert np.abs(p - p[0]).max() <= 1e-9 * np.abs(p[0]).max(), key
     assert np.abs(r["tip_u"]).max() > 1e-5  # the bodies deform
+
+
+LINEAR_CASES = {  # linear models (dolfmb.statespace) on both systems
+    "free_chain": lambda: scenes.free_chain(1e-3, 0.01),  # free base, three hinge kinds, momentum rows
+    "hub": lambda: scenes.hub_with_appendage(1e-3, 0.01),  # rigid hub, hinge torque inputs, base loads
+    "all_terms": lambda: scenes.loaded_arm_all_terms(1e-3, 0.01),  # gravity, damping, springs, actuators
+}
+
+
+@pytest.mark.parametrize("name", list(LINEAR_CASES))
+def test_linear_models_equal_the_whole_chain_system(name, monkeypatch):
+    """:func:`dolfmb.statespace.linearize` builds its system through ``simulate.build_system`` (the
+    body-local one from four bodies on): on both systems the descriptor matrices E, A_d, B_d, the
+    operating point, the hold forces and the names are the same. E and A_d are the Jacobians at shift
+    1 and 0, equal to round-off (measured at most 7.7e-13 of each matrix's largest entry: E of the
+    free chain, where J(1) - J(0) cancels); the output rows C hold central differences (h = 1e-6) of
+    the tip positions, so their round-off is 1e-16 / h (measured 1.2e-10). Tolerance 1e-9 for all.
+    (Stiff bars lose more in J(1) - J(0): 1.6e-7 at E = 1e14 Pa, the same on both systems' side of
+    the comparison, which is why the stiff chain is not a case here.)"""
+    import dolfmb.simulate as simulate_module
+    from dolfmb import statespace
+
+    models = {}
+    for cls in (System, BodySystem):
+        monkeypatch.setattr(simulate_module, "build_system",
+                            lambda scene, comm, conservative, cls=cls: cls(scene, comm, conservative=conservative))
+        models[cls] = statespace.linearize(LINEAR_CASES[name]())
+    old, new = models[System], models[BodySystem]
+    assert isinstance(new.system, BodySystem)
+    assert (old.state_names, old.input_names, old.output_names) == (new.state_names, new.input_names,
+                                                                     new.output_names)
+    for key in ("E", "A_d", "B_d", "C", "x0", "u0"):
+        a, b = getattr(old, key), getattr(new, key)
+        assert a.shape == b.shape, key
+        if a.size:
+            assert np.abs(b - a).max() <= 1e-9 * max(np.abs(a).max(), 1e-300), key
+    assert old.hold_forces.keys() == new.hold_forces.keys()
+    for key, value in old.hold_forces.items():
+        assert abs(new.hold_forces[key] - value) <= 1e-9 * max(1.0, abs(value)), key
+
+
+def test_a_segmented_cantilever_has_the_whole_beams_frequencies():
+    """The clamped Timoshenko beam of tests/test_clamped_beam.py (section "A": the two bending planes
+    differ, torsion with its own constants) cut into 8 segments joined by fixed hinges, P4 x 2 cells
+    each: its linear model, built body-local (8 bodies), has the natural frequencies of the whole
+    beam, Huang's exact frequency equation for both planes and St Venant's torsion. At rest the
+    paper's tip frames are exact to first order, so the linear model of the segments is the FE model
+    of the continuous beam (16 cells P4). Measured: the 8 lowest frequencies (modes 1-4 of the x-y
+    plane, 1-2 of x-z and of torsion) within 1.3e-8; tolerance 1e-7 as in test_clamped_beam (P4 x 12
+    cells, <= 2.4e-8)."""
+    from dolfmb import statespace
+    from dolfmb.scene import FlexibleBody
+    from tests.reference import timoshenko as tb
+    from tests.test_clamped_beam import A, E, G, KX, KY, KZ, L, RHO, section
+
+    segments, s = 8, section("A")
+    parts = [FlexibleBody(name=f"segment{k + 1}", cells=2, degree=4, **{**s, "length": L / segments})
+             for k in range(segments)]
+    scene = Scene(name="segmented cantilever", base=Base(kind="clamped"), bodies=parts,
+                  hinges=[Joint(kind="fixed") for _ in range(segments - 1)])
+    model = statespace.linearize(scene)
+    assert isinstance(model.system, BodySystem)
+    exact = np.sort(np.concatenate([tb.clamped_free_frequencies(L, E, G, A, s["Iz"], RHO, KY, 4),
+                                    tb.clamped_free_frequencies(L, E, G, A, s["Iy"], RHO, KZ, 4),
+                                    tb.torsion_frequencies(L, KX, G, s["J"], s["Jxx"], 3)]))[:8]
+    got = np.sort(statespace.modes(model, 12).frequency)[:8]
+    np.testing.assert_allclose(got, exact, rtol=1e-7, atol=0)
