@@ -40,14 +40,15 @@ of the port data by the globals; the derivatives of the numpy chain itself
 The numpy parts are batch-agnostic (leading axes, as in :mod:`dolfmb.chain`): the
 Jacobian's complex-step columns, one per global unknown, are one batched evaluation of
 the sweeps and the global rows, and its rows through the resultants one batched
-backward sweep.
+backward sweep, its global rows by the resultants the rows of unit resultants
+(:meth:`BodySystem.resultant_rows`, once per Jacobian).
 
 Status (issue 8): residual and Jacobian equal the old system's to round-off for
 every scene kind, and runs through :func:`dolfmb.simulate.simulate` give the same
-channels to the Newton tolerance (``tests/test_bodysystem.py``). ``simulate`` uses
-this system for serial runs of :data:`dolfmb.simulate.BODY_LOCAL_FROM` or more
-bodies; the Jacobian is serial (MPI runs and the linear models stay on the old
-system).
+channels to the Newton tolerance (``tests/test_bodysystem.py``). ``simulate`` and
+the linear models (:mod:`dolfmb.statespace`) use this system for
+:data:`dolfmb.simulate.BODY_LOCAL_FROM` or more bodies, serial and under MPI (each
+rank assembles its share of the Jacobian).
 """
 
 from __future__ import annotations
@@ -166,6 +167,9 @@ class BodySystem:
         self._build_global_loads()
         self._build_row_data()
         self._cells_to_bodies = self._cell_sum()
+        # the columns of a DG0 trial space come in the global numbering: every rank's cells
+        self._all_cells_to_bodies = self._cell_sum(all_ranks=True) if comm.size > 1 else self._cells_to_bodies
+        self._owns_globals = self.spaces[2].dofmap.index_map.size_local > 0  # the globals' rows and columns
 
     def _monolithic_local(self, block_indices: list[np.ndarray]) -> np.ndarray:
         """Positions in a monolithic vector's local form (owned dofs of all blocks, then their ghosts) of
@@ -344,15 +348,18 @@ class BodySystem:
             values = self._views[id(function)] = function.x.array.reshape(-1, self.port.size)
         values[self._body_cells] = rows[self._cell_bodies]
 
-    def _cell_sum(self):
-        """(N, owned cells) sparse matrix summing cellwise values per body."""
+    def _cell_sum(self, all_ranks: bool = False):
+        """(N, owned cells) sparse matrix summing cellwise values per body; with ``all_ranks``
+        (N, all cells) over the global numbering of the cells (a DG0 dof is its cell)."""
         import scipy.sparse
 
         n_owned = self.port_space.dofmap.index_map.size_local
         owners = self.body_of_cell[:n_owned]
+        if all_ranks:
+            owners = np.concatenate(self.comm.allgather(owners))  # ranks own consecutive ranges
         cells = np.flatnonzero(owners >= 0)
         return scipy.sparse.csr_matrix((np.ones(cells.size), (owners[cells], cells)),
-                                       shape=(len(self.scene.bodies), n_owned))
+                                       shape=(len(self.scene.bodies), owners.size))
 
     # --- loads of the global rows -------------------------------------------------
     def _build_global_loads(self) -> None:
@@ -754,14 +761,35 @@ class BodySystem:
             if not block.empty():
                 self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JIT_OPTIONS)
 
-    def _body_sum(self, width: int):
-        """(N width) x (owned cells width) sparse matrix: per-body sums of cellwise vectors of ``width``."""
+    def _body_sum(self, width: int, columns: bool = False):
+        """(N width) x (cells width) sparse matrix: per-body sums of cellwise vectors of ``width`` over
+        this rank's owned cells (the rows of a DG0 test space), or with ``columns`` over all cells in
+        the global numbering (the columns of a DG0 trial space); made once per width."""
         import scipy.sparse
 
-        return scipy.sparse.kron(self._cells_to_bodies, scipy.sparse.identity(width), format="csr")
+        if not hasattr(self, "_body_sums"):
+            self._body_sums = {}
+        key = (width, columns)
+        if key not in self._body_sums:
+            cells_to_bodies = self._all_cells_to_bodies if columns else self._cells_to_bodies
+            self._body_sums[key] = scipy.sparse.kron(cells_to_bodies, scipy.sparse.identity(width), format="csr")
+        return self._body_sums[key]
+
+    def _field_columns(self, block: int) -> np.ndarray:
+        """Global indices of field block ``block``'s local dofs (owned, then ghosts), unrolled: the
+        columns a rank's cells couple to, in the order of its local numbering."""
+        if not hasattr(self, "_field_column_cache"):
+            self._field_column_cache = {}
+        if block not in self._field_column_cache:
+            V = self.spaces[block]
+            im, bs = V.dofmap.index_map, V.dofmap.index_map_bs
+            nodes = im.local_to_global(np.arange(im.size_local + im.num_ghosts, dtype=np.int32))
+            self._field_column_cache[block] = (nodes[:, None] * bs + np.arange(bs)).ravel()
+        return self._field_column_cache[block]
 
     def _matrix(self, key) -> object:
-        """A Jacobian form assembled through PETSc (blocks of unequal block size), as scipy CSR (serial)."""
+        """A Jacobian form assembled through PETSc (blocks of unequal block size), as scipy CSR: this
+        rank's owned rows, global columns."""
         import scipy.sparse
 
         if not hasattr(self, "_matrices"):
@@ -772,8 +800,9 @@ class BodySystem:
         A.zeroEntries()
         fem_petsc.assemble_matrix(A, self.jacobian_forms[key])
         A.assemble()
-        indptr, indices, values = A.getValuesCSR()
-        return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()), shape=A.getSize())
+        indptr, indices, values = A.getValuesCSR()  # the owned rows, global columns
+        return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()),
+                                       shape=(A.getLocalSize()[0], A.getSize()[1]))
 
     def port_derivatives(self, q, w, q_rate, w_rate, shift: float):
         """d(port data)/d(gq, gw) + shift d/d(dgq/dt, dgw/dt), (N, P, nq + nw) per port function,
@@ -790,7 +819,7 @@ class BodySystem:
         kinematic, dynamic = np.zeros((nq, n_columns)), np.zeros((nw, n_columns))
         for start in range(0, n_columns, COLUMN_CHUNK):
             chunk = slice(start, min(start + COLUMN_CHUNK, n_columns))
-            e = 1j * h * np.eye(n_columns)[chunk]  # one row per column of the Jacobian
+            e = _unit_rows(chunk, n_columns, 1j * h)  # one row per column of the Jacobian
             qc, wc = q + e[:, :nq], w + e[:, nq:]
             qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
             kin = self.kinematics(qc, wc, qrc, wrc)
@@ -808,11 +837,29 @@ class BodySystem:
             dynamic[:, chunk] = (self.global_dynamics(kin, qrc, res).imag / h).T
         return columns, kinematic, dynamic
 
-    def jacobian_blocks(self, shift: float, fe_blocks: bool = True) -> list[list[object]]:
-        """dF/dY + shift dF/d(dY/dt) at the loaded state by the chain rule (serial; no boundary rows).
+    def resultant_rows(self, kin: dict, q_rate: np.ndarray) -> np.ndarray:
+        """d(global dynamic rows)/d(resultants) at fixed kinematics, (nw, N k P) over the bodies' stacked
+        resultants: the rows (57) are linear in the resultants (through the backward sweep (78)), so
+        their columns are the rows of unit resultants, :data:`COLUMN_CHUNK` per batched sweep."""
+        names = self.resultant_names
+        N, k, P = len(self.scene.bodies), len(names), self.port.size
+        n = N * k * P
+        out = np.empty((self.layout.nw, n))
+        for start in range(0, n, COLUMN_CHUNK):
+            chunk = slice(start, min(start + COLUMN_CHUNK, n))
+            parts = _unit_rows(chunk, n, 1.0).T.reshape(N, k, P, -1)  # (N, k, P, batch)
+            unit = {r: np.moveaxis(parts[:, j], -1, 1) for j, r in enumerate(names)}  # (N, batch, P)
+            out[:, chunk] = self.global_dynamics(kin, q_rate, unit, direct=False).T
+        return out
 
-        FE x FE blocks sparse (scipy CSR; only with ``fe_blocks``), the others dense: rows and columns
-        of the globals are the coordinates gq and the speeds gw in the layout's order.
+    def jacobian_blocks(self, shift: float, fe_blocks: bool = True) -> list[list[object]]:
+        """dF/dY + shift dF/d(dY/dt) at the loaded state by the chain rule (no boundary rows).
+
+        FE x FE blocks sparse (scipy CSR; only with ``fe_blocks``, serial), the others dense: rows and
+        columns of the globals are the coordinates gq and the speeds gw in the layout's order. Under MPI
+        each rank gives its share, to be added: the FE rows it owns (columns: all globals), the global
+        rows' columns of its local FE dofs (owned, then ghosts) and its cells' part of the global block;
+        what every rank computes alike (the chain at fixed resultants) only on the globals' owner.
         """
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
@@ -833,27 +880,24 @@ class BodySystem:
                 if fe_blocks and (name, field) in self.jacobian_forms:
                     blocks[row][col] = self._matrix((name, field))
             if (name, "ports") in self.jacobian_forms:
-                border = (self._matrix((name, "ports")) @ self._body_sum(kp * P).T) @ stacked
+                border = (self._matrix((name, "ports")) @ self._body_sum(kp * P, columns=True).T) @ stacked
                 blocks[row][2], blocks[row][3] = border[:, :nq], border[:, nq:]
+        if not self._owns_globals:  # computed alike on every rank: counted once
+            kinematic, dynamic = np.zeros_like(kinematic), np.zeros_like(dynamic)
         blocks[2][2], blocks[2][3] = kinematic[:, :nq], kinematic[:, nq:]
 
         # global rows: linear in the resultants (through them), plus the chain itself at fixed resultants
-        k = len(names)
-        to_bodies = self._body_sum(k * P)
-
-        def split(matrix):  # (N k P, m) -> per resultant (N, m, P): m resultants, a batch of the rows
-            parts = np.asarray(matrix).reshape(N, k, P, -1)
-            return {r: np.moveaxis(parts[:, j], -1, 1) for j, r in enumerate(names)}
-
+        to_bodies = self._body_sum(len(names) * P)
+        by_resultants = self.resultant_rows(kin, q_rate)  # (nw, N k P)
         for col, field in ((0, "fq"), (1, "fw")):
             if ("resultants", field) in self.jacobian_forms:
-                n_field = self.spaces[col].dofmap.index_map.size_local * self.bm.n_fields
-                by_field = (to_bodies @ self._matrix(("resultants", field))).toarray()[:, :n_field]
-                blocks[3][col] = self.global_dynamics(kin, q_rate, split(by_field), direct=False).T
+                by_field = to_bodies @ self._matrix(("resultants", field))  # sparse (N k P, global dofs)
+                blocks[3][col] = np.asarray((by_field.T @ by_resultants.T).T)[:, self._field_columns(col)]
         through_ports = 0.0
         if ("resultants", "ports") in self.jacobian_forms:
-            by_ports = (to_bodies @ self._matrix(("resultants", "ports")) @ self._body_sum(kp * P).T) @ stacked
-            through_ports = self.global_dynamics(kin, q_rate, split(by_ports), direct=False).T
+            by_ports = (to_bodies @ self._matrix(("resultants", "ports"))
+                        @ self._body_sum(kp * P, columns=True).T) @ stacked
+            through_ports = by_resultants @ by_ports
         total = dynamic + through_ports
         blocks[3][2], blocks[3][3] = total[:, :nq], total[:, nq:]
         return blocks
@@ -937,33 +981,44 @@ class BodySystem:
     def assemble_jacobian(self, shift: float, J: PETSc.Mat) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal): the FE x FE
         blocks assembled into ``J`` by DOLFINx, the borders and the global block from
-        :meth:`jacobian_blocks` (serial)."""
-        if self.comm.size > 1:
-            raise NotImplementedError("the body-local Jacobian is serial")
+        :meth:`jacobian_blocks` (each rank adds its share)."""
         self.shift.value = shift
         blocks = self.jacobian_blocks(shift, fe_blocks=False)
         J.zeroEntries()
         fem_petsc.assemble_matrix(J, self._fe_forms, self.bcs, diag=1.0)
         J.assemble(PETSc.Mat.AssemblyType.FLUSH)
         iss = self._index_sets()
-        sizes = [V.dofmap.index_map_bs * (V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts)
-                 for V in self.spaces]
-        sizes[2], sizes[3] = self.layout.nq, self.layout.nw
+        # rows: the owned FE dofs; columns: the local FE dofs (owned, then ghosts); the globals' layout
+        rows = [V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in self.spaces[:2]]
+        columns = [V.dofmap.index_map_bs * (V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts)
+                   for V in self.spaces[:2]]
+        rows += [self.layout.nq, self.layout.nw]
+        columns += [self.layout.nq, self.layout.nw]
         for i in range(4):
             for j in range(4):
                 block = blocks[i][j]
                 if block is None or (i < 2 and j < 2):
                     continue
                 block = np.array(block, dtype=float, order="C")  # petsc4py reads the buffer in C order
+                assert block.shape == (rows[i], columns[j]), (i, j, block.shape)
                 if i < 2:
-                    block[self._dirichlet_block[i]] = 0.0
+                    dirichlet = self._dirichlet_block[i]
+                    block[dirichlet[dirichlet < rows[i]]] = 0.0
                 if j < 2:
                     block[:, self._dirichlet_block[j]] = 0.0
                 sub = J.getLocalSubMatrix(iss[i], iss[j])
-                sub.setValuesLocal(np.arange(sizes[i], dtype=PETSc.IntType), np.arange(sizes[j], dtype=PETSc.IntType),
-                                   np.ascontiguousarray(block[:sizes[i], :sizes[j]]), addv=PETSc.InsertMode.ADD_VALUES)
+                sub.setValuesLocal(np.arange(rows[i], dtype=PETSc.IntType), np.arange(columns[j], dtype=PETSc.IntType),
+                                   block, addv=PETSc.InsertMode.ADD_VALUES)
                 J.restoreLocalSubMatrix(iss[i], iss[j], sub)
         J.assemble()
+
+
+def _unit_rows(rows: slice, n: int, value: complex) -> np.ndarray:
+    """Rows ``rows`` of ``value`` times the n x n identity (without making the identity)."""
+    index = np.arange(rows.start, rows.stop)
+    out = np.zeros((index.size, n), dtype=np.result_type(value, float))
+    out[np.arange(index.size), index] = value
+    return out
 
 
 class _Entry:

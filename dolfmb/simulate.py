@@ -154,19 +154,19 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     return recorder.arrays()
 
 
-#: From this many bodies on, a serial run uses the body-local system (issue 8): its build takes seconds
-#: at any size, where the whole-chain system's grows with the square of the chain (minutes cold from
-#: three bodies on, more than 15 minutes from five); below it the whole-chain system, once compiled,
-#: steps 3-6 times faster (README, "Speed").
+#: From this many bodies on, a run uses the body-local system (issue 8): its build takes seconds at any
+#: size, where the whole-chain system's grows with the square of the chain (minutes cold from three
+#: bodies on, more than 15 minutes from five); below it the whole-chain system, once compiled, steps
+#: 3-6 times faster (README, "Speed").
 BODY_LOCAL_FROM = 4
 
 
 def build_system(scene: Scene, comm, conservative: bool):
-    """The monolithic system of a run: the body-local :class:`~dolfmb.bodysystem.BodySystem` for a
-    serial run of :data:`BODY_LOCAL_FROM` or more bodies, else the whole-chain
-    :class:`~dolfmb.system.System` (also under MPI: the body-local Jacobian is serial yet). Both give
-    the same residual and Jacobian to round-off (``tests/test_bodysystem.py``)."""
-    body_local = comm.size == 1 and len(scene.bodies) >= BODY_LOCAL_FROM
+    """The monolithic system of a run: the body-local :class:`~dolfmb.bodysystem.BodySystem` for
+    :data:`BODY_LOCAL_FROM` or more bodies, else the whole-chain :class:`~dolfmb.system.System`
+    (serial and under MPI alike). Both give the same residual and Jacobian to round-off
+    (``tests/test_bodysystem.py``)."""
+    body_local = len(scene.bodies) >= BODY_LOCAL_FROM
     return (BodySystem if body_local else System)(scene, comm, conservative=conservative)
 
 

@@ -106,3 +106,16 @@ A = 1e-4
 Iy = 1e-9
 Iz = 1e-9
 """
+
+
+def four_link_arm(dt: float, t_end: float, method: str = "alpha") -> Scene:
+    """loaded_arm_all_terms without stiffening (gravity, damping, springs, distributed load, hinge
+    torques) and two more links on a universal and a revolute hinge: four bodies, the body-local system."""
+    from dolfmb.scene import Model
+
+    scene = loaded_arm_all_terms(dt, t_end, method)
+    scene.model = Model(gravity=(0.0, -9.81, -2.0))
+    scene.bodies = scene.bodies + [aluminium_bar(f"l{k}", 0.5, 3, 5e8) for k in (3, 4)]
+    scene.hinges = scene.hinges + [Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.2, -0.1)),
+                                   Joint(kind="revolute", axes=((0, 1, 0),), angles=(0.2,))]
+    return scene

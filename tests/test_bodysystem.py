@@ -21,6 +21,7 @@ not.
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 import sys
 from pathlib import Path
 
@@ -38,6 +39,8 @@ from dolfmb.system import System
 
 import scenes
 from test_chain import mixed_chain
+
+ROOT = Path(__file__).resolve().parents[1]
 
 sys.path.insert(0, str(Path(__file__).parent / "reference"))
 from make_golden import golden_scenes  # noqa: E402
@@ -292,3 +295,102 @@ def test_a_segmented_cantilever_has_the_whole_beams_frequencies():
                                     tb.torsion_frequencies(L, KX, G, s["J"], s["Jxx"], 3)]))[:8]
     got = np.sort(statespace.modes(model, 12).frequency)[:8]
     np.testing.assert_allclose(got, exact, rtol=1e-7, atol=0)
+
+
+def _mpirun() -> Path:
+    mpirun = Path(sys.executable).with_name("mpirun")
+    if not mpirun.exists():
+        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
+    return mpirun
+
+
+#: run under mpirun: the body-local Jacobian times a random direction against central differences of
+#: the residual, in parallel (the pinned end dofs, which stay zero in a run, are zero in the state)
+JACOBIAN_CHECK = """\
+import sys
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {tests!r})
+import dolfmb
+from mpi4py import MPI
+from petsc4py import PETSc
+from dolfmb.bodysystem import BodySystem
+from dolfmb.integrate import Integrator
+import scenes
+for make, conservative in ((scenes.four_link_arm, False), (scenes.free_chain, True)):
+    system = BodySystem(make(1e-3, 0.01), MPI.COMM_WORLD, conservative=conservative)
+    integrator = Integrator(system)
+    integrator.set_time(0.01)
+    rnd = PETSc.Random().create(MPI.COMM_WORLD)
+    rnd.setSeed(7)
+    Y = integrator.ts.getSolution().copy()
+    Ydot, v = Y.duplicate(), Y.duplicate()
+    for X, scale in ((Y, 0.3), (Ydot, 1.0), (v, 1.0)):
+        X.setRandom(rnd)
+        X.scale(scale)
+        X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        with X.localForm() as local:
+            local.array[system._dirichlet_local] = 0.0
+    shift, eps = 37.0, 1e-6
+    system.load(Y, Ydot)
+    system.assemble_jacobian(shift, integrator.J)
+    Jv = Y.duplicate()
+    integrator.J.mult(v, Jv)
+    F = []
+    for sign in (1.0, -1.0):
+        Yp, Ydp = Y.copy(), Ydot.copy()
+        Yp.axpy(sign * eps, v)
+        Ydp.axpy(sign * eps * shift, v)
+        for X in (Yp, Ydp):
+            X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        F.append(Y.duplicate())
+        system.load(Yp, Ydp)
+        system.assemble_residual(Yp, F[-1])
+    fd = F[0].copy()
+    fd.axpy(-1.0, F[1])
+    fd.scale(0.5 / eps)
+    error = fd.copy()
+    error.axpy(-1.0, Jv)
+    relative = error.norm(PETSc.NormType.INFINITY) / fd.norm(PETSc.NormType.INFINITY)
+    if MPI.COMM_WORLD.rank == 0:
+        print("relative", make.__name__, relative, flush=True)
+    integrator.destroy()
+"""
+
+
+@pytest.mark.mpi
+def test_body_local_jacobian_under_mpirun_matches_central_differences(tmp_path):
+    """On 2 ranks each rank assembles its share of the body-local Jacobian (its FE rows, its cells'
+    part of the global rows, the chain's replicated terms once): J v equals central differences of
+    the parallel residual (h = 1e-6) for the four-link arm (alpha rate) and the free chain (midpoint
+    rate). Measured 5.7e-11 and 7.8e-11 of the largest entry (serial: 3.4e-11, 5.5e-11), the
+    truncation and round-off of the difference quotient; tolerance 1e-9."""
+    script = tmp_path / "jacobian.py"
+    script.write_text(JACOBIAN_CHECK.format(root=str(ROOT), tests=str(ROOT / "tests")))
+    out = subprocess.run([str(_mpirun()), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=600, cwd=ROOT, check=True).stdout
+    found = [line.split() for line in out.splitlines() if line.startswith("relative")]
+    assert [name for _, name, _ in found] == ["four_link_arm", "free_chain"], out
+    for _, name, relative in found:
+        assert float(relative) <= 1e-9, (name, relative)
+
+
+@pytest.mark.mpi
+def test_body_local_run_under_mpirun_equals_serial(tmp_path):
+    """A four-body run (simulate builds the body-local system on every rank count) under mpirun -n 2
+    gives the serial channels to 1e-10, as the whole-chain system does (tests/test_dynamics.py).
+    Measured: 9.2e-12 of the channel's scale (base angular velocity), the same Newton iterations."""
+    script = tmp_path / "run.py"
+    script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\nsys.path.insert(0, {str(ROOT / 'tests')!r})\n"
+                      "from dolfmb.simulate import simulate\nimport scenes\n"
+                      "simulate(scenes.four_link_arm(5e-4, 0.01), sys.argv[1], progress=False)\n")
+    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
+        subprocess.run([str(_mpirun()), "-n", str(n), sys.executable, str(script), str(tmp_path / name)],
+                       check=True, timeout=600, cwd=ROOT, capture_output=True)
+    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    assert bool(serial["complete"]) and bool(parallel["complete"])
+    assert int(serial["cost_newton_iterations"]) == int(parallel["cost_newton_iterations"])
+    for key in serial.files:
+        a = serial[key]
+        if key.startswith(("cost_", "quality_")) or a.dtype.kind != "f" or not a.size:
+            continue
+        assert np.abs(parallel[key] - a).max() <= 1e-10 * max(np.abs(a).max(), 1e-300), key
