@@ -269,9 +269,21 @@ class Integrator:
     """PETSc TS over the monolithic system of a scene (options prefix ``dolfmb_``).
 
     Work done so far, for the cost of a run: ``residual_evaluations`` (calls
-    of the residual callback), ``jacobian_refreshes`` (calls of the Jacobian
-    callback; the lagged Newton reuses the factorised Jacobian in between) and
+    of the residual callback), ``jacobian_refreshes`` (Jacobian assemblies;
+    the lagged Newton reuses the factorised Jacobian in between) and
     :attr:`newton_iterations_total`.
+
+    Everything a step depends on beyond the state is kept here, not inside
+    PETSc, so that :meth:`continuation` and :meth:`resume` can continue a run
+    in a new process exactly (issue 9, "Restart"): the modified Newton's lag
+    (the Jacobian callback is asked at every iteration and refreshes the
+    matrix every ``lag`` calls, counted over the run as PETSc's persistent lag
+    counts them; an unchanged matrix keeps its LU factors) with the point the
+    matrix was assembled at, and for generalized-alpha the rate vector V of
+    the method (TSALPHA keeps it internally and cannot set it: after the
+    first step the stage rate V_a = alpha_m/(alpha_f gamma dt) (Y - X0) +
+    (1 - alpha_m/gamma) V0 is computed here from the tracked V0 and passed to
+    the system instead of PETSc's own, the same numbers to round-off).
     """
 
     def __init__(self, system: System, prefix: str = "dolfmb_"):
@@ -291,6 +303,8 @@ class Integrator:
         self._data_time: float | None = None  # the time the laws and prescribed motion were evaluated at
         self._failure: BaseException | None = None  # a load failure inside a PETSc callback, raised by step()
         self._nonfinite_time: float | None = None  # the first time of this step with a non-finite residual
+        self._jacobian_calls = 0  # Jacobian callbacks so far: the lag's phase
+        self.lag = JACOBIAN_LAG
 
         ts = PETSc.TS().create(comm)
         ts.setOptionsPrefix(prefix)
@@ -301,8 +315,8 @@ class Integrator:
             ts.setType(PETSc.TS.Type.ALPHA)
             ts.setAlphaRadius(self.solver.rho_inf)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
-        ts.setIFunction(self._ifunction, self.F)
-        ts.setIJacobian(self._ijacobian, self.J, self.J)
+        ts.setIFunction(self._residual_callback, self.F)
+        ts.setIJacobian(self._jacobian_callback, self.J, self.J)
         ts.setTime(0.0)
         ts.setTimeStep(self.solver.dt)
         ts.setMaxSteps(10**9)
@@ -311,14 +325,16 @@ class Integrator:
         PETSc.Options().setValue(f"{prefix}ts_adapt_type", "none")
         ts.setMaxSNESFailures(1)
         ts.setErrorIfStepFails(False)
-        # modified Newton: keep the factorised Jacobian over iterations and steps,
-        # refresh it every JACOBIAN_LAG iterations, and after a failed step
+        # modified Newton: keep the factorised Jacobian over iterations and steps, refresh it every
+        # self.lag iterations (-dolfmb_snes_lag_jacobian, default JACOBIAN_LAG), and in every iteration
+        # of a retried step; the lag is applied by _ijacobian (PETSc asks at every iteration)
         opts = PETSc.Options()
-        for key, value in (("snes_linesearch_type", "basic"), ("snes_lag_jacobian", JACOBIAN_LAG),
-                           ("snes_lag_jacobian_persists", "true")):
-            if not opts.hasName(prefix + key):
-                opts.setValue(prefix + key, value)
-        self.prefix = prefix
+        if not opts.hasName(prefix + "snes_linesearch_type"):
+            opts.setValue(prefix + "snes_linesearch_type", "basic")
+        lag_key = prefix + "snes_lag_jacobian"
+        given = opts.getString(lag_key) if opts.hasName(lag_key) else None
+        self.lag = self._default_lag = JACOBIAN_LAG if given is None else int(given)
+        opts.setValue(lag_key, 1)  # for setFromOptions below; the user's value is put back after it
         snes = ts.getSNES()
         snes.setTolerances(rtol=self.solver.snes_rtol, atol=self.solver.snes_atol, max_it=self.solver.max_newton)
         ksp = snes.getKSP()
@@ -330,7 +346,18 @@ class Integrator:
         pivoting = comm.size > 1 or not scene.model.rotatory_inertia
         pc.setFactorSolverType("mumps" if pivoting else "petsc")
         ts.setFromOptions()
+        if given is None:
+            opts.delValue(lag_key)
+        else:
+            opts.setValue(lag_key, given)
         self.ts = ts
+        self.alpha = None  # generalized-alpha: (alpha_m, alpha_f, gamma)
+        self._rate = self._last_rate = self._stage_rate = None
+        if self.solver.method != "midpoint":
+            self.alpha = ts.getAlphaParams()
+            self._rate = None  # V at the step start: known after the first step
+            self._last_rate = self.x.duplicate()  # the rate of the last residual evaluation of the first step
+            self._stage_rate = self.x.duplicate()  # the stage rate passed to the system
 
         set_initial_state(system)
         fem_petsc.assign(system.u.state, self.x)
@@ -339,6 +366,9 @@ class Integrator:
         ts.setUp()
         self._saved = self.x.duplicate()
         self._mid = self.x.duplicate()  # work vector of at_midpoint
+        self._jacobian_state = self.x.duplicate()  # where the Jacobian was last assembled: Y, dY/dt, t, shift
+        self._jacobian_rate = self.x.duplicate()
+        self._jacobian_time = self._jacobian_shift = math.nan
 
     # -- callbacks -------------------------------------------------------------
     def _load_state(self, Y, Ydot):
@@ -377,6 +407,31 @@ class Integrator:
             return False
         return True
 
+    def _alpha_rate(self, Y, Ydot):
+        """The stage rate generalized-alpha needs from the tracked V0 (once it is known), else PETSc's."""
+        if self._rate is None:
+            return Ydot
+        alpha_m, alpha_f, gamma = self.alpha
+        rate = self._stage_rate
+        Y.copy(rate)
+        rate.axpy(-1.0, self._saved)  # X_a - X0 = alpha_f (X1 - X0)
+        rate.axpby(1.0 - alpha_m / gamma, alpha_m / (alpha_f * gamma * self.solver.dt), self._rate)
+        return rate
+
+    def _residual_callback(self, ts, t, Y, Ydot, F):
+        """PETSc's residual callback: :meth:`_ifunction` with generalized-alpha's stage rate."""
+        if self.alpha is not None:
+            if self._rate is not None and ts.getAlphaParams() == (1.0, 1.0, 1.0):
+                # TSALPHA's start-up (two backward-Euler half steps that estimate V0, with its parameters
+                # set to 1) in the first step of a resumed TS: V0 is known, the start-up is made void (its
+                # solves converge at once) and leaves no trace but PETSc's internal V0, not used here
+                F.zeroEntries()
+                return
+            if self._rate is None:
+                Ydot.copy(self._last_rate)
+            Ydot = self._alpha_rate(Y, Ydot)
+        self._ifunction(ts, t, Y, Ydot, F)
+
     def _ifunction(self, ts, t, Y, Ydot, F):
         self.residual_evaluations += 1
         self._load_state(Y, Ydot)
@@ -390,6 +445,20 @@ class Integrator:
     def assemble_residual(self, Y, F) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
         self.system.assemble_residual(Y, F)
+
+    def _jacobian_callback(self, ts, t, Y, Ydot, shift, J, P):
+        """PETSc's Jacobian callback, asked at every Newton iteration: :meth:`_ijacobian` (with
+        generalized-alpha's stage rate) every ``lag`` calls, else J is left as it is and PETSc keeps its
+        LU factors."""
+        calls, self._jacobian_calls = self._jacobian_calls, self._jacobian_calls + 1
+        if calls > 0 and (self.lag < 1 or calls % self.lag):
+            return
+        if self.alpha is not None:
+            Ydot = self._alpha_rate(Y, Ydot)
+        Y.copy(self._jacobian_state)
+        Ydot.copy(self._jacobian_rate)
+        self._jacobian_time, self._jacobian_shift = float(t), float(shift)
+        self._ijacobian(ts, t, Y, Ydot, shift, J, P)
 
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
         self.jacobian_refreshes += 1
@@ -423,9 +492,9 @@ class Integrator:
             saved.copy(ts.getSolution())
             ts.setTime(t0)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
-            self._set_lag(1)
+            self.lag = 1
             ts.step()
-            self._set_lag(JACOBIAN_LAG)
+            self.lag = self._default_lag
             reason = snes.getConvergedReason()
             t = ts.getTime()
             self._raise_load_failure(t0)
@@ -444,7 +513,67 @@ class Integrator:
         finite = all(np.all(np.isfinite(f.x.array)) for f in u.state)
         if not self.system.comm.allreduce(finite, op=MPI.LAND):  # every rank raises, or none
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
+        if self.alpha is not None:
+            self._advance_rate(X)
         return t
+
+    def _advance_rate(self, X) -> None:
+        """V1 = (X1 - X0)/(gamma dt) + (1 - 1/gamma) V0 after a step of generalized-alpha (TSALPHA's
+        update). After the first step V0 comes from the stage rate of its last residual evaluation (at
+        the converged state), V_a = alpha_m (X1 - X0)/(gamma dt) + (1 - alpha_m/gamma) V0, as TSALPHA's
+        start-up estimated it; with alpha_m = gamma (rho_inf = 1) V0 does not enter V_a and is taken 0."""
+        alpha_m, _, gamma = self.alpha
+        dt = self.solver.dt
+        if self._rate is None:
+            self._rate = self.x.duplicate()
+            self._rate.zeroEntries()
+            if abs(1.0 - alpha_m / gamma) > 1e-12:
+                self._last_rate.copy(self._rate)
+                self._rate.axpy(-alpha_m / (gamma * dt), X)
+                self._rate.axpy(alpha_m / (gamma * dt), self._saved)
+                self._rate.scale(1.0 / (1.0 - alpha_m / gamma))
+        step = self._stage_rate  # work vector
+        X.copy(step)
+        step.axpy(-1.0, self._saved)
+        self._rate.axpby(1.0 / (gamma * dt), 1.0 - 1.0 / gamma, step)
+
+    def continuation(self) -> dict:
+        """What :meth:`resume` needs to continue this run from the last step exactly (issue 9, "Restart"):
+        ``time`` (s, PETSc's sum of the steps), ``step`` (steps done), ``jacobian_calls`` (the lag's
+        phase), ``jacobian_time`` and ``jacobian_shift`` (1/s) of the last Jacobian assembly, and the
+        monolithic vectors ``state``, ``jacobian_state``, ``jacobian_rate`` (where the Jacobian was
+        assembled) and, for generalized-alpha, ``alpha_rate`` (V; PETSc vectors of this Integrator,
+        to be copied before the next step)."""
+        vectors = {"state": self.ts.getSolution(), "jacobian_state": self._jacobian_state,
+                   "jacobian_rate": self._jacobian_rate}
+        if self.alpha is not None:
+            if self._rate is None:
+                raise ValueError("generalized-alpha is continued only after its first step")
+            vectors["alpha_rate"] = self._rate
+        return {"time": self.ts.getTime(), "step": self.ts.getStepNumber(), "jacobian_calls": self._jacobian_calls,
+                "jacobian_time": self._jacobian_time, "jacobian_shift": self._jacobian_shift, "vectors": vectors}
+
+    def resume(self, time: float, step: int, jacobian_calls: int, jacobian_time: float, jacobian_shift: float,
+               vectors: dict) -> None:
+        """Continue from a :meth:`continuation` of another Integrator of the same scene (``vectors``:
+        PETSc vectors of this Integrator's layout): the state, time and step, the lag's phase, the
+        Jacobian assembled again where that run assembled it (so the same LU factors), V."""
+        vectors["state"].copy(self.x)
+        self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        self.ts.setSolution(self.x)
+        self.ts.setTime(time)
+        self.ts.setStepNumber(step)
+        fem_petsc.assign(self.x, self.system.u.state)
+        if self.alpha is not None:
+            self._rate = vectors["alpha_rate"].copy()
+        self._jacobian_calls = jacobian_calls
+        vectors["jacobian_state"].copy(self._jacobian_state)
+        vectors["jacobian_rate"].copy(self._jacobian_rate)
+        self._jacobian_time, self._jacobian_shift = jacobian_time, jacobian_shift
+        self._ijacobian(self.ts, jacobian_time, self._jacobian_state, self._jacobian_rate, jacobian_shift, self.J,
+                        self.J)
+        self._raise_load_failure(time)
+        fem_petsc.assign(self.x, self.system.u.state)  # the Jacobian's state was loaded: the state again
 
     def _raise_load_failure(self, t0: float) -> None:
         failure, self._failure = self._failure, None
@@ -501,10 +630,6 @@ class Integrator:
                                     "fields": tuple(FIELD_NAMES[c] for c in slot.components)}
         return state
 
-    def _set_lag(self, lag: int) -> None:
-        PETSc.Options().setValue(self.prefix + "snes_lag_jacobian", lag)
-        self.ts.getSNES().setFromOptions()
-
     def newton_iterations(self) -> int:
         return self.ts.getSNES().getIterationNumber()
 
@@ -515,8 +640,10 @@ class Integrator:
         return self.ts.getSNESIterations()
 
     def destroy(self) -> None:
-        for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid):
-            obj.destroy()
+        for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
+                    self._jacobian_rate, self._rate, self._last_rate, self._stage_rate):
+            if obj is not None:
+                obj.destroy()
 
 
 def _snes_reason(reason: int) -> str:
