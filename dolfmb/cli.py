@@ -1,6 +1,7 @@
 """The ``dolfmb`` command line.
 
-    dolfmb run SCENE.toml -o OUT.npz [--force] [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
+    dolfmb run SCENE.toml -o OUT.npz [--checkpoint-every T] [--force] [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
+    dolfmb run [SCENE.toml] --resume OUT.npz [--checkpoint-every T] [...]
     dolfmb info SCENE.toml
 
 Everything heavy (DOLFINx, the solver, matplotlib, pyvista) is imported inside
@@ -10,6 +11,7 @@ Exit codes: 0 success, 1 other handled error (e.g. the viz extra missing for
 --plot/--png; a write of the results that fails during the run, e.g. a full
 disk), 2 bad command line or invalid/missing scene (``SceneError``) or an
 output path that is refused or cannot be written before the first step,
+or a checkpoint that cannot be resumed (``CheckpointError``),
 3 solver failure (``SolverError``), 130 interrupted.
 
 Under MPI (``mpirun -n N dolfmb run ...``) only rank 0 prints, and every rank
@@ -77,10 +79,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulate a scene and write the results NPZ",
         description="Simulate SCENE.toml, write the results to OUT.npz and optionally plot/render them.",
     )
-    run.add_argument("scene", type=pathlib.Path, metavar="SCENE.toml", help="scene file")
-    run.add_argument(
-        "-o", "--output", type=pathlib.Path, required=True, metavar="OUT.npz", help="results file to write"
-    )
+    run.add_argument("scene", type=pathlib.Path, nargs="?", metavar="SCENE.toml",
+                     help="scene file (with --resume: default the one the checkpoint was written for)")
+    run.add_argument("-o", "--output", type=pathlib.Path, metavar="OUT.npz",
+                     help="results file to write (not with --resume)")
+    run.add_argument("--checkpoint-every", type=_positive_time, metavar="T",
+                     help="write a checkpoint OUT.checkpoint.npz every T s of simulated time (rounded to whole "
+                          "steps) and at the end")
+    run.add_argument("--resume", type=pathlib.Path, metavar="OUT.npz",
+                     help="continue the run of OUT.npz from its checkpoint OUT.checkpoint.npz to the scene's "
+                          "solver.t_end (the scene may change solver.t_end only) and write the whole run to OUT.npz")
     run.add_argument("--force", action="store_true",
                      help="replace OUT.npz even if it exists and is not a results file written by dolfmb")
     run.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
@@ -137,6 +145,13 @@ def _finite_float(text: str) -> float:
     value = float(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text}: must be a finite number")
+    return value
+
+
+def _positive_time(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a finite time > 0 (s)")
     return value
 
 
@@ -223,8 +238,39 @@ def _make_directory(output: pathlib.Path) -> None:
                        EXIT_SCENE) from None
 
 
+def _resume_paths(path: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    """``(results, checkpoint)`` of ``--resume PATH``: PATH names the results file, or its checkpoint."""
+    from dolfmb.checkpoint import checkpoint_path
+
+    if path.name.endswith(".checkpoint.npz"):
+        return path.with_name(path.name.removesuffix(".checkpoint.npz") + ".npz"), path
+    return path, checkpoint_path(path)
+
+
+def _run_paths(args: argparse.Namespace) -> tuple[pathlib.Path, pathlib.Path | None]:
+    """``(results, checkpoint to resume from or None)``; fills in ``args.scene`` for ``--resume`` without
+    a scene from the checkpoint (one-line errors, exit code 2, for what does not fit together)."""
+    if args.resume is None:
+        if args.scene is None or args.output is None:
+            raise _Handled(f"run needs {'SCENE.toml' if args.scene is None else '-o OUT.npz'} (or --resume OUT.npz "
+                           "to continue a run from its checkpoint)", EXIT_SCENE)
+        return args.output, None
+    output, checkpoint = _resume_paths(args.resume)
+    if args.output is not None and args.output != output:
+        raise _Handled(f"-o {args.output} with --resume {args.resume}: a resumed run writes the results it "
+                       f"continues, {output}; leave out -o", EXIT_SCENE)
+    if args.scene is None:
+        from dolfmb.checkpoint import checkpoint_scene_file
+
+        args.scene = checkpoint_scene_file(checkpoint)
+        if args.scene is None:
+            raise _Handled(f"--resume {args.resume}: the checkpoint is of a run started from Python; name its scene "
+                           "file: dolfmb run SCENE.toml --resume ...", EXIT_SCENE)
+    return output, checkpoint
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    output: pathlib.Path = args.output
+    output, resume = _run_paths(args)
     _check_output(output, args.scene, args.force)
     scene = _load(args.scene)
     try:
@@ -237,13 +283,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     started_at = time.time()
     start = time.perf_counter()
     try:
-        results = simulate(scene, _Output(output, digest), progress=not args.no_progress)
+        restart = ({} if args.checkpoint_every is None and resume is None else
+                   {"checkpoint_every": args.checkpoint_every, "resume": resume, "scene_file": args.scene})
+        results = simulate(scene, _Output(output, digest), progress=not args.no_progress, **restart)
     except Exception as exc:
         if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
             raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
         raise
     wall = time.perf_counter() - start
-    print(f"{PROG}: wrote {output} ({wall:.1f} s wall time)")
+    resumed = f", resumed from {resume}" if resume is not None else ""
+    print(f"{PROG}: wrote {output} ({wall:.1f} s wall time{resumed})")
     if "cost_steps" in results:  # absent only from stand-ins for simulate (the CLI tests' fakes)
         cost = {key.removeprefix("cost_"): value.item() for key, value in results.items() if key.startswith("cost_")}
         steps, steps_s = cost["steps"], cost["steps_s"]
@@ -392,7 +441,15 @@ def _output_error_types() -> tuple[type[BaseException], ...]:
     return (err,) if isinstance(err, type) else ()
 
 
+def _checkpoint_error_types() -> tuple[type[BaseException], ...]:
+    mod = sys.modules.get("dolfmb.checkpoint")
+    err = getattr(mod, "CheckpointError", None)
+    return (err,) if isinstance(err, type) else ()
+
+
 def _classify(exc: BaseException) -> int | None:
+    if isinstance(exc, _checkpoint_error_types()):
+        return EXIT_SCENE
     if isinstance(exc, _output_error_types()):
         return EXIT_SCENE if getattr(exc, "at_start", True) else EXIT_FAILURE
     if isinstance(exc, _scene_error_types()):

@@ -285,6 +285,28 @@ class Recorder:
                                      else midpoint_dissipation)
         self._power_prev, self._dissipation_prev, self._t_prev = p, d, t
 
+    #: the accumulators of :meth:`accumulate_work` that a checkpoint keeps (issue 9, "Restart")
+    ACCUMULATORS = ("work", "dissipated", "_dissipation_prev", "_power_prev", "_t_prev")
+
+    def continuation(self) -> dict[str, np.ndarray]:
+        """What :meth:`resume` needs to go on with this recording: the channels so far as
+        ``channel_<name>`` (rank 0; the other ranks hold none) and the accumulators as
+        ``recorder_<name>`` (J, W, s; every rank has the same)."""
+        out = {f"channel_{key}": np.array(rows) for key, rows in self.data.items()}
+        out.update({f"recorder_{name.lstrip('_')}": np.array(getattr(self, name), dtype=float)
+                    for name in self.ACCUMULATORS})
+        return out
+
+    def resume(self, entries: dict[str, np.ndarray], drop_last: bool = False) -> None:
+        """Go on with the recording of a :meth:`continuation`; ``drop_last``: without its last record
+        (the final record of a finished run that was off the ``output_every`` grid, when the run is
+        extended: an uninterrupted run to the new end has none there)."""
+        if self.comm.rank == 0:
+            self.data = {key.removeprefix("channel_"): list(rows[:-1] if drop_last else rows)
+                         for key, rows in entries.items() if key.startswith("channel_")}
+        for name in self.ACCUMULATORS:
+            setattr(self, name, float(entries[f"recorder_{name.lstrip('_')}"]))
+
     def record(self, t: float) -> None:
         system, scene = self.system, self.system.scene
         u, lay = system.u, system.layout

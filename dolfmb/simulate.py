@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 import time
@@ -73,7 +74,8 @@ class RunCost:
 
 
 def simulate(scene: Scene, output: Path | str | None = None, progress: bool = True,
-             comm=None, *, scene_sha256: str | None = None) -> dict[str, np.ndarray]:
+             comm=None, *, scene_sha256: str | None = None, checkpoint_every: float | None = None,
+             resume: Path | str | None = None, scene_file: Path | str | None = None) -> dict[str, np.ndarray]:
     """Integrate ``scene`` from 0 to ``scene.solver.t_end`` and return the channels.
 
     The NPZ file ``output`` (if given) is replaced by an incomplete marker
@@ -89,12 +91,31 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     (:func:`run_quality`); an :class:`AccuracyWarning` is issued when the
     energy balance or the momentum balance is off by more than
     :data:`QUALITY_THRESHOLD` of its scale.
+
+    Restart (issue 9, item 3): ``checkpoint_every`` (s of simulated time, rounded to whole steps, at
+    least one) writes a checkpoint (:mod:`dolfmb.checkpoint`) beside ``output``,
+    :func:`~dolfmb.checkpoint.checkpoint_path` ``(output)``, at that interval and at the end of the run
+    (a failed run keeps its last one); ``scene_file`` is recorded in it. ``resume``: a checkpoint of
+    this scene (only ``solver.t_end`` may differ, not before the checkpoint's time) to go on from; the
+    run then continues to t_end with the checkpoint's cadence unless ``checkpoint_every`` is given, and
+    ``output`` gets the whole run from t = 0, the same numbers as an uninterrupted run, its cost summed
+    over the parts (plus one Jacobian refresh per resumption). A bad checkpoint or ``checkpoint_every``
+    is a :class:`~dolfmb.checkpoint.CheckpointError` before anything is written. A fresh run removes a
+    checkpoint left beside ``output`` by an earlier run.
     """
     scene.validate()  # the scene may have been changed in place since it was built
     from mpi4py import MPI
 
+    from . import checkpoint as ckpt
+
     comm = comm or MPI.COMM_WORLD
     check_runnable(scene)
+    previous = ckpt.read_checkpoint(resume, scene, comm) if resume is not None else None
+    if checkpoint_every is None and previous is not None and math.isfinite(float(previous["checkpoint_every"])):
+        checkpoint_every = float(previous["checkpoint_every"])
+    every = ckpt.checkpoint_steps(checkpoint_every, scene.solver.dt)
+    if every is not None and output is None:
+        raise ckpt.CheckpointError("checkpoint_every needs an output: the checkpoint is written beside it")
     for message in physics_warnings(scene):
         warnings.warn(message, PhysicsWarning, stacklevel=2)
     midpoint = scene.solver.method == "midpoint"
@@ -102,21 +123,32 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     if output is not None:  # at once, before the slow build: a killed run leaves no stale results
         digest = scene_sha256 or getattr(output, "scene_sha256", None) or scene_digest(scene)
         output = start_output(output, digest, comm)
+        if previous is None:
+            _remove_stale_checkpoint(ckpt.checkpoint_path(output), comm)
     build_start = time.perf_counter()
     system = build_system(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
     recorder = Recorder(system, output, scene_sha256=digest)
+    layout = ckpt.StateLayout(system) if every is not None or previous is not None else None
+    prior = {field: 0 for field in RunCost.__dataclass_fields__}  # the cost of the parts before this one
+    first = 1
     bar = Progress(integrator.n_steps, progress and comm.rank == 0)
     too_large = False
     steps_done, solve_s = 0, 0.0
     loop_start = None
     failure = None
     try:  # from the loads at t = 0 on: a failure still writes what the run has (and its cost)
-        integrator.set_time(0.0)
-        recorder.accumulate_work(0.0)
-        recorder.record(0.0)
+        if previous is None:
+            integrator.set_time(0.0)
+            recorder.accumulate_work(0.0)
+            recorder.record(0.0)
+        else:
+            first = _resume(previous, integrator, recorder, layout, Path(resume))
+            steps_done = first - 1
+            prior = {field: previous[f"cost_{field}"].item() for field in prior}
+            recorder.flush()  # the results of the parts before this one, at once
         loop_start = time.perf_counter()
-        for n in range(1, integrator.n_steps + 1):
+        for n in range(first, integrator.n_steps + 1):
             step_start = time.perf_counter()
             t = integrator.step()
             solve_s += time.perf_counter() - step_start
@@ -130,6 +162,10 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
                 recorder.record(t)
                 if not too_large:
                     too_large = _deflection_beyond_length(scene, recorder, t)
+            if every is not None and (n % every == 0 or n == integrator.n_steps):
+                cost = _cost(prior, build_start, loop_start, time.perf_counter(), solve_s, steps_done, integrator)
+                _write_checkpoint(ckpt.checkpoint_path(output), scene, scene_file, digest, checkpoint_every,
+                                  integrator, recorder, layout, cost)
             bar.update(n)
     except BaseException as exc:  # the final write says whether the run completed
         failure = exc
@@ -137,10 +173,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     finally:
         end = time.perf_counter()
         loop_start = end if loop_start is None else loop_start  # failed before the first step
-        cost = RunCost(build_s=loop_start - build_start, steps_s=end - loop_start, solve_s=solve_s,
-                       steps=steps_done, newton_iterations=integrator.newton_iterations_total,
-                       jacobian_refreshes=integrator.jacobian_refreshes,
-                       residual_evaluations=integrator.residual_evaluations)
+        cost = _cost(prior, build_start, loop_start, end, solve_s, steps_done, integrator)
         recorder.meta.update(cost.arrays())
         recorder.meta.update(run_quality(scene, recorder.data))
         bar.close()
@@ -152,6 +185,77 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     for message in quality_warnings(scene, recorder.meta):
         warnings.warn(message, AccuracyWarning, stacklevel=2)
     return recorder.arrays()
+
+
+def _cost(prior: dict, build_start: float, loop_start: float, end: float, solve_s: float, steps: int,
+          integrator: Integrator) -> RunCost:
+    """The cost of the run so far: this part's plus ``prior``, the parts' before it (resumed runs)."""
+    return RunCost(build_s=prior["build_s"] + loop_start - build_start,
+                   steps_s=prior["steps_s"] + end - loop_start, solve_s=prior["solve_s"] + solve_s, steps=steps,
+                   newton_iterations=prior["newton_iterations"] + integrator.newton_iterations_total,
+                   jacobian_refreshes=prior["jacobian_refreshes"] + integrator.jacobian_refreshes,
+                   residual_evaluations=prior["residual_evaluations"] + integrator.residual_evaluations)
+
+
+def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, path: Path) -> int:
+    """Put a checkpoint's integrator and recorder state into this run; the first step to take."""
+    from . import checkpoint as ckpt
+
+    scene = integrator.system.scene
+    if integrator.system.comm.rank == 0:
+        layout.check_keys(entries, path)
+    step = int(entries["step"])
+    vectors = {}
+    for name in ckpt.VECTORS:
+        if f"{name}_{ckpt.BLOCKS[0]}" in entries:
+            vectors[name] = integrator.x.duplicate()
+            layout.scatter([entries[f"{name}_{b}"] for b in ckpt.BLOCKS], vectors[name])
+    try:
+        integrator.resume(float(entries["time"]), step, int(entries["jacobian_calls"]),
+                          float(entries["jacobian_time"]), float(entries["jacobian_shift"]), vectors)
+    finally:
+        for vec in vectors.values():
+            vec.destroy()
+    integrator.set_time(float(entries["time"]))
+    # a finished run's last record off the output grid: not in a run that goes on past it
+    off_grid = step % scene.solver.output_every != 0 and step < integrator.n_steps
+    recorder.resume(entries, drop_last=off_grid and step == int(round(float(entries["scene_t_end"]) /
+                                                                        scene.solver.dt)))
+    return step + 1
+
+
+def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, checkpoint_every: float,
+                      integrator: Integrator, recorder: Recorder, layout, cost: RunCost) -> None:
+    from . import checkpoint as ckpt
+
+    state = integrator.continuation()
+    entries = {"scene_fingerprint": np.array(ckpt.scene_fingerprint(scene)),
+               "scene_t_end": np.array(scene.solver.t_end), "scene_sha256": np.array(digest or ""),
+               "scene_file": np.array(str(Path(scene_file).resolve()) if scene_file is not None else ""),
+               "checkpoint_every": np.array(float(checkpoint_every)),
+               **{key: np.array(state[key]) for key in ("time", "step", "jacobian_calls", "jacobian_time",
+                                                        "jacobian_shift")},
+               **recorder.continuation(), **cost.arrays()}
+    for name, vec in state["vectors"].items():
+        blocks = layout.gather(vec)
+        if blocks is not None:
+            entries.update({f"{name}_{b}": values for b, values in zip(ckpt.BLOCKS, blocks)})
+    if integrator.system.comm.rank == 0:
+        entries.update({f"key_{b}": keys for b, keys in zip(ckpt.BLOCKS, layout.keys)})
+    ckpt.write_checkpoint(path, entries, integrator.system.comm)
+
+
+def _remove_stale_checkpoint(path: Path, comm) -> None:
+    """A fresh run's output gets no checkpoint of an earlier run beside it (only dolfmb's own is removed)."""
+    if comm.rank == 0 and path.is_file():
+        from . import checkpoint as ckpt
+
+        try:
+            ckpt.checkpoint_scene_file(path)
+        except ckpt.CheckpointError:
+            return  # not a checkpoint of dolfmb: not ours to remove
+        with contextlib.suppress(OSError):
+            path.unlink()
 
 
 #: From this many bodies on, a serial run uses the body-local system (issue 8): its build takes seconds

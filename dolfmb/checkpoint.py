@@ -1,0 +1,254 @@
+"""Checkpoints of a run, and runs resumed from them (issue 9, item 3, "Restart").
+
+A checkpoint is an NPZ beside the results, ``OUT.checkpoint.npz`` for
+``OUT.npz`` (:func:`checkpoint_path`), written by rank 0 atomically (temp
+file, then ``os.replace``, as the results). It holds everything the run
+needs to go on exactly as if it had not stopped:
+
+* ``format`` (``"dolfmb-checkpoint"``), ``checkpoint_version``;
+* the scene: ``scene_fingerprint`` (canonical JSON of the Scene without
+  ``solver.t_end``, :func:`scene_fingerprint`), ``scene_t_end`` (s),
+  ``scene_sha256`` and ``scene_file`` (the scene file's absolute path, or
+  ``""`` for a run started from Python);
+* the integrator (:meth:`dolfmb.integrate.Integrator.continuation`):
+  ``time`` (s), ``step``, ``jacobian_calls``, ``jacobian_time`` (s),
+  ``jacobian_shift`` (1/s) and the monolithic vectors ``state``,
+  ``jacobian_state``, ``jacobian_rate`` and (generalized-alpha)
+  ``alpha_rate`` as ``<vector>_<block>`` for the blocks ``fq``, ``fw``,
+  ``gq``, ``gw``, in an order that does not depend on the number of MPI
+  ranks (:class:`StateLayout`; ``key_<block>`` the dof coordinates, m, or
+  global indices it is sorted by);
+* the recorder (:meth:`dolfmb.results.Recorder.continuation`): the channels
+  so far as ``channel_<name>`` and its accumulators ``recorder_<name>``;
+* ``cost_<field>`` (:class:`dolfmb.simulate.RunCost`) so far, and
+  ``checkpoint_every`` (s) of the run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from .results import OutputError, _canonical, _reason, write_npz
+
+CHECKPOINT_FORMAT = "dolfmb-checkpoint"
+CHECKPOINT_VERSION = 1
+BLOCKS = ("fq", "fw", "gq", "gw")
+#: the Integrator's vectors that a checkpoint holds (``alpha_rate`` for generalized-alpha only)
+VECTORS = ("state", "jacobian_state", "jacobian_rate", "alpha_rate")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed from (missing, not a dolfmb checkpoint, another scene, a
+    ``solver.t_end`` before its time), or a bad ``checkpoint_every``: a one-line message naming the
+    file and the field or value; raised on every rank alike, before any file is written."""
+
+
+def checkpoint_path(output: Path | str) -> Path:
+    """The checkpoint beside the results file ``output``: ``OUT.npz`` -> ``OUT.checkpoint.npz``."""
+    output = Path(output)
+    stem = output.name[:-4] if output.name.endswith(".npz") else output.name
+    return output.with_name(stem + ".checkpoint.npz")
+
+
+def scene_fingerprint(scene) -> str:
+    """Canonical JSON of a Scene (:func:`dolfmb.results.scene_digest`'s dump) without ``solver.t_end``,
+    the one field a resumed run may change."""
+    tree = _canonical(scene)
+    tree["fields"]["solver"]["fields"].pop("t_end")
+    return json.dumps(tree, sort_keys=True, separators=(",", ":"))
+
+
+def _first_difference(a, b, path: str = "") -> tuple[str, object, object] | None:
+    """The first field where two canonical scene trees differ: (dotted path, value in a, value in b)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() == {"type", "fields"} == b.keys():
+            if a["type"] != b["type"]:
+                return path or "scene", a["type"], b["type"]
+            return _first_difference(a["fields"], b["fields"], path)
+        for key in sorted(a.keys() | b.keys()):
+            if key not in a or key not in b:
+                return f"{path}.{key}".lstrip("."), a.get(key, "(absent)"), b.get(key, "(absent)")
+            found = _first_difference(a[key], b[key], f"{path}.{key}")
+            if found:
+                return found[0].lstrip("."), found[1], found[2]
+        return None
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return f"{path} (length)".lstrip("."), len(a), len(b)
+        for k, (x, y) in enumerate(zip(a, b)):
+            found = _first_difference(x, y, f"{path}[{k}]")
+            if found:
+                return found
+        return None
+    return None if a == b else (path.lstrip("."), a, b)
+
+
+def _shown(value) -> str:
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+class StateLayout:
+    """The monolithic state of a System in an order that does not depend on the MPI partition: the
+    field blocks (``fq``, ``fw``) node by node sorted by dof coordinate (the bodies lie on disjoint
+    intervals of one line, so the coordinates are distinct), the global blocks (``gq``, ``gw``) in
+    their global index order. :meth:`gather` and :meth:`scatter` are collective."""
+
+    def __init__(self, system) -> None:
+        from dolfinx import fem
+
+        self.comm = system.comm
+        self.scratch = [fem.Function(V) for V in system.spaces]
+        self._owned, self._bs, self.keys, self._order, self._counts = [], [], [], [], []
+        for k, V in enumerate(system.spaces):
+            im, bs = V.dofmap.index_map, V.dofmap.index_map_bs
+            n = im.size_local
+            if k < 2:
+                key = V.tabulate_dof_coordinates()[:n, 0]
+            else:
+                key = (im.local_range[0] + np.arange(n)).astype(float)
+            parts = self.comm.gather(key, root=0)
+            self._owned.append(n)
+            self._bs.append(bs)
+            if self.comm.rank == 0:
+                keys = np.concatenate(parts)
+                order = np.argsort(keys, kind="stable")
+                if np.any(np.diff(keys[order]) <= 0):
+                    raise ValueError(f"block {BLOCKS[k]}: dof keys are not distinct")
+                self.keys.append(keys[order])
+                self._order.append(order)
+                self._counts.append([len(p) for p in parts])
+
+    def gather(self, vec) -> list[np.ndarray] | None:
+        """The blocks of the monolithic PETSc vector ``vec`` in the layout's order (rank 0; None elsewhere)."""
+        from dolfinx.fem import petsc as fem_petsc
+
+        fem_petsc.assign(vec, self.scratch)
+        out = []
+        for k, f in enumerate(self.scratch):
+            parts = self.comm.gather(f.x.array[: self._owned[k] * self._bs[k]].reshape(-1, self._bs[k]), root=0)
+            if self.comm.rank == 0:
+                out.append(np.concatenate(parts)[self._order[k]])
+        return out if self.comm.rank == 0 else None
+
+    def scatter(self, blocks: list[np.ndarray] | None, vec) -> None:
+        """Fill the monolithic PETSc vector ``vec`` from ``blocks`` in the layout's order (given on rank 0)."""
+        from dolfinx.fem import petsc as fem_petsc
+
+        for k, f in enumerate(self.scratch):
+            pieces = None
+            if self.comm.rank == 0:
+                by_rank = np.empty_like(blocks[k])
+                by_rank[self._order[k]] = blocks[k]
+                pieces = np.split(by_rank, np.cumsum(self._counts[k])[:-1])
+            mine = self.comm.scatter(pieces, root=0) if self.comm.size > 1 else pieces[0]
+            f.x.array[: self._owned[k] * self._bs[k]] = mine.ravel()
+            f.x.scatter_forward()
+        fem_petsc.assign(self.scratch, vec)
+
+    def check_keys(self, entries: dict[str, np.ndarray], path: Path) -> None:
+        """CheckpointError unless the checkpoint's keys are this layout's (rank 0)."""
+        for k, name in enumerate(BLOCKS):
+            stored = entries[f"key_{name}"]
+            scale = max(1.0, float(np.max(np.abs(self.keys[k]), initial=0.0)))
+            if stored.shape != self.keys[k].shape or not np.allclose(stored, self.keys[k], rtol=0, atol=1e-9 * scale):
+                raise CheckpointError(f"{path}: its state block {name} ({stored.shape[0]} nodes) does not fit this "
+                                      f"scene's ({self.keys[k].shape[0]} nodes)")
+
+
+def write_checkpoint(path: Path, entries: dict[str, np.ndarray], comm) -> None:
+    """Write ``entries`` (complete on rank 0) to ``path`` atomically on rank 0; a failed write raises
+    the same :class:`~dolfmb.results.OutputError` on every rank (the previous checkpoint is kept)."""
+    failure = None
+    if comm.rank == 0:
+        try:
+            write_npz(path, {"format": np.array(CHECKPOINT_FORMAT),
+                             "checkpoint_version": np.array(CHECKPOINT_VERSION), **entries})
+        except OSError as exc:
+            failure = f"cannot write the checkpoint {path}: {_reason(exc, path)}; the previous one is kept"
+    if comm.size > 1:
+        failure = comm.bcast(failure, root=0)
+    if failure is not None:
+        raise OutputError(failure, at_start=False)
+
+
+def _load(path: Path) -> dict[str, np.ndarray]:
+    """The checkpoint's entries, or CheckpointError naming what is wrong with the file."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise CheckpointError(f"{path}: is not a dolfmb checkpoint (not an NPZ archive)")
+        with data:
+            entries = {key: data[key] for key in data.files}
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint (a run writes it beside its results with "
+                              "--checkpoint-every, or checkpoint_every= in Python)") from None
+    except IsADirectoryError:
+        raise CheckpointError(f"{path}: is a directory, not a checkpoint") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot read the checkpoint: {_reason(exc, path)}") from None
+    except (ValueError, EOFError, zipfile.BadZipFile):
+        raise CheckpointError(f"{path}: is not a dolfmb checkpoint (not a readable NPZ archive)") from None
+    if str(entries.get("format", "")) != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: is not a dolfmb checkpoint (no format = '{CHECKPOINT_FORMAT}')")
+    version = int(entries.get("checkpoint_version", -1))
+    if version != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint_version {version}; this dolfmb reads version {CHECKPOINT_VERSION}")
+    return entries
+
+
+def checkpoint_scene_file(path: Path | str) -> Path | None:
+    """The scene file a checkpoint was written for (None if its run was started from Python);
+    CheckpointError if ``path`` is not a readable dolfmb checkpoint."""
+    name = str(_load(Path(path))["scene_file"])
+    return Path(name) if name else None
+
+
+def read_checkpoint(path: Path | str, scene, comm) -> dict[str, np.ndarray]:
+    """The entries of the checkpoint ``path`` for resuming ``scene``: all of them on rank 0, all but
+    the channels elsewhere. Raises the same :class:`CheckpointError` on every rank when the file is
+    missing or not a dolfmb checkpoint, was written for another scene (naming the first field that
+    differs; only ``solver.t_end`` may), or ``solver.t_end`` lies before the checkpoint's time."""
+    path = Path(path)
+    entries, failure = None, None
+    if comm.rank == 0:
+        try:
+            entries = _load(path)
+            stored = json.loads(str(entries["scene_fingerprint"]))
+            current = json.loads(scene_fingerprint(scene))
+            difference = _first_difference(stored, current)
+            if difference is not None:
+                field, was, now = difference
+                raise CheckpointError(f"{path}: was written for another scene: {field} is {_shown(was)} there, "
+                                      f"{_shown(now)} in this scene (only solver.t_end may change)")
+            t, step, dt = float(entries["time"]), int(entries["step"]), scene.solver.dt
+            if int(round(scene.solver.t_end / dt)) < step:
+                raise CheckpointError(f"{path}: solver.t_end = {scene.solver.t_end:g} s is before the checkpoint's "
+                                      f"time {t:.6g} s (step {step}): a resumed run can only go on; set "
+                                      f"solver.t_end >= {t:.6g} s")
+        except CheckpointError as exc:
+            failure = str(exc)
+    if comm.size > 1:
+        failure = comm.bcast(failure, root=0)
+    if failure is not None:
+        raise CheckpointError(failure)
+    if comm.size > 1:
+        shared = comm.bcast(None if entries is None else
+                            {k: v for k, v in entries.items() if not k.startswith("channel_")}, root=0)
+        entries = entries if comm.rank == 0 else shared
+    return entries
+
+
+def checkpoint_steps(checkpoint_every: float | None, dt: float) -> int | None:
+    """Steps between checkpoints: ``checkpoint_every`` (s of simulated time, > 0, finite) rounded to
+    whole steps of ``dt``, at least one; None for None. CheckpointError for a bad value."""
+    if checkpoint_every is None:
+        return None
+    value = float(checkpoint_every)
+    if not (math.isfinite(value) and value > 0):
+        raise CheckpointError(f"checkpoint_every = {checkpoint_every!r}: must be a finite time > 0 (s)")
+    return max(1, int(round(value / dt)))
