@@ -151,13 +151,21 @@ class StateLayout:
         fem_petsc.assign(self.scratch, vec)
 
     def check_keys(self, entries: dict[str, np.ndarray], path: Path) -> None:
-        """CheckpointError unless the checkpoint's keys are this layout's (rank 0)."""
-        for k, name in enumerate(BLOCKS):
-            stored = entries[f"key_{name}"]
-            scale = max(1.0, float(np.max(np.abs(self.keys[k]), initial=0.0)))
-            if stored.shape != self.keys[k].shape or not np.allclose(stored, self.keys[k], rtol=0, atol=1e-9 * scale):
-                raise CheckpointError(f"{path}: its state block {name} ({stored.shape[0]} nodes) does not fit this "
-                                      f"scene's ({self.keys[k].shape[0]} nodes)")
+        """CheckpointError on every rank unless the checkpoint's keys are this layout's (collective)."""
+        failure = None
+        if self.comm.rank == 0:
+            for k, name in enumerate(BLOCKS):
+                stored = entries[f"key_{name}"]
+                scale = max(1.0, float(np.max(np.abs(self.keys[k]), initial=0.0)))
+                if stored.shape != self.keys[k].shape or not np.allclose(stored, self.keys[k], rtol=0,
+                                                                         atol=1e-9 * scale):
+                    failure = (f"{path}: its state block {name} ({stored.shape[0]} nodes) does not fit this "
+                               f"scene's ({self.keys[k].shape[0]} nodes)")
+                    break
+        if self.comm.size > 1:
+            failure = self.comm.bcast(failure, root=0)
+        if failure is not None:
+            raise CheckpointError(failure)
 
 
 def write_checkpoint(path: Path, entries: dict[str, np.ndarray], comm) -> None:

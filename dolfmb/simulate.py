@@ -111,7 +111,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     comm = comm or MPI.COMM_WORLD
     check_runnable(scene)
     previous = ckpt.read_checkpoint(resume, scene, comm) if resume is not None else None
-    if checkpoint_every is None and previous is not None and math.isfinite(float(previous["checkpoint_every"])):
+    if checkpoint_every is None and previous is not None:
         checkpoint_every = float(previous["checkpoint_every"])
     every = ckpt.checkpoint_steps(checkpoint_every, scene.solver.dt)
     if every is not None and output is None:
@@ -202,8 +202,7 @@ def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, p
     from . import checkpoint as ckpt
 
     scene = integrator.system.scene
-    if integrator.system.comm.rank == 0:
-        layout.check_keys(entries, path)
+    layout.check_keys(entries, path)
     step = int(entries["step"])
     vectors = {}
     for name in ckpt.VECTORS:
