@@ -14,7 +14,7 @@ import numpy as np
 
 from .coupling import active_fields
 from .integrate import Integrator
-from .results import Recorder, on_every_rank, scene_digest, start_output
+from .results import OutputError, Recorder, on_every_rank, scene_digest, start_output
 from .scene import FlexibleBody, RigidBody, Scene, SceneError
 from .bodysystem import BodySystem
 from .system import System
@@ -121,6 +121,8 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     midpoint = scene.solver.method == "midpoint"
     digest = None
     if output is not None:  # at once, before the slow build: a killed run leaves no stale results
+        if every is not None:
+            _check_checkpoint_target(ckpt.checkpoint_path(output), comm)
         digest = scene_sha256 or getattr(output, "scene_sha256", None) or scene_digest(scene)
         output = start_output(output, digest, comm)
         if previous is None:
@@ -244,15 +246,32 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
     ckpt.write_checkpoint(path, entries, integrator.system.comm)
 
 
+def _is_checkpoint(path: Path) -> bool:
+    from . import checkpoint as ckpt
+
+    try:
+        ckpt.checkpoint_scene_file(path)
+    except ckpt.CheckpointError:
+        return False
+    return True
+
+
+def _check_checkpoint_target(path: Path, comm) -> None:
+    """OutputError (every rank, before anything is written) if the checkpoint would replace a file
+    that is not a dolfmb checkpoint."""
+    failure = None
+    if comm.rank == 0 and (path.exists() or path.is_symlink()) and not (path.is_file() and _is_checkpoint(path)):
+        failure = (f"{path}: exists and is not a dolfmb checkpoint; not replaced by the checkpoint of this run: move "
+                   "it away or choose another -o")
+    if comm.size > 1:
+        failure = comm.bcast(failure, root=0)
+    if failure is not None:
+        raise OutputError(failure, at_start=True)
+
+
 def _remove_stale_checkpoint(path: Path, comm) -> None:
     """A fresh run's output gets no checkpoint of an earlier run beside it (only dolfmb's own is removed)."""
-    if comm.rank == 0 and path.is_file():
-        from . import checkpoint as ckpt
-
-        try:
-            ckpt.checkpoint_scene_file(path)
-        except ckpt.CheckpointError:
-            return  # not a checkpoint of dolfmb: not ours to remove
+    if comm.rank == 0 and path.is_file() and _is_checkpoint(path):  # another file is not ours to remove
         with contextlib.suppress(OSError):
             path.unlink()
 

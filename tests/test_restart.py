@@ -261,7 +261,7 @@ def refused(capsys, *argv) -> str:
     return err
 
 
-@pytest.mark.parametrize("case", ["missing", "text", "results", "scene", "t_end", "output"])
+@pytest.mark.parametrize("case", ["missing", "text", "results", "scene", "t_end", "output", "foreign"])
 def test_resume_refusals_are_one_line_exit_2_and_overwrite_nothing(tmp_path, capsys, checkpointed, case):
     out = copy_run(checkpointed, tmp_path)
     scene = tmp_path / "hub.toml"
@@ -290,9 +290,14 @@ def test_resume_refusals_are_one_line_exit_2_and_overwrite_nothing(tmp_path, cap
         before["hub.toml"] = scene.read_bytes()
         err = refused(capsys, scene, "--resume", out)
         needles = ["solver.t_end = 0.02 s is before the checkpoint's time 0.045 s (step 9)"]
-    else:
+    elif case == "output":
         err = refused(capsys, scene, "--resume", out, "-o", tmp_path / "new.npz")
         needles = ["-o", "leave out -o"]
+    else:  # a fresh run whose checkpoint would replace someone else's file
+        checkpoint_path(out).write_text("someone else's file\n")
+        before["hub.checkpoint.npz"] = checkpoint_path(out).read_bytes()
+        err = refused(capsys, scene, "-o", out, "--checkpoint-every", 0.02)
+        needles = ["hub.checkpoint.npz: exists and is not a dolfmb checkpoint; not replaced"]
     assert_one_line_error(err, *needles)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
 
