@@ -304,7 +304,6 @@ class Integrator:
         self._failure: BaseException | None = None  # a load failure inside a PETSc callback, raised by step()
         self._nonfinite_time: float | None = None  # the first time of this step with a non-finite residual
         self._jacobian_calls = 0  # Jacobian callbacks so far: the lag's phase
-        self.lag = JACOBIAN_LAG
 
         ts = PETSc.TS().create(comm)
         ts.setOptionsPrefix(prefix)
@@ -327,7 +326,7 @@ class Integrator:
         ts.setErrorIfStepFails(False)
         # modified Newton: keep the factorised Jacobian over iterations and steps, refresh it every
         # self.lag iterations (-dolfmb_snes_lag_jacobian, default JACOBIAN_LAG), and in every iteration
-        # of a retried step; the lag is applied by _ijacobian (PETSc asks at every iteration)
+        # of a retried step; the lag is applied by _jacobian_callback (PETSc asks at every iteration)
         opts = PETSc.Options()
         if not opts.hasName(prefix + "snes_linesearch_type"):
             opts.setValue(prefix + "snes_linesearch_type", "basic")
@@ -354,8 +353,7 @@ class Integrator:
         self.alpha = None  # generalized-alpha: (alpha_m, alpha_f, gamma)
         self._rate = self._last_rate = self._stage_rate = None
         if self.solver.method != "midpoint":
-            self.alpha = ts.getAlphaParams()
-            self._rate = None  # V at the step start: known after the first step
+            self.alpha = ts.getAlphaParams()  # self._rate, V at the step start, is known after the first step
             self._last_rate = self.x.duplicate()  # the rate of the last residual evaluation of the first step
             self._stage_rate = self.x.duplicate()  # the stage rate passed to the system
 
