@@ -475,7 +475,8 @@ class BodySystem:
     def directions_transposed(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``D^T x``: the speed rows of a speed-conjugate ``x`` (..., nw). ``D`` is the identity but for a
         free base, whose rows are its inertial momentum and moment about the origin:
-        ``D_V = A1 (dP + dH x R1)``, ``D_W = A1 dH`` (:meth:`dolfmb.system.System._directions`)."""
+        ``D_V = A1 (dP + dH x R1)``, ``D_W = A1 dH`` (:meth:`dolfmb.system.System._directions`). Without
+        a free base ``x`` itself, not a copy."""
         if not self._free:
             return x
         out = self._like(x, q)
@@ -528,7 +529,7 @@ class BodySystem:
 
     def kinematic_rows(self, q, w, q_rate) -> np.ndarray:
         """``dq/dt - B(q) w`` (41b, 76a-d) of the globals."""
-        out = np.array(self._like(q_rate, q, w))
+        out = self._like(q_rate, q, w)
         out[..., self._plain_q] = q_rate[..., self._plain_q] - w[..., self._plain_w]
         for slot in self._free:
             qs, ws, qd = q[..., slot.q], w[..., slot.w], q_rate[..., slot.q]

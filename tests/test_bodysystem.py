@@ -166,6 +166,29 @@ RUN_CASES = {  # short runs through simulate(): the integrator and the results r
 }
 
 
+def on_both_systems(monkeypatch, compute) -> dict:
+    """``compute()`` with simulate.build_system made to build the whole-chain, then the body-local
+    system: {System: result, BodySystem: result}."""
+    import dolfmb.simulate as simulate_module
+
+    out = {}
+    for cls in (System, BodySystem):
+        monkeypatch.setattr(simulate_module, "build_system",
+                            lambda scene, comm, conservative, cls=cls: cls(scene, comm, conservative=conservative))
+        out[cls] = compute()
+    return out
+
+
+def assert_channels_equal(expected, got, tolerance: float) -> None:
+    """Every floating-point results channel (not the cost or quality entries) within ``tolerance``
+    of its largest value."""
+    for key in expected:
+        a = expected[key]
+        if key.startswith(("cost_", "quality_")) or a.dtype.kind != "f" or not a.size:
+            continue
+        assert np.abs(got[key] - a).max() <= tolerance * max(np.abs(a).max(), 1e-300), key
+
+
 @pytest.mark.parametrize("name", list(RUN_CASES))
 def test_runs_equal_the_whole_chain_system(name, monkeypatch):
     """Every results channel of a run (positions, energies, work, momenta, centreline) is the same
@@ -176,20 +199,12 @@ def test_runs_equal_the_whole_chain_system(name, monkeypatch):
     relative to each channel's largest value: free_chain 1.8e-10 (hinge rates), hub 1.1e-12,
     all_terms 4.9e-13, stiff_chain 2.4e-15, spin 9.7e-16; tolerance 1e-9, as for the golden file
     (tests/test_switches.py)."""
-    import dolfmb.simulate as simulate_module
+    from dolfmb.simulate import simulate
 
-    runs = {}
-    for cls in (System, BodySystem):
-        monkeypatch.setattr(simulate_module, "build_system",
-                            lambda scene, comm, conservative, cls=cls: cls(scene, comm, conservative=conservative))
-        runs[cls] = simulate_module.simulate(RUN_CASES[name]())
+    runs = on_both_systems(monkeypatch, lambda: simulate(RUN_CASES[name]()))
     old, new = runs[System], runs[BodySystem]
     assert int(old["cost_newton_iterations"]) == int(new["cost_newton_iterations"])
-    for key, a in old.items():
-        if key.startswith(("cost_", "quality_")) or a.dtype.kind != "f" or not a.size:
-            continue
-        scale = np.abs(a).max()
-        assert np.abs(new[key] - a).max() <= 1e-9 * max(scale, 1e-300), key
+    assert_channels_equal(old, new, 1e-9)
 
 
 def long_free_chain(n: int) -> Scene:
@@ -247,14 +262,9 @@ def test_linear_models_equal_the_whole_chain_system(name, monkeypatch):
     the tip positions, so their round-off is 1e-16 / h (measured 1.2e-10). Tolerance 1e-9 for all.
     (Stiff bars lose more in J(1) - J(0): 1.6e-7 at E = 1e14 Pa, the same on both systems' side of
     the comparison, which is why the stiff chain is not a case here.)"""
-    import dolfmb.simulate as simulate_module
     from dolfmb import statespace
 
-    models = {}
-    for cls in (System, BodySystem):
-        monkeypatch.setattr(simulate_module, "build_system",
-                            lambda scene, comm, conservative, cls=cls: cls(scene, comm, conservative=conservative))
-        models[cls] = statespace.linearize(LINEAR_CASES[name]())
+    models = on_both_systems(monkeypatch, lambda: statespace.linearize(LINEAR_CASES[name]()))
     old, new = models[System], models[BodySystem]
     assert isinstance(new.system, BodySystem)
     assert (old.state_names, old.input_names, old.output_names) == (new.state_names, new.input_names,
@@ -389,8 +399,4 @@ def test_body_local_run_under_mpirun_equals_serial(tmp_path):
     serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
     assert bool(serial["complete"]) and bool(parallel["complete"])
     assert int(serial["cost_newton_iterations"]) == int(parallel["cost_newton_iterations"])
-    for key in serial.files:
-        a = serial[key]
-        if key.startswith(("cost_", "quality_")) or a.dtype.kind != "f" or not a.size:
-            continue
-        assert np.abs(parallel[key] - a).max() <= 1e-10 * max(np.abs(a).max(), 1e-300), key
+    assert_channels_equal(serial, parallel, 1e-10)
