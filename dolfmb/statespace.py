@@ -161,13 +161,20 @@ class _Evaluator:
         return self.F.getArray().copy()
 
     def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
-        """(dF/dy, dF/d(dy/dt))."""
+        """(dF/dy, dF/d(dy/dt)) from the Jacobians ``dF/dy + shift dF/d(dy/dt)`` at shift 0 and at a
+        shift that makes both terms of one size: ``J(1) - J(0)`` would lose the digits of dF/d(dy/dt)
+        under a stiff dF/dy (1.6e-7 of it at E = 1e14 Pa)."""
         self.integrator._load_state(self.Y, self.Ydot)
         J = self.integrator.J
         self.integrator.assemble_jacobian(0.0, J)
         dy = _dense(J)
         self.integrator.assemble_jacobian(1.0, J)
-        return dy, _dense(J) - dy
+        rough = _dense(J) - dy
+        shift = max(1.0, np.abs(dy).max() / max(np.abs(rough).max(), 1e-300))
+        if shift == 1.0:
+            return dy, rough
+        self.integrator.assemble_jacobian(shift, J)
+        return dy, (_dense(J) - dy) / shift
 
     def destroy(self) -> None:
         for v in (self.Ydot, self.F):

@@ -249,6 +249,7 @@ LINEAR_CASES = {  # linear models (dolfmb.statespace) on both systems
     "free_chain": lambda: scenes.free_chain(1e-3, 0.01),  # free base, three hinge kinds, momentum rows
     "hub": lambda: scenes.hub_with_appendage(1e-3, 0.01),  # rigid hub, hinge torque inputs, base loads
     "all_terms": lambda: scenes.loaded_arm_all_terms(1e-3, 0.01),  # gravity, damping, springs, actuators
+    "stiff_chain": lambda: golden_scenes()["stiff_chain"],  # E = 1e14 Pa: a stiff dF/dy beside dF/d(dy/dt)
 }
 
 
@@ -256,12 +257,11 @@ LINEAR_CASES = {  # linear models (dolfmb.statespace) on both systems
 def test_linear_models_equal_the_whole_chain_system(name, monkeypatch):
     """:func:`dolfmb.statespace.linearize` builds its system through ``simulate.build_system`` (the
     body-local one from four bodies on): on both systems the descriptor matrices E, A_d, B_d, the
-    operating point, the hold forces and the names are the same. E and A_d are the Jacobians at shift
-    1 and 0, equal to round-off (measured at most 7.7e-13 of each matrix's largest entry: E of the
-    free chain, where J(1) - J(0) cancels); the output rows C hold central differences (h = 1e-6) of
-    the tip positions, so their round-off is 1e-16 / h (measured 1.2e-10). Tolerance 1e-9 for all.
-    (Stiff bars lose more in J(1) - J(0): 1.6e-7 at E = 1e14 Pa, the same on both systems' side of
-    the comparison, which is why the stiff chain is not a case here.)"""
+    operating point, the hold forces and the names are the same. E, A_d and B_d agree to round-off:
+    measured at most 3.7e-16 of each matrix's largest entry (before E was taken from the Jacobians at
+    a balanced shift, J(1) - J(0) lost 1.6e-7 of it on the stiff chain and 7.7e-13 on the free
+    chain); tolerance 1e-13. The output rows C hold central differences (h = 1e-6) of the tip
+    positions, whose round-off is 1e-16 / h: measured 9.3e-11; tolerance 1e-9."""
     from dolfmb import statespace
 
     models = on_both_systems(monkeypatch, lambda: statespace.linearize(LINEAR_CASES[name]()))
@@ -269,11 +269,12 @@ def test_linear_models_equal_the_whole_chain_system(name, monkeypatch):
     assert isinstance(new.system, BodySystem)
     assert (old.state_names, old.input_names, old.output_names) == (new.state_names, new.input_names,
                                                                      new.output_names)
-    for key in ("E", "A_d", "B_d", "C", "x0", "u0"):
+    for key, tolerance in (("E", 1e-13), ("A_d", 1e-13), ("B_d", 1e-13), ("C", 1e-9), ("x0", 1e-13),
+                           ("u0", 1e-13)):
         a, b = getattr(old, key), getattr(new, key)
         assert a.shape == b.shape, key
         if a.size:
-            assert np.abs(b - a).max() <= 1e-9 * max(np.abs(a).max(), 1e-300), key
+            assert np.abs(b - a).max() <= tolerance * max(np.abs(a).max(), 1e-300), key
     assert old.hold_forces.keys() == new.hold_forces.keys()
     for key, value in old.hold_forces.items():
         assert abs(new.hold_forces[key] - value) <= 1e-9 * max(1.0, abs(value)), key
