@@ -761,6 +761,17 @@ class BodySystem:
                 for j, function in enumerate(ports)))
             if not block.empty():
                 self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JIT_OPTIONS)
+        # the FE x FE blocks DOLFINx assembles into the monolithic Jacobian; a zero diagonal block still
+        # carries the Dirichlet diagonal (and names the spaces)
+        fe = {(i, j): self.jacobian_forms.get((row, col)) for i, row in enumerate(("field_kinematics", "field_dynamics"))
+              for j, col in enumerate(("fq", "fw"))}
+        self._fe_forms = [[fe.get((i, j)) for j in range(4)] for i in range(4)]
+        zero = fem.Constant(self.bm.mesh, 0.0)  # a literal zero would drop the form
+        dx = ufl.dx(domain=self.bm.mesh)
+        for i, V in enumerate(self.spaces):
+            if self._fe_forms[i][i] is None:
+                self._fe_forms[i][i] = fem.form(zero * ufl.TestFunction(V)[0] * ufl.TrialFunction(V)[0] * dx,
+                                                jit_options=JIT_OPTIONS)
 
     def _body_sum(self, width: int, columns: bool = False):
         """(N width) x (cells width) sparse matrix: per-body sums of cellwise vectors of ``width`` over
@@ -939,18 +950,9 @@ class BodySystem:
         test = [ufl.TestFunction(V) for V in self.spaces]
         trial = [ufl.TrialFunction(V) for V in self.spaces]
         dx = ufl.dx(domain=self.bm.mesh)
-        pattern = [[fem.form(test[i][0] * trial[j][0] * dx, jit_options=JIT_OPTIONS) for j in range(4)]
+        pattern = [[self._fe_forms[i][j] if i < 2 and j < 2 and self._fe_forms[i][j] is not None
+                    else fem.form(test[i][0] * trial[j][0] * dx, jit_options=JIT_OPTIONS) for j in range(4)]
                    for i in range(4)]
-        for i, name in enumerate(("field_kinematics", "field_dynamics")):
-            for j, field in enumerate(("fq", "fw")):
-                if (name, field) in self.jacobian_forms:
-                    pattern[i][j] = self.jacobian_forms[name, field]
-        self._fe_forms = [[pattern[i][j] if i < 2 and j < 2 and (("field_kinematics", "field_dynamics")[i],
-                           ("fq", "fw")[j]) in self.jacobian_forms else None for j in range(4)] for i in range(4)]
-        zero = fem.Constant(self.bm.mesh, 0.0)  # a literal zero would drop the form
-        for i in range(4):  # a zero diagonal block still carries the Dirichlet diagonal (and names the spaces)
-            if self._fe_forms[i][i] is None:
-                self._fe_forms[i][i] = fem.form(zero * test[i][0] * trial[i][0] * dx, jit_options=JIT_OPTIONS)
         return fem_petsc.create_matrix(pattern, kind="mpi")
 
     def load(self, Y: PETSc.Vec, Ydot: PETSc.Vec) -> None:

@@ -26,6 +26,7 @@ needs to go on exactly as if it had not stopped:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import zipfile
@@ -207,6 +208,39 @@ def _load(path: Path) -> dict[str, np.ndarray]:
     if version != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path}: checkpoint_version {version}; this dolfmb reads version {CHECKPOINT_VERSION}")
     return entries
+
+
+def is_checkpoint(path: Path | str) -> bool:
+    """Whether ``path`` is a dolfmb checkpoint this dolfmb reads (only its format entries are read)."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            return False
+        with data:
+            return (str(data["format"]) == CHECKPOINT_FORMAT
+                    and int(data["checkpoint_version"]) == CHECKPOINT_VERSION)
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return False
+
+
+def check_target(path: Path, comm) -> None:
+    """:class:`~dolfmb.results.OutputError` (every rank, before anything is written) if the checkpoint
+    of a run would replace a file at ``path`` that is not a dolfmb checkpoint."""
+    failure = None
+    if comm.rank == 0 and (path.exists() or path.is_symlink()) and not (path.is_file() and is_checkpoint(path)):
+        failure = (f"{path}: exists and is not a dolfmb checkpoint; not replaced by the checkpoint of this run: move "
+                   "it away or choose another -o")
+    if comm.size > 1:
+        failure = comm.bcast(failure, root=0)
+    if failure is not None:
+        raise OutputError(failure, at_start=True)
+
+
+def remove_stale(path: Path, comm) -> None:
+    """A fresh run's output gets no checkpoint of an earlier run beside it (only dolfmb's own is removed)."""
+    if comm.rank == 0 and path.is_file() and is_checkpoint(path):  # another file is not ours to remove
+        with contextlib.suppress(OSError):
+            path.unlink()
 
 
 def checkpoint_scene_file(path: Path | str) -> Path | None:

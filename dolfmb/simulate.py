@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 import sys
 import time
@@ -12,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from . import checkpoint as ckpt
 from .coupling import active_fields
 from .integrate import Integrator
-from .results import OutputError, Recorder, on_every_rank, scene_digest, start_output
+from .results import Recorder, on_every_rank, scene_digest, start_output
 from .scene import FlexibleBody, RigidBody, Scene, SceneError
 from .bodysystem import BodySystem
 from .system import System
@@ -106,8 +106,6 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     scene.validate()  # the scene may have been changed in place since it was built
     from mpi4py import MPI
 
-    from . import checkpoint as ckpt
-
     comm = comm or MPI.COMM_WORLD
     check_runnable(scene)
     previous = ckpt.read_checkpoint(resume, scene, comm) if resume is not None else None
@@ -122,11 +120,11 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     digest = None
     if output is not None:  # at once, before the slow build: a killed run leaves no stale results
         if every is not None:
-            _check_checkpoint_target(ckpt.checkpoint_path(output), comm)
+            ckpt.check_target(ckpt.checkpoint_path(output), comm)
         digest = scene_sha256 or getattr(output, "scene_sha256", None) or scene_digest(scene)
         output = start_output(output, digest, comm)
         if previous is None:
-            _remove_stale_checkpoint(ckpt.checkpoint_path(output), comm)
+            ckpt.remove_stale(ckpt.checkpoint_path(output), comm)
     build_start = time.perf_counter()
     system = build_system(scene, comm, conservative=midpoint)
     integrator = Integrator(system)
@@ -201,8 +199,6 @@ def _cost(prior: dict, build_start: float, loop_start: float, end: float, solve_
 
 def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, path: Path) -> int:
     """Put a checkpoint's integrator and recorder state into this run; the first step to take."""
-    from . import checkpoint as ckpt
-
     scene = integrator.system.scene
     layout.check_keys(entries, path)
     step = int(entries["step"])
@@ -227,8 +223,6 @@ def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, p
 
 def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, checkpoint_every: float,
                       integrator: Integrator, recorder: Recorder, layout, cost: RunCost) -> None:
-    from . import checkpoint as ckpt
-
     state = integrator.continuation()
     entries = {"scene_fingerprint": np.array(ckpt.scene_fingerprint(scene)),
                "scene_t_end": np.array(scene.solver.t_end), "scene_sha256": np.array(digest or ""),
@@ -244,36 +238,6 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
     if integrator.system.comm.rank == 0:
         entries.update({f"key_{b}": keys for b, keys in zip(ckpt.BLOCKS, layout.keys)})
     ckpt.write_checkpoint(path, entries, integrator.system.comm)
-
-
-def _is_checkpoint(path: Path) -> bool:
-    from . import checkpoint as ckpt
-
-    try:
-        ckpt.checkpoint_scene_file(path)
-    except ckpt.CheckpointError:
-        return False
-    return True
-
-
-def _check_checkpoint_target(path: Path, comm) -> None:
-    """OutputError (every rank, before anything is written) if the checkpoint would replace a file
-    that is not a dolfmb checkpoint."""
-    failure = None
-    if comm.rank == 0 and (path.exists() or path.is_symlink()) and not (path.is_file() and _is_checkpoint(path)):
-        failure = (f"{path}: exists and is not a dolfmb checkpoint; not replaced by the checkpoint of this run: move "
-                   "it away or choose another -o")
-    if comm.size > 1:
-        failure = comm.bcast(failure, root=0)
-    if failure is not None:
-        raise OutputError(failure, at_start=True)
-
-
-def _remove_stale_checkpoint(path: Path, comm) -> None:
-    """A fresh run's output gets no checkpoint of an earlier run beside it (only dolfmb's own is removed)."""
-    if comm.rank == 0 and path.is_file() and _is_checkpoint(path):  # another file is not ours to remove
-        with contextlib.suppress(OSError):
-            path.unlink()
 
 
 #: From this many bodies on, a run uses the body-local system (issue 8): its build takes seconds at any

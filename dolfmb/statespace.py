@@ -160,14 +160,18 @@ class _Evaluator:
         self.integrator.assemble_residual(self.Y, self.F)
         return self.F.getArray().copy()
 
+    def state_jacobian(self) -> np.ndarray:
+        """dF/dy (the Jacobian at shift 0)."""
+        self.integrator._load_state(self.Y, self.Ydot)
+        self.integrator.assemble_jacobian(0.0, self.integrator.J)
+        return _dense(self.integrator.J)
+
     def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
         """(dF/dy, dF/d(dy/dt)) from the Jacobians ``dF/dy + shift dF/d(dy/dt)`` at shift 0 and at a
         shift that makes both terms of one size: ``J(1) - J(0)`` would lose the digits of dF/d(dy/dt)
         under a stiff dF/dy (1.6e-7 of it at E = 1e14 Pa)."""
-        self.integrator._load_state(self.Y, self.Ydot)
+        dy = self.state_jacobian()
         J = self.integrator.J
-        self.integrator.assemble_jacobian(0.0, J)
-        dy = _dense(J)
         self.integrator.assemble_jacobian(1.0, J)
         rough = _dense(J) - dy
         shift = max(1.0, np.abs(dy).max() / max(np.abs(rough).max(), 1e-300))
@@ -204,7 +208,7 @@ def operating_point(ev: _Evaluator, system: Plant, tol: float = 1e-11, max_it: i
         # (penalty terms leave a residual floor above tol * scale)
         if norm <= tol * scale or step <= 1e-13 * np.abs(y[elastic]).max(initial=0.0) + 1e-300:
             break
-        dy, _ = ev.jacobians()
+        dy = ev.state_jacobian()
         delta = np.linalg.solve(dy[np.ix_(elastic, elastic)], f[elastic])
         y[elastic] -= delta
         step = np.abs(delta).max()

@@ -21,7 +21,7 @@ import pytest
 
 import dolfmb.simulate as simulate_module
 from dolfmb import cli
-from dolfmb.checkpoint import checkpoint_path
+from dolfmb.checkpoint import checkpoint_path, remove_stale
 from dolfmb.integrate import Integrator
 from tests.test_output_safety import MPIRUN, ROOT, TIME_CHANNELS, assert_one_line_error, dolfmb_run, load, sha256
 
@@ -190,10 +190,10 @@ def test_fresh_run_removes_only_a_dolfmb_checkpoint_beside_its_output(tmp_path, 
     from mpi4py import MPI
 
     out = copy_run(checkpointed, tmp_path)
-    simulate_module._remove_stale_checkpoint(checkpoint_path(out), MPI.COMM_WORLD)
+    remove_stale(checkpoint_path(out), MPI.COMM_WORLD)
     assert not checkpoint_path(out).exists()
     checkpoint_path(out).write_text("someone else's file")
-    simulate_module._remove_stale_checkpoint(checkpoint_path(out), MPI.COMM_WORLD)
+    remove_stale(checkpoint_path(out), MPI.COMM_WORLD)
     assert checkpoint_path(out).read_text() == "someone else's file"
 
 
