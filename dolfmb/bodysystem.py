@@ -715,6 +715,10 @@ class BodySystem:
         FE blocks as local arrays of the owned and ghost dofs (ghost contributions
         not yet summed), global blocks as numpy vectors (every rank).
         """
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged state: the integrator reports it
+            return self._residual_blocks()
+
+    def _residual_blocks(self) -> list[np.ndarray]:
         q, w, q_rate, w_rate = self._globals()
         kin = self.kinematics(q, w, q_rate, w_rate)
         self.set_ports(kin, q_rate, w_rate)
@@ -873,6 +877,10 @@ class BodySystem:
         rows' columns of its local FE dofs (owned, then ghosts) and its cells' part of the global block;
         what every rank computes alike (the chain at fixed resultants) only on the globals' owner.
         """
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged state: the residual reports it
+            return self._jacobian_blocks(shift, fe_blocks)
+
+    def _jacobian_blocks(self, shift: float, fe_blocks: bool) -> list[list[object]]:
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
         self.shift.value = shift
@@ -1174,7 +1182,7 @@ class BodyOutputs:
         system = self.system
         frames, q, w = self._refresh()
         top, last = system.topology, len(system.scene.bodies) - 1
-        offset = chain._tip(top, last, q, w)[0] if top.tip_select[last] is not None else top.next_hinge[last]
+        offset = chain._tip(top, last, q) if top.tip_select[last] is not None else top.next_hinge[last]
         points = np.vstack([frames.R, frames.R[last] + frames.A[last].T @ offset])
         return points, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
 

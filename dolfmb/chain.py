@@ -31,7 +31,11 @@ rotations ``pi`` of 3-axis rotations (always zero, see
 The global unknowns keep the layout of :func:`dolfmb.coupling.build_layout`;
 bodies are indexed as in ``scene.bodies`` and ``parent[i] = i - 1`` for a
 chain (body 0 sits on the base). Everything is vectorised over the columns
-of ``T`` and ``Z``: a sweep costs a few small matrix products per body.
+of ``T`` and ``Z``, and what a link (a body on its parent) needs of its own
+joint and of its parent's tip is computed for all links at once
+(:class:`_Links`: the 6 x 6 transfers ``s_i = X_i s_p + Y_i w``), so that the
+recursion itself costs a few small matrix products per body, forward in the
+sweep and backward in the pullback.
 """
 
 from __future__ import annotations
@@ -103,13 +107,10 @@ def _scale(x) -> np.ndarray:
     return x if x.ndim == 0 else x[..., None, None]
 
 
-def revolute_dcm(axis: np.ndarray, angle, K: np.ndarray | None = None,
-                 P: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``C = cos I - sin skew(a) + (1 - cos) a a^T`` and ``dC/dtheta`` (``K = skew(a)`` and
-    ``P = a a^T`` may be given: they are constant for a joint); ``angle`` a scalar or a batch."""
+def revolute_dcm(angle, K: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``C = cos I - sin skew(a) + (1 - cos) a a^T`` and ``dC/dtheta`` from ``K = skew(a)`` and
+    ``P = a a^T`` (constants of a joint, or stacks of them); ``angle`` a scalar or a batch."""
     c, s = _scale(np.cos(angle)), _scale(np.sin(angle))
-    if K is None:
-        K, P = skew(axis), np.outer(axis, axis)
     return c * I3 - s * K + (1 - c) * P, -s * I3 - c * K + s * P
 
 
@@ -148,20 +149,25 @@ _DBETA = np.array([(k + 1) * _BETA[k + 1] for k in range(_SERIES_TERMS - 1)])
 _DGAMMA = np.array([(k + 1) * _GAMMA[k + 1] for k in range(_SERIES_TERMS - 1)])
 
 
-def _horner(coefficients: np.ndarray, s: np.ndarray) -> np.ndarray:
-    out = np.full_like(s, coefficients[-1])
-    for c in coefficients[-2::-1]:
-        out = out * s + c
-    return out
+_COEFFICIENTS = np.zeros((_SERIES_TERMS, 5))  # columns: the series of alpha, beta, gamma, dbeta, dgamma
+for _j, _c in enumerate((_ALPHA, _BETA, _GAMMA, _DBETA, _DGAMMA)):
+    _COEFFICIENTS[:_c.size, _j] = _c
+
+
+def _series(s: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The five series at once: the powers s^0 .. s^13 times the coefficient table (s < 1: no
+    cancellation)."""
+    powers = np.cumprod(np.broadcast_to(s[..., None], s.shape + (_SERIES_TERMS - 1,)), axis=-1)
+    return tuple(np.moveaxis(powers @ _COEFFICIENTS[1:] + _COEFFICIENTS[0], -1, 0))
 
 
 def rotation_coefficients(s: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(alpha, beta, gamma, dbeta/ds, dgamma/ds)`` at ``s = |psi|^2`` (any shape; real or complex)."""
     s = np.asarray(s, dtype=np.result_type(s, float))
     small = s.real < 1.0
-    series = [_horner(c, s) for c in (_ALPHA, _BETA, _GAMMA, _DBETA, _DGAMMA)]
     if np.all(small):
-        return tuple(series)
+        return _series(s)
+    series = _series(np.where(small, s, 0.0))  # no overflow in the branch that is not taken
     big = np.where(small, 4.0, s)  # no 0/0 in the branch that is not taken
     theta = np.sqrt(big)
     sin, one_minus_cos = np.sin(theta), 1.0 - np.cos(theta)
@@ -223,9 +229,8 @@ class JointMap:
 
     kind: str  # "clamped", "revolute", "universal", "spherical", "fixed", "prescribed", "free"
     axes: np.ndarray | None = None  # (n, 3) unit axes (revolute, universal)
-    constant: np.ndarray | None = None  # fixed joint: mounting DCM; revolute: domega/dw (set by _joint)
+    constant: np.ndarray | None = None  # fixed joint: the mounting DCM
     slot: Slot | None = None
-    skews: list[tuple[np.ndarray, np.ndarray]] | None = None  # per axis (skew(a), a a^T)
 
 
 @dataclass
@@ -319,7 +324,7 @@ def _joint_map(joint, slot: Slot | None) -> JointMap:
     if joint.kind == "spherical":
         return JointMap("spherical", slot=slot)
     axes = np.asarray(joint.axes, dtype=float)
-    return JointMap(joint.kind, axes=axes, slot=slot, skews=[(skew(a), np.outer(a, a)) for a in axes])
+    return JointMap(joint.kind, axes=axes, slot=slot)
 
 
 @dataclass
@@ -339,77 +344,305 @@ class Frames:
     dR: np.ndarray | None = None
     T_rate: np.ndarray | None = None  # (N, 6, nw): dT/dt along the coordinate rate
     s_rate: np.ndarray | None = None  # (N, 6): ds/dt = T dw/dt + dT/dt w (+ the prescribed base's part)
-    records: list | None = None  # per body, what :func:`pullback` needs of the forward recursion
+    records: "_Forward | None" = None  # what :func:`pullback` needs of the forward recursion
 
 
-def _joint(top: Topology, jm: JointMap, q: np.ndarray, w: np.ndarray):
-    """``C``, ``domega/dw`` (3, nw) and the partials of both in the joint's own coordinates.
+# --- the joints: C(theta) and omega = Tw w, batched over joints and states ---------------------------
+@dataclass
+class _JointPlan:
+    """Constant data of a list of joints, grouped by kind (made once per topology), and the index
+    arrays of their partials: ``z`` (z index) and ``joint`` of each ``dC/dz`` in the order
+    :func:`_joints` gives them, ``Tz``, ``Tjoint`` of the universal joints' ``dTw/dz``."""
 
-    ``omega = Tw @ w``; ``partials`` is a list of ``(z index, dC/dz_k, dTw/dz_k or None)``
-    over the joint's coordinates (angles, Euler parameters, virtual rotations). Batched ``q``
-    (..., nq) gives batched C (..., 3, 3) and partials.
-    """
-    if jm.kind == "fixed":
-        return jm.constant, np.zeros((3, top.nw)), []
-    slot = jm.slot
-    if jm.kind == "spherical":
-        C, dCq = quaternion_dcm(q[..., slot.q])
-        if jm.constant is None:
-            jm.constant = np.zeros((3, top.nw))
-            jm.constant[:, slot.w] = I3
-        partials = [(slot.q.start + k, dCq[..., k], None) for k in range(4)]
-        # d/dpi_k of (I - skew(pi)) C at pi = 0
-        partials += [(int(z), -skew(I3[k]) @ C, None) for k, z in enumerate(top.pert(slot))]
-        return C, jm.constant, partials
-    angles = q[..., slot.q]
-    a1 = jm.axes[0]
-    C1, dC1 = revolute_dcm(a1, angles[..., 0], *jm.skews[0])
-    if jm.kind == "revolute":  # omega = a rate: a constant map (shared, never written to)
-        if jm.constant is None:
-            jm.constant = np.zeros((3, top.nw))
-            jm.constant[:, slot.w.start] = a1
-        return C1, jm.constant, [(slot.q.start, dC1, None)]
-    a2 = jm.axes[1]  # universal: C = C2 C1, omega = C2 a1 rate1 + a2 rate2
-    C2, dC2 = revolute_dcm(a2, angles[..., 1], *jm.skews[1])
-    Tw = np.zeros(C2.shape[:-2] + (3, top.nw), dtype=C2.dtype)
-    Tw[..., :, slot.w.start] = mv(C2, a1)
-    Tw[..., :, slot.w.start + 1] = a2
-    dTw = np.zeros_like(Tw)
-    dTw[..., :, slot.w.start] = mv(dC2, a1)
-    return C2 @ C1, Tw, [(slot.q.start, C2 @ dC1, None), (slot.q.start + 1, dC2 @ C1, dTw)]
+    count: int
+    Tw: np.ndarray  # (k, 3, nw): the constant part of domega/dw
+    revolute: tuple  # (members, q index, K = skew(a), P = a a^T)
+    universal: tuple  # (members, q1, q2, w1, K1, P1, K2, P2, a1)
+    spherical: tuple  # (members, q indices (s, 4), virtual-rotation z indices (s, 3))
+    fixed: tuple  # (members, C (f, 3, 3))
+    z: np.ndarray
+    joint: np.ndarray
+    Tz: np.ndarray
+    Tjoint: np.ndarray
+    only_revolute: bool  # all joints revolute, in order: one partial each
 
 
-def _joint_derivatives(top: Topology, partials, w: np.ndarray):
-    """``dC/dz`` (3, 3, nz) and ``domega/dz`` at fixed w (3, nz) from a joint's partials (no batch)."""
-    dtype = np.result_type(w, *(p[1] for p in partials))
-    dC, dom = np.zeros((3, 3, top.nz), dtype=dtype), np.zeros((3, top.nz), dtype=dtype)
-    for k, dCk, dTk in partials:
-        dC[:, :, k] = dCk
-        if dTk is not None:
-            dom[:, k] = dTk @ w
-    return dC, dom
+def _joint_plan(top: "Topology", joints: list[JointMap]) -> _JointPlan:
+    k = len(joints)
+    Tw = np.zeros((k, 3, top.nw))
+    groups = {"revolute": [], "universal": [], "spherical": [], "fixed": []}
+    for j, jm in enumerate(joints):
+        groups[jm.kind].append(j)
+        if jm.kind == "revolute":
+            Tw[j, :, jm.slot.w.start] = jm.axes[0]
+        elif jm.kind == "universal":
+            Tw[j, :, jm.slot.w.start + 1] = jm.axes[1]
+        elif jm.kind == "spherical":
+            Tw[j, :, jm.slot.w] = I3
+    rev, uni, sph, fix = (np.array(groups[kind], dtype=int) for kind in ("revolute", "universal", "spherical", "fixed"))
+
+    def axes(members, n):
+        a = np.array([joints[j].axes[n] for j in members]).reshape(-1, 3)
+        return (hat(a) if a.shape[0] else np.zeros((0, 3, 3))), np.einsum("ki,kj->kij", a, a), a
+
+    def first(members, offset):  # q (or w) index of each member's coordinate ``offset``
+        return np.array([joints[j].slot.q.start + offset for j in members], dtype=int)
+
+    K, P, _ = axes(rev, 0)
+    K1, P1, a1 = axes(uni, 0)
+    K2, P2, _ = axes(uni, 1)
+    q_sph = np.array([np.arange(joints[j].slot.q.start, joints[j].slot.q.stop) for j in sph], dtype=int).reshape(-1, 4)
+    pert = np.array([top.pert(joints[j].slot) for j in sph], dtype=int).reshape(-1, 3)
+    z = np.concatenate([first(rev, 0), first(uni, 0), first(uni, 1)] + [q_sph[:, c] for c in range(4)]
+                       + [pert[:, c] for c in range(3)]).astype(int)
+    joint = np.concatenate([rev, uni, uni] + [sph] * 7).astype(int)
+    return _JointPlan(
+        k, Tw, (rev, first(rev, 0), K, P),
+        (uni, first(uni, 0), first(uni, 1), np.array([joints[j].slot.w.start for j in uni], dtype=int),
+         K1, P1, K2, P2, a1),
+        (sph, q_sph, pert), (fix, np.array([joints[j].constant for j in fix]).reshape(-1, 3, 3)),
+        z, joint, first(uni, 1), uni, bool(rev.size == k and np.all(rev == np.arange(k))))
 
 
-def _joint_rates(top: Topology, partials, z_rate: np.ndarray):
-    """``dC/dt`` and ``d(domega/dw)/dt`` along the coordinate rate ``z_rate``."""
-    C_rate, Tw_rate = np.zeros((3, 3)), 0.0
-    for k, dCk, dTk in partials:
-        C_rate = C_rate + dCk * _scale(z_rate[..., k])
-        if dTk is not None:
-            Tw_rate = Tw_rate + dTk * _scale(z_rate[..., k])
-    return C_rate, Tw_rate
+def _last(x: np.ndarray) -> np.ndarray:
+    """Move the leading (joint or link) axis of x (k, ...) to the end: the inverse of :func:`_first`."""
+    return x if x.ndim == 1 else np.moveaxis(x, 0, -1)
 
 
-def _tip(top: Topology, p: int, q: np.ndarray, w: np.ndarray):
-    """Offset ``(r + u)(l)``, tip rotation, their selection matrices, and the tip rates of parent ``p``.
+def _first(x: np.ndarray, tail: int = 0) -> np.ndarray:
+    """Move the joint (or link) axis of a gather ``q[..., index]`` (..., k, *tail) to the front."""
+    return x if x.ndim == 1 + tail else np.moveaxis(x, -1 - tail, 0)
 
-    Returns ``offset`` (..., 3), ``psi`` (..., 3), ``Sq_u`` (3, nq) = d offset/dq, ``Sq_psi`` (3, nq),
-    ``Sw_u`` (3, nw) = d v(l)/dw, ``Sw_psi`` (3, nw) = d Omega_e(l)/dw.
-    """
-    Sq, Sw, _ = top.tip_select[p]
-    values = q @ Sq.T
-    offset = values[..., :3] + np.array([top.length[p], 0.0, 0.0])
-    return offset, values[..., 3:], Sq[:3], Sq[3:], Sw[:3], Sw[3:]
+
+@dataclass
+class _Joints:
+    """``C`` (k, ..., 3, 3) and ``domega/dw`` ``Tw`` (k, ..., 3, nw) of k joints, and their partials
+    in the joints' own coordinates: ``dC/dz`` (K, ..., 3, 3) at ``plan.z`` of ``plan.joint``, and
+    the universal joints' ``dTw/dz`` at ``plan.Tz`` (``Tw`` of the other kinds is constant)."""
+
+    plan: _JointPlan
+    C: np.ndarray
+    Tw: np.ndarray
+    dC: np.ndarray
+    dTw: np.ndarray | None
+
+    def rates(self, z_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
+        """``dC/dt`` and ``dTw/dt`` along the coordinate rate ``z_rate`` (..., nz)."""
+        plan = self.plan
+        weighted = self.dC * _scale(_first(z_rate[..., plan.z]))
+        if plan.only_revolute:
+            C_rate = weighted
+        else:
+            C_rate = np.zeros(np.broadcast_shapes(self.C.shape, (plan.count,) + z_rate.shape[:-1] + (3, 3)),
+                              dtype=np.result_type(self.C, z_rate))
+            np.add.at(C_rate, plan.joint, weighted)
+        if self.dTw is None:
+            return C_rate, 0.0
+        Tw_rate = np.zeros(C_rate.shape[:-1] + self.Tw.shape[-1:], dtype=C_rate.dtype)
+        np.add.at(Tw_rate, plan.Tjoint, self.dTw * _scale(_first(z_rate[..., plan.Tz])))
+        return C_rate, Tw_rate
+
+    def derivatives(self, j: int, w: np.ndarray, nz: int) -> tuple[np.ndarray, np.ndarray]:
+        """``dC/dz`` (3, 3, nz) and ``domega/dz`` at fixed w (3, nz) of joint ``j`` (one state)."""
+        plan = self.plan
+        dC = np.zeros((3, 3, nz), dtype=np.result_type(self.dC, w))
+        dom = np.zeros((3, nz), dtype=dC.dtype)
+        mine = plan.joint == j
+        dC[:, :, plan.z[mine]] = np.moveaxis(self.dC[mine], 0, -1)
+        if self.dTw is not None:
+            mine = plan.Tjoint == j
+            dom[:, plan.Tz[mine]] = np.moveaxis(self.dTw[mine] @ w, 0, -1)
+        return dC, dom
+
+
+def _joints(plan: _JointPlan, q: np.ndarray, dtype) -> _Joints:
+    """The joints of ``plan`` at the coordinates ``q`` (..., nq), batched (revolute_dcm, quaternion_dcm)."""
+    batch = q.shape[:-1]
+    ones = (1,) * len(batch)
+
+    def stack(x):  # constants (k, ...) of the joints -> (k, 1.., ...): broadcast over the batch
+        return x.reshape(x.shape[:1] + ones + x.shape[1:])
+
+    Tw, dTw = stack(plan.Tw), None
+    members, qi, K, P = plan.revolute
+    if plan.only_revolute:
+        C, dC = revolute_dcm(_first(q[..., qi]), stack(K), stack(P))
+        return _Joints(plan, C, Tw, dC, None)
+    C = np.empty((plan.count,) + batch + (3, 3), dtype=dtype)
+    dC = []
+    if members.size:
+        C[members], d = revolute_dcm(_first(q[..., qi]), stack(K), stack(P))
+        dC.append(d)
+    members, q1, q2, w1, K1, P1, K2, P2, a1 = plan.universal
+    C2 = dC2 = C1 = dC1 = None
+    if members.size:  # C = C2 C1, omega = C2 a1 rate1 + a2 rate2
+        C1, dC1 = revolute_dcm(_first(q[..., q1]), stack(K1), stack(P1))
+        C2, dC2 = revolute_dcm(_first(q[..., q2]), stack(K2), stack(P2))
+        C[members] = C2 @ C1
+        Tw = np.array(np.broadcast_to(Tw, (plan.count,) + batch + Tw.shape[-2:]), dtype=dtype)
+        dTw = np.zeros((members.size,) + batch + Tw.shape[-2:], dtype=dtype)
+        for u, (j, col) in enumerate(zip(members, w1)):
+            Tw[j, ..., :, col] = mv(C2[u], a1[u])
+            dTw[u, ..., :, col] = mv(dC2[u], a1[u])
+        dC.append(C2 @ dC1)
+    members_sph, qi, _ = plan.spherical
+    if members.size:  # the second angles' partials come after the first ones' (plan.z)
+        dC.append(dC2 @ C1)
+    if members_sph.size:
+        Cs, dCq = quaternion_dcm(_first(q[..., qi], 1))
+        C[members_sph] = Cs
+        dC += [dCq[..., k] for k in range(4)] + [-_SKEW_E[k] @ Cs for k in range(3)]  # d/dpi_k of (I - skew(pi)) C
+    members, constant = plan.fixed
+    if members.size:
+        C[members] = stack(constant)
+    dC = np.concatenate(dC) if dC else np.zeros((0,) + batch + (3, 3), dtype=dtype)
+    return _Joints(plan, C, Tw, dC, dTw)
+
+
+# --- the links: joint and parent's tip of every body but the first --------------------------------
+@dataclass
+class _LinkPlan:
+    """Constant data of the links (body ``i`` >= 1 on its parent ``p``), made once per topology."""
+
+    body: np.ndarray  # (m,) the bodies 1..N-1
+    parent: np.ndarray  # (m,)
+    joints: _JointPlan
+    flexible: np.ndarray  # link indices whose parent is flexible
+    Sq: np.ndarray  # (f, 6, nq) its tip selection (u, psi) in q
+    Sw: np.ndarray  # (f, 6, nw) in w
+    tip_index: np.ndarray  # (f, 6): q index of each tip component (0 where absent)
+    tip_present: np.ndarray  # (f, 6): 1.0 where the component is present
+    tip_length: np.ndarray  # (f, 3): (l, 0, 0)
+    rigid: np.ndarray  # link indices whose parent is rigid
+    rigid_offset: np.ndarray  # (r, 3): the next hinge in the parent's axes
+    Sw_all: np.ndarray  # (m, 6, nw): the tip selection of every link (zero rows on rigid parents)
+
+    @property
+    def all_flexible(self) -> bool:
+        return self.flexible.size == self.body.size
+
+
+def _link_plan(top: "Topology") -> _LinkPlan | None:
+    """The links' constant data (cached on the topology); None for a single body."""
+    if len(top.parent) < 2:
+        return None
+    plan = top.__dict__.get("_link_plan")
+    if plan is None:
+        body = np.arange(1, len(top.parent))
+        parent = top.parent[body]
+        flexible = np.array([k for k, p in enumerate(parent) if top.tip_select[p] is not None], dtype=int)
+        rigid = np.array([k for k, p in enumerate(parent) if top.tip_select[p] is None], dtype=int)
+        Sq = np.array([top.tip_select[parent[k]][0] for k in flexible]).reshape(-1, 6, top.nq)
+        Sw = np.array([top.tip_select[parent[k]][1] for k in flexible]).reshape(-1, 6, top.nw)
+        index = np.array([top.tip_q[parent[k]] for k in flexible], dtype=int).reshape(-1, 6)
+        Sw_all = np.zeros((body.size, 6, top.nw))
+        Sw_all[flexible] = Sw
+        length = np.zeros((flexible.size, 3))
+        length[:, 0] = top.length[parent[flexible]]
+        plan = top.__dict__["_link_plan"] = _LinkPlan(
+            body, parent, _joint_plan(top, [top.joints[i] for i in body]), flexible, Sq, Sw,
+            np.maximum(index, 0), (index >= 0).astype(float), length, rigid,
+            np.array([top.next_hinge[parent[k]] for k in rigid]).reshape(-1, 3), Sw_all)
+    return plan
+
+
+@dataclass
+class _Links:
+    """Everything of the links that does not depend on the parents' motion, batched over the links
+    (m, ..., ...): the joint, the parent's tip frame and the 6 x 6 transfer of the parents' speeds,
+
+        s_i = X_i s_p + Y_i w,   X = [[C*, -C* skew(offset)], [0, C*]],   Y = [[C* S_u], [C* J S_psi + Tw]]
+
+    (10, 13 with C* = C E), and with a coordinate rate their rates."""
+
+    plan: _LinkPlan
+    joints: _Joints
+    E: np.ndarray
+    Cs: np.ndarray
+    offset: np.ndarray
+    tip: TipRotation | None  # exact frames: the flexible parents' tip rotations (f, ...)
+    X: np.ndarray
+    Y: np.ndarray
+    X_rate: np.ndarray | None = None
+    Y_rate: np.ndarray | None = None
+
+
+def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> _Links | None:
+    """The links' joints, tip frames and transfers at ``q`` (and their rates along ``z_rate``)."""
+    plan = _link_plan(top)
+    if plan is None:
+        return None
+    m, batch = plan.body.size, q.shape[:-1]
+    ones = (1,) * len(batch)
+    joints = _joints(plan.joints, q, dtype)
+    f = plan.flexible
+    tip = None  # exact frames: the TipRotation of the flexible parents' tips
+    if f.size:
+        values = _first(q[..., plan.tip_index], 1) * plan.tip_present.reshape((-1,) + ones + (6,))  # (u, psi)(l)
+        tip_offset = values[..., :3] + plan.tip_length.reshape((-1,) + ones + (3,))
+        psi = values[..., 3:]
+        Spsi = plan.Sw[:, 3:].reshape((-1,) + ones + (3, top.nw))
+        if top.exact:
+            tip = TipRotation.of(psi)
+            tip_E, tip_JS = tip.E, tip.J @ Spsi  # Omega_e(l) = J dpsi/dt
+        else:
+            tip_E, tip_JS = I3 - hat(psi), Spsi
+    if plan.all_flexible:
+        E, offset, JS = tip_E, tip_offset, tip_JS
+    else:
+        E = np.array(np.broadcast_to(I3, (m,) + batch + (3, 3)), dtype=dtype)
+        offset = np.empty((m,) + batch + (3,), dtype=dtype)
+        offset[plan.rigid] = plan.rigid_offset.reshape((-1,) + ones + (3,))
+        JS = np.zeros((m,) + batch + (3, top.nw), dtype=dtype)  # d Omega_e(l)/dw (the tip's rate)
+        if f.size:
+            E[f], offset[f], JS[f] = tip_E, tip_offset, tip_JS
+    Cs = joints.C @ E
+    X = np.zeros(Cs.shape[:-2] + (6, 6), dtype=dtype)
+    X[..., :3, :3] = X[..., 3:, 3:] = Cs
+    X[..., :3, 3:] = -Cs @ hat(offset)
+    Su = plan.Sw_all[:, :3].reshape((m,) + ones + (3, top.nw))
+    Y = np.concatenate([Cs @ Su, Cs @ JS + joints.Tw], axis=-2)
+    links = _Links(plan, joints, E, Cs, offset, tip, X, Y)
+    if z_rate is None:
+        return links
+    C_rate, Tw_rate = joints.rates(z_rate)
+    Cs_rate = C_rate @ E
+    offset_rate = np.zeros_like(offset)
+    dJS = 0.0  # C* dJ/dt S_psi (exact frames)
+    if f.size:
+        rates = _first(z_rate[..., plan.tip_index], 1) * plan.tip_present.reshape((-1,) + ones + (6,))
+        offset_rate[f] = rates[..., :3]
+        if top.exact:
+            E_rate, J_rate = tip.rate(rates[..., 3:])
+            Cs_rate[f] += joints.C[f] @ E_rate
+            dJS = np.zeros_like(JS)
+            dJS[f] = J_rate @ Spsi
+            dJS = Cs @ dJS
+        else:
+            Cs_rate[f] -= joints.C[f] @ hat(rates[..., 3:])
+    X_rate = np.zeros_like(X)
+    X_rate[..., :3, :3] = X_rate[..., 3:, 3:] = Cs_rate
+    X_rate[..., :3, 3:] = -Cs_rate @ hat(offset) - Cs @ hat(offset_rate)
+    links.X_rate, links.Y_rate = X_rate, np.concatenate([Cs_rate @ Su, Cs_rate @ JS + dJS + Tw_rate], axis=-2)
+    return links
+
+
+@dataclass
+class _Forward:
+    """What :func:`pullback` needs of a sweep: the links, the base joint (or the free base's
+    ``(C, dC/dquat)``) and, per link, the parent's tip motion ``a = V_op + Omega_rp x offset + v(l)``,
+    ``b = Omega_rp + Omega_e(l)`` and the tip's ``dpsi/dt`` from the speeds."""
+
+    links: _Links
+    base: object
+    a: np.ndarray
+    b: np.ndarray
+    psi_rate: np.ndarray | None
+
+
+def _tip(top: Topology, p: int, q: np.ndarray) -> np.ndarray:
+    """The offset ``(r + u)(l)`` of flexible body ``p``'s tip (..., 3)."""
+    return q @ top.tip_select[p][0][:3].T + np.array([top.length[p], 0.0, 0.0])
 
 
 def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | None = None,
@@ -425,8 +658,12 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
 
     ``q``, ``w`` and the rates may carry leading batch axes (..., nq): then every per-body
     output is (N, ..., components) - many states in one sweep (not with ``derivatives``).
+
+    What does not depend on the parents' motion (joints, tip frames, the 6 x 6 transfers X_i and
+    Y_i of :class:`_Links`) is computed for all links at once; the recursion itself is
+    ``T_i = X_i T_p + Y_i``, ``A_i = C*_i A_p``, ``R_oi = R_op + A_p^T offset_i`` and their rates.
     """
-    n, nz, nw, nq = len(top.parent), top.nz, top.nw, top.nq
+    n, nw = len(top.parent), top.nw
     rates = q_rate is not None
     batch = np.broadcast_shapes(q.shape[:-1], w.shape[:-1], *(x.shape[:-1] for x in (q_rate, w_rate)
                                                               if x is not None))
@@ -434,135 +671,140 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
         raise ValueError("sweep: derivatives=True takes one state, not a batch")
     # complex inputs give complex outputs (complex-step derivatives of the sweep)
     dt = np.result_type(q, w, float, *(x for x in (prescribed, q_rate, w_rate, prescribed_rate) if x is not None))
-    z_rate = np.concatenate([q_rate, np.zeros(q_rate.shape[:-1] + (top.npert,))], axis=-1) if rates else None
+    if q.shape[:-1] != batch:
+        q = np.broadcast_to(q, batch + q.shape[-1:])
+    z_rate = np.concatenate([np.broadcast_to(q_rate, batch + q_rate.shape[-1:]),
+                             np.zeros(batch + (top.npert,))], axis=-1) if rates else None
     A = np.empty((n,) + batch + (3, 3), dtype=dt)
     R = np.empty((n,) + batch + (3,), dtype=dt)
     T = np.zeros((n,) + batch + (6, nw), dtype=dt)
-    Z = np.zeros((n, 6, nz), dtype=dt) if derivatives else None
-    dA = np.zeros((n, 3, 3, nz), dtype=dt) if derivatives else None
-    dR = np.zeros((n, 3, nz), dtype=dt) if derivatives else None
     T_rate = np.zeros((n,) + batch + (6, nw), dtype=dt) if rates else None
     # the prescribed base's speeds are data, not a part of T w: carried apart (and their rate)
-    s_extra = np.zeros((n,) + batch + (6,), dtype=dt)
-    s_extra_rate = np.zeros((n,) + batch + (6,), dtype=dt)
-    records = [None] * n
-    for i in range(n):
-        jm, p = top.joints[i], top.parent[i]
-        if p < 0:
-            records[i] = _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA, dR, T_rate,
-                               s_extra, s_extra_rate, derivatives)
-            continue
-        C, Tom, partials = _joint(top, jm, q, w)
-        tip = None  # exact tip frames: the TipRotation of the parent's tip
-        if top.tip_q[p] is not None:
-            offset, psi, Squ, Sqpsi, Swu, Swpsi = _tip(top, p, q, w)
-            if top.exact:
-                tip = TipRotation.of(psi)
-                E, JSw = tip.E, tip.J @ Swpsi  # Omega_e(l) = J dpsi/dt
-            else:
-                E, JSw = I3 - hat(psi), Swpsi
-        else:
-            offset, E = top.next_hinge[p], I3
-            Squ = Sqpsi = np.zeros((3, nq))
-            Swu = Swpsi = JSw = np.zeros((3, nw))
-        Cs = C @ E
-        Ko = hat(offset)
-        Tp, ep = T[p], s_extra[p]
-        TV = Tp[..., :3, :] - Ko @ Tp[..., 3:, :] + Swu  # d/dw of V_op + Omega_rp x (r + u)(l) + v(l)
-        TW = Tp[..., 3:, :] + JSw  # d/dw of Omega_rp + Omega_e(l)
-        T[i, ..., :3, :] = Cs @ TV
-        T[i, ..., 3:, :] = Cs @ TW + Tom
-        eV = ep[..., :3] - mv(Ko, ep[..., 3:])
-        s_extra[i, ..., :3] = mv(Cs, eV)
-        s_extra[i, ..., 3:] = mv(Cs, ep[..., 3:])
-        A[i] = Cs @ A[p]
-        R[i] = R[p] + mv(tr(A[p]), offset)
-        a = mv(TV, w) + eV  # V_op + Omega_rp x (r + u)(l) + v(l)
-        b = mv(TW, w) + ep[..., 3:]  # Omega_rp + Omega_e(l)
-        psi_rate_w = None if tip is None else w @ Swpsi.T  # the tip's dpsi/dt from the speeds
-        records[i] = (C, Tom, partials, E, Cs, offset, a, b, tip, psi_rate_w)
-        if derivatives:
-            # dC* = dC E + C dE, dE = -skew(dpsi) (exact: -E skew(J dpsi)); psi and the offset depend on q only
-            dC, dom = _joint_derivatives(top, partials, w)
-            dpsi = np.zeros((3, nz))
-            dpsi[:, :nq] = Sqpsi
-            doff = np.zeros((3, nz))
-            doff[:, :nq] = Squ
-            if tip is None:
-                dCs = np.einsum("ijk,jl->ilk", dC, E) - np.einsum("ij,jlk->ilk", C, skew(dpsi))
-                db = np.zeros((3, nz))
-            else:
-                dCs = np.einsum("ijk,jl->ilk", dC, E) - np.einsum("ij,jlk->ilk", Cs, skew(tip.J @ dpsi))
-                db = tip.tangent_derivative(psi_rate_w) @ dpsi  # d(J dpsi/dt)/dz at fixed w
-            Wp = T[p, 3:] @ w + s_extra[p, 3:]
-            da = Z[p, :3] - Ko @ Z[p, 3:] + skew(Wp) @ doff  # d(V_op + Omega_rp x offset)
-            Z[i, :3] = np.einsum("ijk,j->ik", dCs, a) + Cs @ da
-            Z[i, 3:] = np.einsum("ijk,j->ik", dCs, b) + Cs @ (Z[p, 3:] + db) + dom
-            dA[i] = np.einsum("ijk,jl->ilk", dCs, A[p]) + np.einsum("ij,jlk->ilk", Cs, dA[p])
-            dR[i] = dR[p] + np.einsum("jik,j->ik", dA[p], offset) + A[p].T @ doff
-        if rates:
-            C_rate, Tom_rate = _joint_rates(top, partials, z_rate)
-            Tp_rate, ep_rate = T_rate[p], s_extra_rate[p]
-            TW_rate = Tp_rate[..., 3:, :]
-            if tip is None:
-                Cs_rate = C_rate @ E - C @ hat(q_rate @ Sqpsi.T)
-            else:
-                E_rate, J_rate = tip.rate(q_rate @ Sqpsi.T)
-                Cs_rate = C_rate @ E + C @ E_rate
-                TW_rate = TW_rate + J_rate @ Swpsi
-            Ko_rate = hat(q_rate @ Squ.T)
-            TV_rate = Tp_rate[..., :3, :] - Ko_rate @ Tp[..., 3:, :] - Ko @ Tp_rate[..., 3:, :]
-            T_rate[i, ..., :3, :] = Cs_rate @ TV + Cs @ TV_rate
-            T_rate[i, ..., 3:, :] = Cs_rate @ TW + Cs @ TW_rate + Tom_rate
-            eV_rate = ep_rate[..., :3] - mv(Ko_rate, ep[..., 3:]) - mv(Ko, ep_rate[..., 3:])
-            s_extra_rate[i, ..., :3] = mv(Cs_rate, eV) + mv(Cs, eV_rate)
-            s_extra_rate[i, ..., 3:] = mv(Cs_rate, ep[..., 3:]) + mv(Cs, ep_rate[..., 3:])
-    s = np.einsum("n...ij,...j->n...i", T, w) + s_extra
+    extra = np.zeros((n,) + batch + (6,), dtype=dt)
+    extra_rate = np.zeros((n,) + batch + (6,), dtype=dt)
+    base = _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T, T_rate, extra, extra_rate, dt)
+    links = _links(top, q, z_rate, dt)
+    if links is not None:
+        X, Y, Cs, offset = links.X, links.Y, links.Cs, links.offset
+        for k, (i, p) in enumerate(zip(links.plan.body, links.plan.parent)):  # parents before children
+            T[i] = X[k] @ T[p] + Y[k]
+            extra[i] = mv(X[k], extra[p])
+            A[i] = Cs[k] @ A[p]
+            R[i] = R[p] + mv(tr(A[p]), offset[k])
+            if rates:
+                T_rate[i] = links.X_rate[k] @ T[p] + X[k] @ T_rate[p] + links.Y_rate[k]
+                extra_rate[i] = mv(links.X_rate[k], extra[p]) + mv(X[k], extra_rate[p])
+    s = np.einsum("n...ij,...j->n...i", T, w) + extra
     s_rate = None
     if rates:
-        s_rate = np.einsum("n...ij,...j->n...i", T, w_rate) + np.einsum("n...ij,...j->n...i", T_rate, w) + s_extra_rate
-    return Frames(A, R, s, T, Z, dA, dR, T_rate, s_rate, records)
+        s_rate = np.einsum("n...ij,...j->n...i", T, w_rate) + np.einsum("n...ij,...j->n...i", T_rate, w) + extra_rate
+    a = b = psi_rate = None
+    if links is not None:  # the parents' tip motion of every link, for the pullback (10, 13)
+        plan = links.plan
+        sp = s[plan.parent]
+        tip_w = mv(plan.Sw_all.reshape((-1,) + (1,) * len(batch) + (6, nw)), w)  # (v, dpsi/dt)(l)
+        a = sp[..., :3] + cross(sp[..., 3:], offset) + tip_w[..., :3]  # V_op + Omega_rp x offset + v(l)
+        b = sp[..., 3:] + tip_w[..., 3:]  # Omega_rp + Omega_e(l)
+        if links.tip is not None:
+            psi_rate = tip_w[plan.flexible, ..., 3:]
+            b[plan.flexible] = sp[plan.flexible, ..., 3:] + mv(links.tip.J, psi_rate)
+    frames = Frames(A, R, s, T, T_rate=T_rate, s_rate=s_rate, records=_Forward(links, base, a, b, psi_rate))
+    if derivatives:
+        _derivatives(top, frames, w)
+    return frames
 
 
-def _base(top, jm, q, w, prescribed, prescribed_rate, z_rate, i, A, R, T, Z, dA, dR, T_rate, s_extra,
-          s_extra_rate, derivatives):
+def _lift(x: np.ndarray, batch: int, tail: int) -> np.ndarray:
+    """A per-body or per-link array (k, [sweep batch], *tail) with singleton axes for ``batch``
+    batch axes: the sweep's arrays broadcast against the cotangents' batch."""
+    return x.reshape(x.shape[:1] + (1,) * (batch + 1 + tail - x.ndim) + x.shape[1:])
+
+
+def _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T, T_rate, extra, extra_rate, dtype):
     """Body-1 frame: clamped, hinged to the ground, prescribed or free (cf. coupling._base_frame).
 
-    Returns the record :func:`pullback` needs: None (clamped, prescribed), ``(C, dC/dquat)`` (free) or
-    ``(C, domega/dw, partials)`` (hinged)."""
-    R[i] = top.position
+    Returns what :func:`pullback` needs: None (clamped, prescribed), ``(C, dC/dquat)`` (free) or the
+    :class:`_Joints` of the hinge."""
+    jm = top.joints[0]
+    R[0] = top.position
     if jm.kind == "clamped":
-        A[i] = top.ground
+        A[0] = top.ground
         return None
     if jm.kind == "prescribed":
-        s_extra[i] = prescribed[:6]
-        A[i] = prescribed[6:15].reshape(3, 3)
-        R[i] = prescribed[15:18]
+        extra[0] = prescribed[:6]
+        A[0] = prescribed[6:15].reshape(3, 3)
+        R[0] = prescribed[15:18]
         if prescribed_rate is not None:
-            s_extra_rate[i] = prescribed_rate[:6]
+            extra_rate[0] = prescribed_rate[:6]
         return None
     if jm.kind == "free":
         slot = jm.slot
         qs = q[..., slot.q]
         C, dCq = quaternion_dcm(qs[..., 3:7])
-        A[i] = C
-        R[i] = qs[..., :3]
-        T[i, ..., :, slot.w] = np.eye(6)
-        if derivatives:
-            dA[i][:, :, slot.q.start + 3:slot.q.start + 7] = dCq
-            dA[i][:, :, top.pert(slot)] = -np.einsum("ijk,jl->ilk", skew(I3), C)
-            dR[i][:, slot.q.start:slot.q.start + 3] = I3
+        A[0] = C
+        R[0] = qs[..., :3]
+        T[0, ..., :, slot.w] = np.eye(6)
         return C, dCq
-    C, Tom, partials = _joint(top, jm, q, w)
-    A[i] = C @ top.ground
-    T[i, ..., 3:, :] = Tom
-    if derivatives:
-        dC, dom = _joint_derivatives(top, partials, w)
-        dA[i] = np.einsum("ijk,jl->ilk", dC, top.ground)
-        Z[i, 3:] = dom
+    plan = top.__dict__.get("_base_plan")
+    if plan is None:
+        plan = top.__dict__["_base_plan"] = _joint_plan(top, [jm])
+    joint = _joints(plan, q, dtype)
+    A[0] = joint.C[0] @ top.ground
+    T[0, ..., 3:, :] = joint.Tw[0]
     if z_rate is not None:
-        T_rate[i, ..., 3:, :] = _joint_rates(top, partials, z_rate)[1]
-    return C, Tom, partials
+        Tw_rate = joint.rates(z_rate)[1]
+        if not isinstance(Tw_rate, float):
+            T_rate[0, ..., 3:, :] = Tw_rate[0]
+    return joint
+
+
+def _derivatives(top: Topology, frames: Frames, w: np.ndarray) -> None:
+    """The explicit z-derivatives ``Z``, ``dA``, ``dR`` of a sweep of one state into ``frames``
+    (O(N^2) numbers; :func:`pullback` gives their contractions in O(N), and the tests check one
+    against the other)."""
+    n, nz, nq = len(top.parent), top.nz, top.nq
+    forward, A, s = frames.records, frames.A, frames.s
+    links = forward.links
+    dt = A.dtype
+    Z, dA, dR = np.zeros((n, 6, nz), dtype=dt), np.zeros((n, 3, 3, nz), dtype=dt), np.zeros((n, 3, nz), dtype=dt)
+    jm = top.joints[0]
+    if jm.kind == "free":
+        C, dCq = forward.base
+        slot = jm.slot
+        dA[0][:, :, slot.q.start + 3:slot.q.start + 7] = dCq
+        dA[0][:, :, top.pert(slot)] = -np.einsum("ijk,jl->ilk", skew(I3), C)
+        dR[0][:, slot.q.start:slot.q.start + 3] = I3
+    elif isinstance(forward.base, _Joints):
+        dC, dom = forward.base.derivatives(0, w, nz)
+        dA[0] = np.einsum("ijk,jl->ilk", dC, top.ground)
+        Z[0, 3:] = dom
+    if links is None:
+        frames.Z, frames.dA, frames.dR = Z, dA, dR
+        return
+    plan = links.plan
+    tips = {int(k): f for f, k in enumerate(plan.flexible)}
+    tangent = None if links.tip is None else links.tip.tangent_derivative(forward.psi_rate)
+    for k, (i, p) in enumerate(zip(plan.body, plan.parent)):
+        C, E, Cs, offset, a, b = links.joints.C[k], links.E[k], links.Cs[k], links.offset[k], forward.a[k], forward.b[k]
+        dC, dom = links.joints.derivatives(k, w, nz)
+        dpsi, doff = np.zeros((3, nz)), np.zeros((3, nz))  # psi and the offset depend on q only
+        db = np.zeros((3, nz))
+        dCs = np.einsum("ijk,jl->ilk", dC, E)
+        if k in tips:
+            f = tips[k]
+            dpsi[:, :nq], doff[:, :nq] = plan.Sq[f, 3:], plan.Sq[f, :3]
+            if links.tip is None:  # dE = -skew(dpsi)
+                dCs = dCs - np.einsum("ij,jlk->ilk", C, skew(dpsi))
+            else:  # dE = -E skew(J dpsi), and b holds J(psi) dpsi/dt
+                dCs = dCs - np.einsum("ij,jlk->ilk", Cs, skew(links.tip.J[f] @ dpsi))
+                db = tangent[f] @ dpsi
+        Ko = skew(offset)
+        da = Z[p, :3] - Ko @ Z[p, 3:] + skew(s[p, 3:]) @ doff  # d(V_op + Omega_rp x offset)
+        Z[i, :3] = np.einsum("ijk,j->ik", dCs, a) + Cs @ da
+        Z[i, 3:] = np.einsum("ijk,j->ik", dCs, b) + Cs @ (Z[p, 3:] + db) + dom
+        dA[i] = np.einsum("ijk,jl->ilk", dCs, A[p]) + np.einsum("ij,jlk->ilk", Cs, dA[p])
+        dR[i] = dR[p] + np.einsum("jik,j->ik", dA[p], offset) + A[p].T @ doff
+    frames.Z, frames.dA, frames.dR = Z, dA, dR
 
 
 def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, cot_A: np.ndarray | None = None,
@@ -581,55 +823,66 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
     contracting the sweep's ``T``, ``Z``, ``dA``, ``dR`` (which it does not
     need: ``frames`` may come from a sweep without derivatives), without forming them: the
     cotangents travel from the tips to the base as a force and a moment do through the hinges (a
-    force ``a`` at the next hinge adds ``offset x a`` to the moment of the parent). Batch axes (...)
-    of the sweep and of the cotangents broadcast.
+    force ``a`` at the next hinge adds ``offset x a`` to the moment of the parent); then each link's
+    share of ``w_bar`` and ``z_bar`` (its joint, its parent's tip) is taken for all links at once.
+    Batch axes (...) of the sweep and of the cotangents broadcast.
     """
-    n, nz, nw = len(top.parent), top.nz, top.nw
-    A, s, records = frames.A, frames.s, frames.records
+    n, nw, nq = len(top.parent), top.nw, top.nq
+    A, s, forward = frames.A, frames.s, frames.records
+    links = forward.links
     batch = np.broadcast_shapes(A.shape[1:-2], cot_s.shape[1:-1], w.shape[:-1])
+    nb = len(batch)
     dtype = np.result_type(A, w, cot_s, float)
-    def per_body(x, tail):  # (N, [batch], *tail) -> a writable (N, *batch, *tail) copy
-        x = x.reshape((n,) + (1,) * (len(batch) + 1 + len(tail) - x.ndim) + x.shape[1:])
-        return np.array(np.broadcast_to(x, (n,) + batch + tail), dtype=dtype)
 
-    Vb, Wb = per_body(cot_s[..., :3], (3,)), per_body(cot_s[..., 3:], (3,))
+    def per_body(x, tail):  # (N, [batch], *tail) -> a writable (N, *batch, *tail) copy
+        return np.array(np.broadcast_to(_lift(x, nb, len(tail)), (n,) + batch + tail), dtype=dtype)
+
+    Sb = per_body(cot_s, (6,))  # the cotangents of (V_o, Omega_r), carried to the parents
     Ab = np.zeros((n,) + batch + (3, 3), dtype=dtype) if cot_A is None else per_body(cot_A, (3, 3))
     Rb = np.zeros((n,) + batch + (3,), dtype=dtype) if cot_R is None else per_body(cot_R, (3,))
     w_bar = np.zeros(batch + (nw,), dtype=dtype)
-    z_bar = np.zeros(batch + (nz,), dtype=dtype)
-    base_bar = None
-    for i in reversed(range(n)):  # backward: children before parents
-        jm, p = top.joints[i], top.parent[i]
-        if p < 0:
-            _base_pullback(top, jm, w, records[i], Vb[i], Wb[i], Ab[i], Rb[i], w_bar, z_bar)
-            base_bar = np.concatenate([Vb[i], Wb[i]], axis=-1)
-            continue
-        C, Tw, partials, E, Cs, offset, a, b, tip, psi_rate_w = records[i]
-        w_bar += mv(tr(Tw), Wb[i])  # Omega_ri = C* b + omega_i
-        Cs_bar = outer(Wb[i], b) + outer(Vb[i], a) + Ab[i] @ tr(A[p])  # V_oi = C* a, A_i = C* A_p
-        a_bar, b_bar = mv(tr(Cs), Vb[i]), mv(tr(Cs), Wb[i])
-        Ab[p] += tr(Cs) @ Ab[i] + outer(offset, Rb[i])  # R_oi = R_op + A_p^T offset
-        Rb[p] += Rb[i]
-        offset_bar = mv(A[p], Rb[i]) + cross(a_bar, s[p][..., 3:])  # a = V_op + Omega_rp x offset + v(l)
-        Vb[p] += a_bar
-        Wb[p] += cross(offset, a_bar) + b_bar  # b = Omega_rp + Omega_e(l)
-        C_bar, E_bar = Cs_bar @ tr(E), tr(C) @ Cs_bar  # C* = C E
-        for k, dCk, dTk in partials:
-            z_bar[..., k] += np.sum(C_bar * dCk, axis=(-2, -1))
-            if dTk is not None:
-                z_bar[..., k] += np.sum(Wb[i] * mv(dTk, w), axis=-1)
-        if top.tip_q[p] is not None:
-            if tip is None:  # E = I - skew(psi): psi_bar = -vee-part of E_bar
-                psi_bar = -_axial(E_bar)
-                rate_bar = b_bar
+    z_bar = np.zeros(batch + (top.nz,), dtype=dtype)
+    if links is not None:
+        plan = links.plan
+        Cs, offset, X = _lift(links.Cs, nb, 2), _lift(links.offset, nb, 1), _lift(links.X, nb, 2)
+        for k in reversed(range(plan.body.size)):  # children before parents
+            i, p = plan.body[k], plan.parent[k]
+            # s_i = X_i s_p + ...: (V_op, Omega_rp) get X^T of the child's (a force at the next hinge
+            # adds offset x force to the parent's moment); A_i = C* A_p, R_oi = R_op + A_p^T offset
+            Sb[p] += mv(X[k].mT, Sb[i])
+            Ab[p] += Cs[k].mT @ Ab[i] + outer(offset[k], Rb[i])
+            Rb[p] += Rb[i]
+        # each link's own terms, with the final cotangents of its body
+        body, parent = plan.body, plan.parent
+        Vi, Wi, Ai, Ri = Sb[body, ..., :3], Sb[body, ..., 3:], Ab[body], Rb[body]
+        joints = links.joints
+        a_bar, b_bar = mv(Cs.mT, Vi), mv(Cs.mT, Wi)
+        w_bar += np.einsum("m...ki,m...k->...i", _lift(joints.Tw, nb, 2), Wi)
+        Cs_bar = (outer(Wi, _lift(forward.b, nb, 1)) + outer(Vi, _lift(forward.a, nb, 1))
+                  + Ai @ tr(_lift(A[parent], nb, 2)))
+        C_bar = Cs_bar @ tr(_lift(links.E, nb, 2))  # C* = C E
+        jp = joints.plan
+        if jp.z.size:
+            z_bar[..., jp.z] += _last(np.sum(C_bar[jp.joint] * _lift(joints.dC, nb, 2), axis=(-2, -1)))
+        if jp.Tz.size:
+            z_bar[..., jp.Tz] += _last(np.sum(Wi[jp.Tjoint] * mv(_lift(joints.dTw, nb, 2), w), axis=-1))
+        f = plan.flexible
+        if f.size:  # the flexible parents' tips: offset (r + u)(l), rotation psi(l) and their rates
+            offset_bar = (mv(_lift(A[parent[f]], nb, 2), Ri[f])
+                          + cross(a_bar[f], _lift(s[parent[f]][..., 3:], nb, 1)))
+            E_bar = tr(_lift(joints.C[f], nb, 2)) @ Cs_bar[f]
+            if links.tip is None:  # E = I - skew(psi): psi_bar = -vee-part of E_bar
+                psi_bar, rate_bar = -_axial(E_bar), b_bar[f]
             else:  # dE = -E skew(J dpsi), and b holds J(psi) dpsi/dt
-                psi_bar = (-mv(tr(tip.J), _axial(tr(E) @ E_bar))
-                           + mv(tr(tip.tangent_derivative(psi_rate_w)), b_bar))
-                rate_bar = mv(tr(tip.J), b_bar)
-            Sq, Sw, _ = top.tip_select[p]
-            z_bar[..., :top.nq] += np.concatenate([offset_bar, psi_bar], axis=-1) @ Sq
-            w_bar += np.concatenate([a_bar, rate_bar], axis=-1) @ Sw
-    return (w_bar, z_bar, base_bar) if base else (w_bar, z_bar)
+                tip = links.tip
+                J = tr(_lift(tip.J, nb, 2))
+                psi_bar = (-mv(J, _axial(tr(_lift(tip.E, nb, 2)) @ E_bar))
+                           + mv(tr(_lift(tip.tangent_derivative(forward.psi_rate), nb, 2)), b_bar[f]))
+                rate_bar = mv(J, b_bar[f])
+            z_bar[..., :nq] += np.einsum("f...k,fkq->...q", np.concatenate([offset_bar, psi_bar], axis=-1), plan.Sq)
+            w_bar += np.einsum("f...k,fkw->...w", np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
+    _base_pullback(top, w, forward.base, Sb[0, ..., :3], Sb[0, ..., 3:], Ab[0], Rb[0], w_bar, z_bar, nb)
+    return (w_bar, z_bar, Sb[0]) if base else (w_bar, z_bar)
 
 
 def _axial(M: np.ndarray) -> np.ndarray:
@@ -637,7 +890,8 @@ def _axial(M: np.ndarray) -> np.ndarray:
     return np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], axis=-1)
 
 
-def _base_pullback(top, jm, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
+def _base_pullback(top, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar, nb):
+    jm = top.joints[0]
     if jm.kind in ("clamped", "prescribed"):
         return
     if jm.kind == "free":
@@ -649,10 +903,11 @@ def _base_pullback(top, jm, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar):
         for k, z in enumerate(top.pert(slot)):  # A = (I - skew(pi)) C at pi = 0
             z_bar[..., z] += np.sum(Ab * (-skew(I3[k]) @ C), axis=(-2, -1))
         return
-    C, Tw, partials = record
-    w_bar += mv(tr(Tw), Wb)
+    joint = record
+    w_bar += mv(tr(joint.Tw[0]), Wb)
     C_bar = Ab @ top.ground.T
-    for k, dCk, dTk in partials:
-        z_bar[..., k] += np.sum(C_bar * dCk, axis=(-2, -1))
-        if dTk is not None:
-            z_bar[..., k] += np.sum(Wb * mv(dTk, w), axis=-1)
+    jp = joint.plan
+    if jp.z.size:
+        z_bar[..., jp.z] += _last(np.sum(C_bar * _lift(joint.dC, nb, 2), axis=(-2, -1)))
+    if jp.Tz.size:
+        z_bar[..., jp.Tz] += _last(np.sum(Wb * mv(_lift(joint.dTw, nb, 2), w), axis=-1))
