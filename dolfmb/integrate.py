@@ -26,6 +26,7 @@ import math
 import numbers
 
 import numpy as np
+from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -221,6 +222,41 @@ def prescribed_motion(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
 # --- initial conditions -------------------------------------------------------
 
 
+def reference_length(scene: Scene) -> float:
+    """The scene's length scale (m) for Newton's update test: the longest flexible body or rigid
+    hinge-to-hinge offset (1 m if there is none)."""
+    sizes = [b.length if isinstance(b, FlexibleBody) else float(np.linalg.norm(b.next_hinge)) for b in scene.bodies]
+    return max(sizes + [0.0]) or 1.0
+
+
+def update_scales(system: System) -> list[np.ndarray]:
+    """The size of a change that matters, per unknown, for Newton's update test (``solver.newton_tol``):
+    the reference length L (:func:`reference_length`, m) for displacements and positions, 1 for
+    rotations (rad) and Euler parameters, and these over the run's length t_end for the rates: a rate
+    error is a kick that moves a point until the end of the run (over one step, dt, the errors of
+    the steps add up: measured on the stiff chain of ``tests/scenes.py``, 4000 steps, rates over dt
+    let 2.1e-5 rad through at newton_tol = 1e-9). Arrays of the four blocks (fq, fw, gq, gw) in
+    local numbering."""
+    scene, layout = system.scene, system.layout
+    L = reference_length(scene)
+    length_like = (0, 1, FIELD_NAMES.index("u_x"))  # u_y, u_z, u_x; the others are rotations
+    fq, fw, gq, gw = (np.ones(f.x.array.size) for f in system.u.state)
+    n_fields = system.bm.n_fields
+    for k in range(n_fields):
+        if k in length_like:
+            fq.reshape(-1, n_fields)[:, k] = L
+    for slot in layout.slots:
+        if slot.kind == "base-free":  # position, Euler parameters; velocity, angular velocity
+            gq[slot.q.start:slot.q.start + 3] = L
+            gw[slot.w.start:slot.w.start + 3] = L
+        elif slot.kind == "tip":
+            for i, component in enumerate(slot.components):
+                if component in length_like:
+                    gq[slot.q.start + i] = gw[slot.w.start + i] = L
+    fw[:] = fq / scene.solver.t_end
+    return [fq, fw, gq, gw / scene.solver.t_end]
+
+
 def set_initial_state(system: System) -> None:
     """Fields a (x/l)^2 from the scene, hinge angles and rates, base state."""
     scene, u, lay = system.scene, system.u, system.layout
@@ -336,6 +372,10 @@ class Integrator:
         opts.setValue(lag_key, 1)  # for setFromOptions below; the user's value is put back after it
         snes = ts.getSNES()
         snes.setTolerances(rtol=self.solver.snes_rtol, atol=self.solver.snes_atol, max_it=self.solver.max_newton)
+        snes.setConvergenceTest(self._converged)
+        self._fnorm0 = math.nan
+        self._update_weights = system.create_vector()  # 1 / update_scales: Newton's scaled update test
+        self._scaled_update = system.create_vector()
         ksp = snes.getKSP()
         ksp.setType("preonly")
         pc = ksp.getPC()
@@ -358,6 +398,10 @@ class Integrator:
             self._stage_rate = self.x.duplicate()  # the stage rate passed to the system
 
         set_initial_state(system)
+        weights = [fem.Function(f.function_space) for f in system.u.state]
+        for f, scale in zip(weights, update_scales(system)):
+            f.x.array[:] = 1.0 / scale
+        fem_petsc.assign(weights, self._update_weights)
         fem_petsc.assign(system.u.state, self.x)
         self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         ts.setSolution(self.x)
@@ -439,6 +483,40 @@ class Integrator:
         self.assemble_residual(Y, F)
         if self._nonfinite_time is None and not math.isfinite(F.norm()):
             self._nonfinite_time = float(t)
+
+    def _converged(self, snes, iteration: int, norms) -> int:
+        """Newton's stopping test: PETSc's tests (the residual below ``solver.snes_atol`` or below
+        ``snes_rtol`` of the first one; the update's 2-norm below ``snes_stol`` of the state's, PETSc's
+        option, default 1e-8; divergence: the residual above ``snes_divtol``, 1e4, times the first one)
+        and the physically scaled update test: the last update changed no displacement by more than
+        ``newton_tol`` times the reference length, no rotation by more than ``newton_tol`` rad and no
+        rate by more than these over the run's length (:func:`update_scales`); not in
+        generalized-alpha's first step, whose start-up estimates the initial rates from its
+        backward-Euler half steps (their errors divided by dt/2)."""
+        reason = PETSc.SNES.ConvergedReason
+        fnorm = norms[2]
+        if not math.isfinite(fnorm):
+            return reason.DIVERGED_FNORM_NAN
+        if iteration == 0:
+            self._fnorm0 = fnorm
+        if fnorm < self.solver.snes_atol:
+            return reason.CONVERGED_FNORM_ABS
+        if iteration == 0:
+            return reason.ITERATING
+        if fnorm <= self.solver.snes_rtol * self._fnorm0:
+            return reason.CONVERGED_FNORM_RELATIVE
+        if norms[1] < snes.getTolerances()[2] * norms[0]:
+            return reason.CONVERGED_SNORM_RELATIVE
+        divergence = snes.getDivergenceTolerance()
+        if divergence > 0 and fnorm > divergence * self._fnorm0:
+            return reason.DIVERGED_DTOL
+        if self.solver.newton_tol > 0 and not (self.alpha is not None and self._rate is None):
+            self._scaled_update.pointwiseMult(snes.getSolutionUpdate(), self._update_weights)
+            if self._scaled_update.norm(PETSc.NormType.INFINITY) <= self.solver.newton_tol:
+                return reason.CONVERGED_SNORM_RELATIVE
+        if iteration >= self.solver.max_newton:
+            return reason.DIVERGED_MAX_IT
+        return reason.ITERATING
 
     def assemble_residual(self, Y, F) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
@@ -639,7 +717,8 @@ class Integrator:
 
     def destroy(self) -> None:
         for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
-                    self._jacobian_rate, self._rate, self._last_rate, self._stage_rate):
+                    self._jacobian_rate, self._rate, self._last_rate, self._stage_rate, self._update_weights,
+                    self._scaled_update):
             if obj is not None:
                 obj.destroy()
 

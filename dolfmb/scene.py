@@ -205,6 +205,7 @@ class Solver:
     rho_inf: float = 0.9
     snes_rtol: float = 1e-10
     snes_atol: float = 1e-12
+    newton_tol: float = 1e-9
     max_newton: int = 25
     output_every: int = 1
 
@@ -216,6 +217,7 @@ class Solver:
         self.rho_inf = check_real(self.rho_inf, "rho_inf", ge=0, le=1)
         self.snes_rtol = check_real(self.snes_rtol, "snes_rtol", gt=0)
         self.snes_atol = check_real(self.snes_atol, "snes_atol", gt=0)
+        self.newton_tol = check_real(self.newton_tol, "newton_tol", ge=0)
         self.max_newton = check_int(self.max_newton, "max_newton", ge=1)
         self.output_every = check_int(self.output_every, "output_every", ge=1, unit="steps")
         if self.dt > self.t_end:

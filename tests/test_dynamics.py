@@ -43,9 +43,13 @@ def invariant_errors(r):
 
 
 def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two():
+    """The momenta to the solver tolerance: Newton stops on its residual tests alone here (snes_rtol
+    1e-10; newton_tol = 0), so their drift is that tolerance accumulated."""
     errors = []
     for dt in (4e-3, 2e-3, 1e-3):
-        r = simulate(free_chain(dt, 1.0, "midpoint", E=1e9), None, progress=False)
+        scene = free_chain(dt, 1.0, "midpoint", E=1e9)
+        scene.solver.newton_tol = 0.0
+        r = simulate(scene, None, progress=False)
         dP, dH, dE = invariant_errors(r)
         assert dP < 1e-9 and dH < 1e-9, (dt, dP, dH)  # solver tolerance (rtol 1e-10), accumulated
         errors.append(dE)

@@ -46,6 +46,7 @@ def golden_scenes() -> dict:
     }
     for scene in out.values():  # the paper's model, its tip frames too (exact ones are the default)
         scene.model.tip_frames = "paper"
+        scene.solver.newton_tol = 0.0  # and the golden file's Newton: PETSc's tests only (no scaled update test)
     return out
 
 
