@@ -19,7 +19,7 @@ import scipy.linalg as sla
 from numpy.polynomial import legendre as npleg
 
 from tests.reference import rigid_chain as rc
-from tests.reference.planar_chain import gll_nodes
+from tests.reference.planar_chain import gll_nodes, lagrange_basis
 from tests.reference import timoshenko as tb
 
 # ============================================================================ Timoshenko
@@ -37,22 +37,6 @@ def _wref(p):
     return np.sqrt(p["E"] * p["I"] / (p["rho"] * p["A"] * p["L"] ** 4))
 
 
-def _lagrange(nodes, x):
-    """Lagrange basis values and derivatives at points x."""
-    n = nodes.size
-    V = np.zeros((x.size, n))
-    D = np.zeros((x.size, n))
-    for j in range(n):
-        oth = np.delete(nodes, j)
-        den = np.prod(nodes[j] - oth)
-        V[:, j] = np.prod(x[:, None] - oth[None, :], axis=1) / den
-        s = np.zeros(x.size)
-        for m in range(n - 1):
-            s += np.prod(x[:, None] - np.delete(oth, m)[None, :], axis=1)
-        D[:, j] = s / den
-    return V, D
-
-
 def fe_timoshenko(L, E, G, A, I, rho, k, nmodes, nel=16, p=16, rotatory_inertia=True):
     """Independent spectral-element solve of the Timoshenko cantilever (weak form
     int EI phi'^2 + kGA (w'-phi)^2 = om^2 int rhoA w^2 + rhoI phi^2, w = phi = 0
@@ -61,7 +45,7 @@ def fe_timoshenko(L, E, G, A, I, rho, k, nmodes, nel=16, p=16, rotatory_inertia=
     which avoids the cancellation in the assembled shear stiffness."""
     nodes = gll_nodes(p)
     xq, wq = npleg.leggauss(p + 3)
-    V, D = _lagrange(nodes, xq)
+    V, D = lagrange_basis(nodes, xq)
     jac = L / nel / 2.0
     ndof = 2 * (nel * p + 1)
     nq = nel * xq.size

@@ -120,7 +120,7 @@ import scipy.linalg as sla
 from numpy.polynomial import legendre as npleg
 from scipy.integrate import solve_ivp
 
-from .planar_chain import gll_nodes
+from .planar_chain import gll_nodes, lagrange_basis
 
 __all__ = [
     "SIMO_VU_QUOC",
@@ -143,23 +143,6 @@ __all__ = [
 SIMO_VU_QUOC = dict(L=10.0, EA=2.8e7, GA=1.0e7, EI=1.4e4, rhoA=1.2, rhoI=6.0e-4)
 
 
-# ----------------------------------------------------------------------------- basis
-def _lagrange(nodes, x):
-    """Values V[q, a] and derivatives D[q, a] of the Lagrange basis on ``nodes``."""
-    n = nodes.size
-    x = np.asarray(x, dtype=float)
-    V = np.ones((x.size, n))
-    D = np.zeros((x.size, n))
-    for a in range(n):
-        others = np.delete(nodes, a)
-        den = np.prod(nodes[a] - others)
-        V[:, a] = np.prod(x[:, None] - others[None, :], axis=1) / den
-        for m in range(n - 1):
-            D[:, a] += np.prod(x[:, None] - np.delete(others, m)[None, :], axis=1)
-        D[:, a] /= den
-    return V, D
-
-
 # ----------------------------------------------------------------------------- model
 def make_model(L, EA, GA, EI, rhoA=0.0, rhoI=0.0, ne=8, p=4, nq_stiff=None, nq_mass=None):
     """Uniform mesh of ``ne`` Lagrange elements of degree ``p`` (GLL nodes) on
@@ -179,7 +162,7 @@ def make_model(L, EA, GA, EI, rhoA=0.0, rhoI=0.0, ne=8, p=4, nq_stiff=None, nq_m
 
     def gmat(nq):
         xg, wg = npleg.leggauss(nq)
-        V, D = _lagrange(xi, xg)
+        V, D = lagrange_basis(xi, xg)
         D = D * (2.0 / h)
         G = np.zeros((nq, 4, nd))
         G[:, 0, 0::3] = D        # r'_x

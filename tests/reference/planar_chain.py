@@ -174,6 +174,7 @@ __all__ = [
     "Chain",
     "rot",
     "gll_nodes",
+    "lagrange_basis",
     "node_coordinates",
     "interpolate",
     "pack",
@@ -212,6 +213,23 @@ def gll_nodes(p):
     c[-1] = 1.0
     inner = np.sort(np.real(npleg.legroots(npleg.legder(c))))
     return np.concatenate([[-1.0], inner, [1.0]])
+
+
+def lagrange_basis(nodes, x):
+    """Values ``V[q, a]`` and derivatives ``D[q, a]`` of the Lagrange basis on ``nodes`` at the points
+    ``x`` (product formula)."""
+    n = nodes.size
+    x = np.asarray(x, dtype=float)
+    V = np.ones((x.size, n))
+    D = np.zeros((x.size, n))
+    for a in range(n):
+        others = np.delete(nodes, a)
+        den = np.prod(nodes[a] - others)
+        V[:, a] = np.prod(x[:, None] - others[None, :], axis=1) / den
+        for m in range(n - 1):
+            D[:, a] += np.prod(x[:, None] - np.delete(others, m)[None, :], axis=1)
+        D[:, a] /= den
+    return V, D
 
 
 class _LinkData:
