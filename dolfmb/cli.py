@@ -100,6 +100,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.set_defaults(handler=_cmd_run)
 
+    static = sub.add_parser(
+        "static",
+        help="solve the static equilibrium of a scene and write it as a results NPZ",
+        description="Solve the static equilibrium of SCENE.toml at t = 0 (as solver.kind = \"static\": gravity, "
+                    "distributed loads, hinge torques and springs, in solver.load_steps increments) and write it "
+                    "to OUT.npz: the channels of a run at the one time t = 0.",
+    )
+    static.add_argument("scene", type=pathlib.Path, metavar="SCENE.toml", help="scene file")
+    static.add_argument("-o", "--output", type=pathlib.Path, required=True, metavar="OUT.npz",
+                        help="results file to write")
+    static.add_argument("--force", action="store_true",
+                        help="replace OUT.npz even if it exists and is not a results file written by dolfmb")
+    static.add_argument(
+        "--png", type=pathlib.Path, metavar="PNG", help="also render the chain at its equilibrium to this PNG"
+    )
+    static.set_defaults(handler=_cmd_run, static=True, resume=None, checkpoint_every=None, no_progress=True,
+                        plot=None)
+
     info = sub.add_parser(
         "info",
         help="describe a scene without simulating it",
@@ -273,6 +291,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     output, resume = _run_paths(args)
     _check_output(output, args.scene, args.force)
     scene = _load(args.scene)
+    if getattr(args, "static", False):
+        scene.solver.kind = "static"
+        scene.validate()  # what a static solve needs (a held base, no rates)
     try:
         digest = hashlib.sha256(args.scene.read_bytes()).hexdigest()
     except OSError:  # gone since it was read: simulate() hashes the Scene instead
@@ -293,7 +314,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     resumed = f", resumed from {resume}" if resume is not None else ""
     print(f"{PROG}: wrote {output} ({wall:.1f} s wall time{resumed})")
-    if "cost_steps" in results:  # absent only from stand-ins for simulate (the CLI tests' fakes)
+    if "static_increments" in results:
+        from dolfmb.statics import summary
+
+        print(f"{PROG}: {summary(results)}")
+    if results.get("cost_steps", 0) > 0:  # absent only from stand-ins for simulate (the CLI tests' fakes)
         cost = {key.removeprefix("cost_"): value.item() for key, value in results.items() if key.startswith("cost_")}
         steps, steps_s = cost["steps"], cost["steps_s"]
         print(f"{PROG}: cost: build {cost['build_s']:.2f} s, {steps} steps in {steps_s:.2f} s "
@@ -518,7 +543,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, usage errors (code 2)
         return exc.code if isinstance(exc.code, int) else EXIT_FAILURE
     comm = None
-    if args.command == "run":  # the only command that runs in parallel
+    if args.command in ("run", "static"):  # the only commands that run in parallel
         from mpi4py import MPI
 
         if MPI.COMM_WORLD.size > 1:

@@ -31,6 +31,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from . import statics
 from .bodies import FIELD_NAMES, N_FIELDS
 from .coupling import active_fields
 from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector
@@ -374,16 +375,10 @@ class Integrator:
         snes.setTolerances(rtol=self.solver.snes_rtol, atol=self.solver.snes_atol, max_it=self.solver.max_newton)
         snes.setConvergenceTest(self._converged)
         self._fnorm0 = math.nan
+        self._static = False  # a static solve (dolfmb.statics) runs Newton: the scaled update test applies
         self._update_weights = system.create_vector()  # 1 / update_scales: Newton's scaled update test
         self._scaled_update = system.create_vector()
-        ksp = snes.getKSP()
-        ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("lu")
-        # PETSc's own LU (fastest in serial) does not pivot: massless section rotations
-        # (rotatory inertia off) leave zeros on the diagonal of their rate rows; MUMPS pivots
-        pivoting = comm.size > 1 or not scene.model.rotatory_inertia
-        pc.setFactorSolverType("mumps" if pivoting else "petsc")
+        direct_solver(snes.getKSP(), scene, comm)
         ts.setFromOptions()
         if given is None:
             opts.delValue(lag_key)
@@ -411,6 +406,19 @@ class Integrator:
         self._jacobian_state = self.x.duplicate()  # where the Jacobian was last assembled: Y, dY/dt, t, shift
         self._jacobian_rate = self.x.duplicate()
         self._jacobian_time = self._jacobian_shift = math.nan
+        #: the static solve that made the initial state (solver.kind or initial_state "static"), else None
+        self.static: statics.StaticReport | None = None
+        if self.solver.kind == "static" or self.solver.initial_state == "static":
+            self._static = True  # Newton's scaled update test in the static solve too
+            try:
+                self.static = statics.solve(self)
+            except BaseException:
+                self.destroy()
+                raise
+            finally:
+                self._static = False
+            fem_petsc.assign(system.u.state, self.x)
+            self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
 
     # -- callbacks -------------------------------------------------------------
     def _load_state(self, Y, Ydot):
@@ -492,7 +500,8 @@ class Integrator:
         ``newton_tol`` times the reference length, no rotation by more than ``newton_tol`` rad and no
         rate by more than these over the run's length (:func:`update_scales`); not in
         generalized-alpha's first step, whose start-up estimates the initial rates from its
-        backward-Euler half steps (their errors divided by dt/2)."""
+        backward-Euler half steps (their errors divided by dt/2). Also the test of a static solve
+        (:mod:`dolfmb.statics`)."""
         reason = PETSc.SNES.ConvergedReason
         fnorm = norms[2]
         if not math.isfinite(fnorm):
@@ -510,7 +519,7 @@ class Integrator:
         divergence = snes.getDivergenceTolerance()
         if divergence > 0 and fnorm > divergence * self._fnorm0:
             return reason.DIVERGED_DTOL
-        if self.solver.newton_tol > 0 and not (self.alpha is not None and self._rate is None):
+        if self.solver.newton_tol > 0 and (self._static or not (self.alpha is not None and self._rate is None)):
             self._scaled_update.pointwiseMult(snes.getSolutionUpdate(), self._update_weights)
             if self._scaled_update.norm(PETSc.NormType.INFINITY) <= self.solver.newton_tol:
                 return reason.CONVERGED_SNORM_RELATIVE
@@ -651,10 +660,11 @@ class Integrator:
         self._raise_load_failure(time)
         fem_petsc.assign(self.x, self.system.u.state)  # the Jacobian's state was loaded: the state again
 
-    def _raise_load_failure(self, t0: float) -> None:
+    def _raise_load_failure(self, t0: float, what: str | None = None) -> None:
+        """Raise the failure a callback kept, prefixed with ``what`` (default: the step at ``t0`` failed)."""
         failure, self._failure = self._failure, None
         if failure is not None:
-            raise _with_prefix(failure, f"step at t = {t0:.6g} s failed: ") from failure.__cause__
+            raise _with_prefix(failure, what or f"step at t = {t0:.6g} s failed: ") from failure.__cause__
 
     def explain_nonfinite(self, t: float) -> str:
         """Why the residual is not finite at ``t``: the distributed load (or actuator shape) that is not
@@ -721,6 +731,17 @@ class Integrator:
                     self._scaled_update):
             if obj is not None:
                 obj.destroy()
+
+
+def direct_solver(ksp: PETSc.KSP, scene: Scene, comm, pivoting: bool = False) -> None:
+    """One LU solve per Newton iteration: PETSc's own LU in serial (the fastest here), MUMPS under MPI
+    and where the Jacobian has zeros on its diagonal (PETSc's LU does not pivot; ``pivoting``):
+    without rotatory inertia the rate rows of the massless section rotations have none."""
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("lu")
+    pivoting = pivoting or comm.size > 1 or not scene.model.rotatory_inertia
+    pc.setFactorSolverType("mumps" if pivoting else "petsc")
 
 
 def _snes_reason(reason: int) -> str:

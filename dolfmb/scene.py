@@ -48,7 +48,9 @@ JOINT_KINDS = ("revolute", "universal", "spherical")
 HINGE_KINDS = JOINT_KINDS + ("fixed",)  # between bodies; "fixed" clamps the body to the inboard tip
 BASE_KINDS = ("clamped", "revolute", "universal", "spherical", "prescribed", "free")
 BODY_KINDS = ("flexible", "rigid")
-TIP_FRAMES = ("exact", "paper")  # model.tip_frames: exp(-skew(psi)) (issue 10) or the paper's I - skew(psi)
+TIP_FRAMES = ("exact", "paper")
+SOLVER_KINDS = ("dynamic", "static")  # solver.kind: a time integration, or the static equilibrium (dolfmb.statics)
+INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initial data, or the static equilibrium  # model.tip_frames: exp(-skew(psi)) (issue 10) or the paper's I - skew(psi)
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
@@ -197,7 +199,13 @@ class Model:
 
 @dataclass(kw_only=True)
 class Solver:
-    """Time integration: t_end, dt (s); method midpoint or generalised-alpha."""
+    """Time integration: t_end, dt (s); method midpoint or generalised-alpha.
+
+    kind: "dynamic" (integrate from 0 to t_end) or "static" (the static equilibrium at t = 0 only,
+    :mod:`dolfmb.statics`); initial_state: "given" (the scene's angles and initial fields) or
+    "static" (start the run from the static equilibrium); load_steps: the load increments of a
+    static solve (halved on failure, see :mod:`dolfmb.statics`).
+    """
 
     t_end: float = 1.0
     dt: float = 1e-3
@@ -208,9 +216,15 @@ class Solver:
     newton_tol: float = 1e-9
     max_newton: int = 25
     output_every: int = 1
+    kind: str = "dynamic"
+    initial_state: str = "given"
+    load_steps: int = 1
 
     def __post_init__(self) -> None:
         _precheck(self)
+        self.kind = check_choice(self.kind, "kind", SOLVER_KINDS)
+        self.initial_state = check_choice(self.initial_state, "initial_state", INITIAL_STATES)
+        self.load_steps = check_int(self.load_steps, "load_steps", ge=1, unit="increments")
         self.t_end = check_real(self.t_end, "t_end", gt=0, unit="s")
         self.dt = check_real(self.dt, "dt", gt=0, unit="s")
         self.method = check_choice(self.method, "method", ("midpoint", "alpha"))
@@ -769,9 +783,31 @@ class Scene:
             if sensor.quantity == "u_x" and not (self.model.axial or self.model.geometric_stiffening):
                 raise SceneError(f"sensors[{k}].quantity", "u_x needs model.axial or model.geometric_stiffening",
                                  sensor.quantity)
+        self._check_static()
         self._check_expressions()
         self._check_memory()
         return self
+
+    def _check_static(self) -> None:
+        """A static solve (``solver.kind`` or ``solver.initial_state`` static) needs a held base and a
+        scene at rest: an equilibrium has no rates, and a free base none at all."""
+        s = self.solver
+        if s.kind != "static" and s.initial_state != "static":
+            return
+        why = f"solver.{'kind' if s.kind == 'static' else 'initial_state'} = static"
+        if self.base.kind == "free":
+            raise SceneError("base.kind", f"{why}: a free base has no static equilibrium (nothing holds its rigid "
+                             "motion); allowed: clamped, revolute, universal, spherical, prescribed", "free")
+        moving = [("base.velocity", self.base.velocity), ("base.angular_velocity", self.base.angular_velocity)]
+        joints = [("base.joint", self.base.joint)] + [(f"hinges[{k}]", h) for k, h in enumerate(self.hinges)]
+        for path, joint in joints:
+            if joint is not None:
+                moving += [(f"{path}.rates", joint.rates), (f"{path}.angular_velocity", joint.angular_velocity)]
+        moving += [(f"bodies[{k}].initial_velocity", b.initial_velocity) for k, b in enumerate(self.bodies)
+                   if isinstance(b, FlexibleBody)]
+        for path, value in moving:
+            if value is not None and any(v != 0.0 for v in value):
+                raise SceneError(path, f"must be zero with {why}: a static equilibrium is at rest", value)
 
     def _check_expressions(self) -> None:
         """Every expression finite on its body's [0, length] over the simulated times."""

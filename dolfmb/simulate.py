@@ -109,6 +109,9 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
 
     comm = comm or MPI.COMM_WORLD
     check_runnable(scene)
+    static = scene.solver.kind == "static"
+    if static and (checkpoint_every is not None or resume is not None):
+        raise ckpt.CheckpointError("solver.kind = static: a static solve has no steps to checkpoint or resume")
     previous = ckpt.read_checkpoint(resume, scene, comm) if resume is not None else None
     if checkpoint_every is None and previous is not None:
         checkpoint_every = float(previous["checkpoint_every"])
@@ -133,7 +136,8 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     layout = ckpt.StateLayout(system) if every is not None or previous is not None else None
     prior = {field: 0 for field in RunCost.__dataclass_fields__}  # the cost of the parts before this one
     first = 1
-    bar = Progress(integrator.n_steps, progress and comm.rank == 0)
+    last = 0 if static else integrator.n_steps  # a static solve records its equilibrium at t = 0 only
+    bar = Progress(last, progress and comm.rank == 0)
     too_large = False
     steps_done, solve_s = 0, 0.0
     loop_start = None
@@ -149,7 +153,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
             prior = {field: previous[f"cost_{field}"].item() for field in prior}
             recorder.flush()  # the results of the parts before this one, at once
         loop_start = time.perf_counter()
-        for n in range(first, integrator.n_steps + 1):
+        for n in range(first, last + 1):
             step_start = time.perf_counter()
             t = integrator.step()
             solve_s += time.perf_counter() - step_start
@@ -176,6 +180,8 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
         loop_start = end if loop_start is None else loop_start  # failed before the first step
         cost = _cost(prior, build_start, loop_start, end, solve_s, steps_done, integrator)
         recorder.meta.update(cost.arrays())
+        if integrator.static is not None:
+            recorder.meta.update(integrator.static.arrays())
         recorder.meta.update(run_quality(scene, recorder.data))
         bar.close()
         try:
@@ -297,7 +303,7 @@ def run_quality(scene: Scene, channels) -> dict[str, np.ndarray]:
 
     ``quality_energy_residual``: with E = kinetic + strain + potential - work + dissipated,
     max_t |E(t) - E(0)| / max(max_t |kinetic|, max_t |strain|, max_t |potential|, max_t |work|);
-    NaN if that scale is 0 (nothing moves), nothing was recorded or the base is prescribed (its
+    NaN if that scale is 0 (nothing moves), fewer than two times were recorded or the base is prescribed (its
     driving does work that no channel records), inf if a recorded energy or the work is not finite.
 
     ``quality_momentum_residual`` (only where momentum is conserved, see :func:`momentum_conserved`;
@@ -308,7 +314,7 @@ def run_quality(scene: Scene, channels) -> dict[str, np.ndarray]:
     if a recorded momentum is not finite.
     """
     out = {"quality_energy_residual": np.array(np.nan), "quality_momentum_residual": np.array(np.nan)}
-    if len(channels.get("t", ())) == 0:  # nothing recorded (or a rank other than 0)
+    if len(channels.get("t", ())) < 2:  # a balance needs two times (a static solve records one)
         return out
     T, V, P, W, D = (np.asarray(channels[k], dtype=float) for k in ("kinetic", "strain", "potential", "work",
                                                                      "dissipated"))
@@ -467,8 +473,13 @@ def describe(scene: Scene) -> str:
     lines.append(f"model: shear={m.shear} rotatory_inertia={m.rotatory_inertia} torsion={m.torsion} "
                  f"axial={m.axial} geometric_stiffening={m.geometric_stiffening} gravity={list(m.gravity)} m/s^2")
     s = scene.solver
-    lines.append(f"solver: method={s.method} dt={s.dt:g} s t_end={s.t_end:g} s "
-                 f"({int(round(s.t_end / s.dt))} steps)" + (f" rho_inf={s.rho_inf:g}" if s.method == "alpha" else ""))
+    if s.kind == "static":
+        lines.append(f"solver: static equilibrium at t = 0 in {s.load_steps} load increment(s)")
+    else:
+        lines.append(f"solver: method={s.method} dt={s.dt:g} s t_end={s.t_end:g} s "
+                     f"({int(round(s.t_end / s.dt))} steps)" + (f" rho_inf={s.rho_inf:g}" if s.method == "alpha" else "")
+                     + (f", from the static equilibrium ({s.load_steps} load increment(s))"
+                        if s.initial_state == "static" else ""))
     lines.append(f"base: {scene.base.kind}")
     n_field = 0
     for b, body in enumerate(scene.bodies):
