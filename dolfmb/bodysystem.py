@@ -1186,6 +1186,11 @@ class BodyOutputs:
         points = np.vstack([frames.R, frames.R[last] + frames.A[last].T @ offset])
         return points, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
 
+    def frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Origins ``R_o`` (N, 3, inertial axes) and direction cosines ``A`` (N, 3, 3) of the body frames."""
+        frames, _, _ = self._refresh()
+        return frames.R.copy(), frames.A.copy()
+
     def centreline(self) -> fem.Function:
         """Inertial positions of the flexible bodies' nodes (a vector Lagrange function)."""
         system = self.system

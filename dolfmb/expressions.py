@@ -13,6 +13,7 @@ scene layer (it lives here because this module has no dependencies).
 from __future__ import annotations
 
 import ast
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -157,6 +158,22 @@ class Expr:
         if lib is None:
             import numpy as lib
         return _eval(self.tree, x, t, lib)
+
+    def shifted(self, offset: float) -> "Expr":
+        """The expression with ``x`` replaced by ``x + offset`` (m): the same load on a part of the body
+        that starts at ``offset`` (sub-structuring, :mod:`dolfmb.segments`)."""
+        if not self.depends_on_x or offset == 0.0:
+            return self
+
+        class _Shift(ast.NodeTransformer):
+            def visit_Name(self, node):
+                if node.id != "x":
+                    return node
+                return ast.BinOp(left=ast.Name(id="x", ctx=ast.Load()), op=ast.Add(), right=ast.Constant(float(offset)))
+
+        tree = _Shift().visit(copy.deepcopy(self.tree))
+        return Expr(text=f"{self.text} at x + {offset:g}", tree=tree, depends_on_t=self.depends_on_t,
+                    depends_on_x=True)
 
     def check_finite(self, path: str, length: float, t_end: float) -> None:
         """Raise :class:`SceneError` at ``path`` unless the value is a finite real number on

@@ -230,7 +230,13 @@ class Recorder:
             body_of[(X >= x0 - 1e-12) & (X <= x0 + scene.bodies[b].length + 1e-12)] = b
         self._n_owned = n_owned
         gathered = self.comm.gather((X, body_of), root=0)
+        #: sub-structuring (dolfmb.segments): the map from the simulated segments to the scene's bodies
+        self.segments = getattr(system, "segments", None)
         self.meta["body_names"] = np.array([body.name for body in scene.bodies])
+        if self.segments is not None:
+            self.meta["segment_names"] = self.meta["body_names"]
+            self.meta["segment_body"] = self.segments.body_of_segment()
+            self.meta["body_names"] = np.array(self.segments.names)
         self.meta["joint_names"], self.meta["joint_rate_names"] = (np.array(n) for n in self._joint_names())
         if self.comm.rank == 0:
             Xall = np.concatenate([x for x, _ in gathered])
@@ -248,6 +254,9 @@ class Recorder:
                     self._centre_layout.append(("flex", b))
                     cb += [b] * int(np.sum(body_sorted == b))
             self.meta["centreline_body"] = np.array(cb)
+            if self.segments is not None:
+                self.meta["centreline_segment"] = self.meta["centreline_body"]
+                self.meta["centreline_body"] = self.segments.body_of_segment()[np.array(cb, dtype=int)]
             self._body_sorted = body_sorted
 
     def _joint_names(self) -> tuple[list[str], list[str]]:
@@ -314,6 +323,7 @@ class Recorder:
         kinetic, strain, potential = out.energies()
         momenta = out.momenta()
         gvals = out.points()
+        segment_frames = out.frames() if self.segments is not None else None  # every rank: the sweep
         owned = out.centreline().x.array.reshape(-1, 3)[: self._n_owned]
         centre_parts = self.comm.gather(owned, root=0)
         gvals_all = self.comm.gather(gvals, root=0)
@@ -349,6 +359,8 @@ class Recorder:
             "linear_momentum": momenta[:3], "angular_momentum": momenta[3:],
             "centreline": np.concatenate(pts),
         }
+        if self.segments is not None:
+            channels = self.segments.physical(channels, *segment_frames)
         for key, value in channels.items():
             self.data.setdefault(key, []).append(np.asarray(value, dtype=float))
         if self.path is not None:

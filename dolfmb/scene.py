@@ -480,6 +480,9 @@ class FlexibleBody:
     mass_damping alpha (1/s) and stiffness_damping beta (s): Rayleigh
     structural damping of the elastic motion, C = alpha M + beta K, modal
     damping ratio zeta_n = alpha / (2 omega_n) + beta omega_n / 2.
+    segments: simulate the body as this many equal bodies joined rigidly
+    with exact tip frames (sub-structuring for large deflections,
+    :mod:`dolfmb.segments`); cells must be a multiple of it.
     """
 
     name: str | None = None
@@ -503,6 +506,7 @@ class FlexibleBody:
     initial_velocity: tuple[float, ...] = (0.0,) * 5
     mass_damping: float = 0.0
     stiffness_damping: float = 0.0
+    segments: int = 1
 
     @property
     def mass_per_length(self) -> float:
@@ -539,6 +543,15 @@ class FlexibleBody:
                                              5, "m/s, m/s, rad/s, rad/s, rad/s")
         self.mass_damping = check_real(self.mass_damping, "mass_damping", ge=0, unit="1/s")
         self.stiffness_damping = check_real(self.stiffness_damping, "stiffness_damping", ge=0, unit="s")
+        self.segments = check_int(self.segments, "segments", ge=1)
+        if self.cells % self.segments:
+            raise SceneError("cells", f"must be a multiple of segments = {self.segments} (cells of the whole body, "
+                             "shared equally by its segments)", self.cells)
+        if self.segments > 1:
+            for name in ("initial_displacement", "initial_velocity"):
+                if any(v != 0.0 for v in getattr(self, name)):
+                    raise SceneError(name, f"must be zero with segments = {self.segments} (a segmented body starts "
+                                     "straight and at rest in its frame)", getattr(self, name))
         self._check_products()
 
     #: Products of the section values the model uses: (label, factors, unit); each must be a positive
@@ -784,9 +797,27 @@ class Scene:
                 raise SceneError(f"sensors[{k}].quantity", "u_x needs model.axial or model.geometric_stiffening",
                                  sensor.quantity)
         self._check_static()
+        self._check_segments()
         self._check_expressions()
         self._check_memory()
         return self
+
+    def _check_segments(self) -> None:
+        """Segmented bodies need exact tip frames and take no actuators or sensors (yet)."""
+        cut = {b.name: k for k, b in enumerate(self.bodies) if isinstance(b, FlexibleBody) and b.segments > 1}
+        if not cut:
+            return
+        if self.model.tip_frames != "exact":
+            k = next(iter(cut.values()))
+            raise SceneError(f"bodies[{k}].segments", "needs model.tip_frames = exact: the segments ride on each "
+                             "other's tip sections, which the paper's frames I - skew(psi) stretch",
+                             self.bodies[k].segments)
+        for name in ("actuators", "sensors"):
+            for k, item in enumerate(getattr(self, name)):
+                if item.body in cut:
+                    raise SceneError(f"{name}[{k}].body", f"body {item.body!r} has segments = "
+                                     f"{self.bodies[cut[item.body]].segments}: {name} on a segmented body are not "
+                                     "supported yet", item.body)
 
     def _check_static(self) -> None:
         """A static solve (``solver.kind`` or ``solver.initial_state`` static) needs a held base and a

@@ -18,6 +18,7 @@ from .results import Recorder, on_every_rank, scene_digest, start_output
 from .scene import FlexibleBody, RigidBody, Scene, SceneError
 from .bodysystem import BodySystem
 from .chain import exact_frames_matter
+from .segments import expand, segmented
 from .system import System
 
 
@@ -259,7 +260,14 @@ def build_system(scene: Scene, comm, conservative: bool):
     :data:`BODY_LOCAL_FROM` or more bodies, else the whole-chain :class:`~dolfmb.system.System`
     (serial and under MPI alike). Both give the same residual and Jacobian to round-off
     (``tests/test_bodysystem.py``). Exact tip frames (``model.tip_frames = "exact"``) are in the
-    body-local system only: a scene that needs them runs on it at any size."""
+    body-local system only: a scene that needs them runs on it at any size. A scene with segmented
+    bodies runs its expanded scene (:func:`dolfmb.segments.expand`) on the body-local system, which
+    then carries the map back to the scene's bodies as ``system.segments``."""
+    if segmented(scene):  # sub-structuring: the segments are bodies of the body-local system
+        expanded, segments = expand(scene)
+        system = BodySystem(expanded, comm, conservative=conservative)
+        system.segments = segments
+        return system
     body_local = len(scene.bodies) >= BODY_LOCAL_FROM or exact_frames_matter(scene)
     return (BodySystem if body_local else System)(scene, comm, conservative=conservative)
 
@@ -486,7 +494,8 @@ def describe(scene: Scene) -> str:
         if isinstance(body, FlexibleBody):
             nodes = body.cells * body.degree - 1
             n_field += 2 * nodes * len(active_fields(scene))
-            lines.append(f"  body {b + 1} '{body.name}': flexible, l={body.length:g} m, {body.cells} cells P{body.degree}, "
+            cut = f" in {body.segments} segments" if body.segments > 1 else ""
+            lines.append(f"  body {b + 1} '{body.name}': flexible, l={body.length:g} m, {body.cells} cells P{body.degree}{cut}, "
                          f"rho A={body.rho * body.A:g} kg/m, EI=({body.E * body.Iy:g}, {body.E * body.Iz:g}) N m^2, "
                          f"first bending ~{first_bending_frequency(body):.4g} rad/s"
                          + (f", damping alpha={body.mass_damping:g} 1/s beta={body.stiffness_damping:g} s"

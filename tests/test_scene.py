@@ -325,7 +325,7 @@ BROKEN = [
     (_set(["bodies", 0, "lenght"], 1.0),
      "bodies[0].lenght: unknown key; allowed: name, kind, length, cells, degree, rho, E, G, A, J, "
      "Iy, Iz, ky, kz, kx, Jxx, Jyy, Jzz, initial_displacement, initial_velocity, mass_damping, "
-     "stiffness_damping"),
+     "stiffness_damping, segments"),
     (_set(["base", "kind"], "hing"),
      "base.kind = 'hing': must be one of clamped, revolute, universal, spherical, prescribed, free"),
     (_set(["hinges", 0], {"kind": "universal", "axes": [[0, 0, 1], [0, 1, 1]]}),
