@@ -220,7 +220,7 @@ class BodySystem:
         dx = ufl.dx(domain=self.bm.mesh)
         dx_reduced = ufl.dx(domain=self.bm.mesh, metadata={"quadrature_degree": 2 * self.bm.degree - 1})
         raw = [forms.section(self.scene.bodies[b], model) for b in self.flexible]
-        T = forms.kinetic_energy_density(sec, x, V_o, Omega, f, r) * dx
+        T = forms.kinetic_energy_density(sec, x, V_o, Omega, f, r, model.section_gyroscopics) * dx
         V = forms.bending_torsion_energy_density(sec, df) * dx + forms.shear_energy_density(sec, f, df) * dx_reduced
         if any(s.axial_rigidity > 0 for s in raw):
             V += forms.axial_energy_density(sec, forms.axial_strain(df, model.geometric_stiffening)) * dx_reduced

@@ -105,19 +105,56 @@ def elastic_vectors(fields):
     return ufl.as_vector([axial, fields[0], fields[1]]), ufl.as_vector([fields[2], fields[3], fields[4]])
 
 
-def kinetic_energy_density(sec: Section, x, V_o, Omega_r, fields, rates):
+def kinetic_energy_density(sec: Section, x, V_o, Omega_r, fields, rates, section_gyroscopics: bool = False):
     """Kinetic energy density (17): ``1/2 (rho V.V + Omega.J_c Omega)``.
 
     ``V = V_o + Omega_r x (r + u) + v`` (8) and ``Omega = Omega_r + Omega_e``
-    (12), with ``r = (x, 0, 0)`` (2a).
+    (12), with ``r = (x, 0, 0)`` (2a). With ``section_gyroscopics`` the
+    rotatory part is :func:`section_rotatory_energy_density` instead.
     """
-    u, _ = elastic_vectors(fields)
+    u, psi = elastic_vectors(fields)
     v, Omega_e = elastic_vectors(rates)
     r = ufl.as_vector([x, 0, 0])
     V = V_o + ufl.cross(Omega_r, r + u) + v
+    translation = 0.5 * sec.mass_per_length * ufl.dot(V, V)
+    if section_gyroscopics:
+        return translation + section_rotatory_energy_density(sec, Omega_r, psi, Omega_e)
     Omega = Omega_r + Omega_e
     Jc = ufl.as_vector(sec.J)
-    return 0.5 * sec.mass_per_length * ufl.dot(V, V) + 0.5 * sum(Jc[k] * Omega[k] ** 2 for k in range(3))
+    return translation + 0.5 * sum(Jc[k] * Omega[k] ** 2 for k in range(3))
+
+
+def section_rotatory_energy_density(sec: Section, Omega_r, psi, psi_rate):
+    """``1/2 omega_s . J_c omega_s`` of the section turned by ``psi`` against the body axes, to second order
+    in the elastic rotations (``model.section_gyroscopics``, beyond the paper).
+
+    The section's axes are ``E(psi) = exp(-skew(psi))`` times the body's (the exact tip frames' rotation),
+    so its angular velocity in its own axes is ``omega_s = E(psi) Omega_r + (I - skew(psi)/2) psi_rate +
+    O(psi^2 psi_rate)``, with ``E(psi) Omega_r = Omega_r + Omega_r x psi + psi x (psi x Omega_r)/2 + O(psi^3)``
+    and the section inertia ``J_c`` diagonal in the section's axes. Kept: every term of
+    ``1/2 omega_s . J_c omega_s`` up to second order in (psi, psi_rate), Omega_r of any size,
+
+        1/2 (Omega_r + psi_rate) . J_c (Omega_r + psi_rate)          (the paper's, unrotated section)
+        + (Omega_r + psi_rate) . J_c (Omega_r x psi)
+        + 1/2 (Omega_r x psi) . J_c (Omega_r x psi) + 1/2 Omega_r . J_c (psi x (psi x Omega_r))
+        - 1/2 Omega_r . J_c (psi x psi_rate).
+
+    For a shaft spinning about its axis (J_c = (J_p, J_d, J_d)) the extra terms are the rotating-frame
+    gyroscopic coupling ``Omega (J_d - J_p/2)(psi_y psi_z' - psi_z psi_y')`` (dots: rates) and
+    ``Omega^2 (J_d - J_p)(psi_y^2 + psi_z^2)/2``: in inertial axes the classical ``J_p Omega`` coupling of
+    the two bending planes (Genta, Dynamics of Rotating Systems, the rotating-coordinate disk equation);
+    for a blade spinning about an axis normal to it, the spin softening of its rotatory inertia.
+    """
+    Jc = ufl.as_vector(sec.J)
+
+    def inertia(a, b):  # a . J_c b
+        return sum(Jc[k] * a[k] * b[k] for k in range(3))
+
+    turned = ufl.cross(Omega_r, psi)
+    absolute = Omega_r + psi_rate
+    return (0.5 * inertia(absolute, absolute) + inertia(absolute, turned) + 0.5 * inertia(turned, turned)
+            + 0.5 * inertia(Omega_r, ufl.cross(psi, ufl.cross(psi, Omega_r)))
+            - 0.5 * inertia(Omega_r, ufl.cross(psi, psi_rate)))
 
 
 def bending_torsion_energy_density(sec: Section, dfields):

@@ -173,7 +173,11 @@ class Model:
     stiffening, no gravity.  geometric_stiffening: the axial force of the
     motion stiffens bending (centreline inextensible unless axial is on too);
     axial: an axial displacement field u_x with E A; gravity (m/s^2): a
-    uniform field in inertial axes, (0, 0, 0) = none.
+    uniform field in inertial axes, (0, 0, 0) = none. section_gyroscopics:
+    the rotatory inertia of each section with its full angular velocity and
+    its rotated inertia (:func:`dolfmb.forms.section_rotatory_energy_density`:
+    the gyroscopic coupling of a spinning shaft's bending planes, the spin
+    softening of a rotating blade's rotatory inertia); off is the paper's.
     """
 
     shear: bool = True
@@ -183,6 +187,7 @@ class Model:
     axial: bool = False
     gravity: Vec3 = (0.0, 0.0, 0.0)
     tip_frames: str = "exact"
+    section_gyroscopics: bool = False
 
     def __post_init__(self) -> None:
         _precheck(self)

@@ -261,7 +261,8 @@ class System:
             dx_reduced = self.dx(b, metadata={"quadrature_degree": q_degree})
             f, df = self.body_fields(b, u.fq, g.tip_fields(b, g.gq))
             r, dr = self.body_fields(b, u.fw, g.tip_fields(b, g.gw))
-            T_terms.append((forms.kinetic_energy_density(sec, x, fr.V_o, fr.Omega_r, f, r), self.dx(b)))
+            T_terms.append((forms.kinetic_energy_density(sec, x, fr.V_o, fr.Omega_r, f, r, model.section_gyroscopics),
+                            self.dx(b)))
             V_form += forms.bending_torsion_energy_density(sec, df) * self.dx(b)
             V_form += forms.shear_energy_density(sec, f, df) * dx_reduced
             if raw.axial_rigidity > 0:
