@@ -1113,6 +1113,12 @@ class BodyOutputs:
         self._centre_expr = fem.Expression(R + ufl.dot(A.T, ufl.as_vector([along, f[0], f[1]])),
                                            self.centre.function_space.element.interpolation_points)
         self._flex_cells = np.flatnonzero(system.body_of_cell >= 0).astype(np.int32)
+        # section forces and moments (forms.section_resultants), at the same nodes as the centreline
+        self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
+        _, df = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
+        forces, moments = forms.section_resultants(system._sec(), f, df, system.scene.model.geometric_stiffening)
+        self._loads_expr = fem.Expression(ufl.as_vector([*forces, *moments]),
+                                          self.loads.function_space.element.interpolation_points)
         self._state_id = None
 
     def _refresh(self):
@@ -1185,6 +1191,14 @@ class BodyOutputs:
         offset = chain._tip(top, last, q) if top.tip_select[last] is not None else top.next_hinge[last]
         points = np.vstack([frames.R, frames.R[last] + frames.A[last].T @ offset])
         return points, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
+
+    def section_loads(self) -> fem.Function:
+        """Section forces (N, Q_y, Q_z) and moments (T, M_y, M_z) at the flexible bodies' nodes (body axes;
+        a 6-vector Lagrange function with the centreline's nodes)."""
+        self._refresh()  # the port data of the state (the tip values)
+        if self._flex_cells.size:
+            self.loads.interpolate(self._loads_expr, cells0=self._flex_cells)
+        return self.loads
 
     def frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Origins ``R_o`` (N, 3, inertial axes) and direction cosines ``A`` (N, 3, 3) of the body frames."""

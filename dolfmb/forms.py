@@ -187,6 +187,22 @@ def axial_energy_density(sec: Section, eps):
     return 0.5 * sec.axial_rigidity * eps**2
 
 
+def section_resultants(sec: Section, fields, dfields, stiffening: bool):
+    """Section forces ``(N, Q_y, Q_z)`` (N) and moments ``(T, M_y, M_z)`` (N m), body axes: the derivatives
+    of the strain energy densities (26) by their strains, ``Q = k G A (u' - psi)`` (shear),
+    ``M = E I psi'`` (bending and torsion), ``N = E A eps`` (:func:`axial_strain`; the constraint force
+    of an inextensible centreline, 0 without an axial field). The force and moment the part beyond x
+    exerts on the part before it."""
+    d = ufl.variable(ufl.as_vector(list(dfields)))
+    shear = ufl.diff(shear_energy_density(sec, fields, d), d)
+    bending = ufl.diff(bending_torsion_energy_density(sec, d), d)
+    axial = 0.0
+    if len(dfields) > U_X:
+        eps = ufl.variable(axial_strain(dfields, stiffening))
+        axial = ufl.diff(axial_energy_density(sec, eps), eps)
+    return ufl.as_vector([axial, shear[0], shear[1]]), ufl.as_vector([bending[2], bending[3], bending[4]])
+
+
 def elastic_kinetic_energy_density(sec: Section, rates):
     """``1/2 (rho A v.v + Omega_e.J_c Omega_e)``: the kinetic energy of the elastic rates alone."""
     v, Omega_e = elastic_vectors(rates)

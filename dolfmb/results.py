@@ -326,6 +326,7 @@ class Recorder:
         segment_frames = out.frames() if self.segments is not None else None  # every rank: the sweep
         owned = out.centreline().x.array.reshape(-1, 3)[: self._n_owned]
         centre_parts = self.comm.gather(owned, root=0)
+        loads_parts = self.comm.gather(out.section_loads().x.array.reshape(-1, 6)[: self._n_owned], root=0)
         gvals_all = self.comm.gather(gvals, root=0)
         if self.comm.rank != 0:
             if self.path is not None:
@@ -333,9 +334,12 @@ class Recorder:
             return
         points, A1, V1, W1 = next(v for v in gvals_all if v is not None)
         centre = np.concatenate(centre_parts)[self._order]
-        pts = []
+        section = np.concatenate(loads_parts)[self._order]
+        pts, loads = [], []
         for kind, b in self._centre_layout:
             pts.append(points[b: b + 2] if kind == "rigid" else centre[self._body_sorted == b])
+            loads.append(np.zeros((2, 6)) if kind == "rigid" else section[self._body_sorted == b])  # no sections
+        loads = np.concatenate(loads)
         N = len(scene.bodies)
         tip_u, tip_psi = np.zeros((N, 3)), np.zeros((N, 3))
         for b, body in enumerate(scene.bodies):
@@ -358,6 +362,7 @@ class Recorder:
             "dissipated": self.dissipated,
             "linear_momentum": momenta[:3], "angular_momentum": momenta[3:],
             "centreline": np.concatenate(pts),
+            "section_forces": loads[:, :3], "section_moments": loads[:, 3:],
         }
         if self.segments is not None:
             channels = self.segments.physical(channels, *segment_frames)

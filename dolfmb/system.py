@@ -528,6 +528,18 @@ class WholeChainOutputs:
                 along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
                 pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
                 self.centre_exprs.append((fem.Expression(pos, Vx.element.interpolation_points), system.bm.cells[b]))
+        # section forces and moments (forms.section_resultants), at the same nodes as the centreline
+        self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
+        self.loads_exprs = []
+        for b, body in enumerate(scene.bodies):
+            if not isinstance(body, RigidBody):
+                g = system.globals
+                f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
+                sec = system.constant_section(forms.section(body, scene.model))
+                forces, moments = forms.section_resultants(sec, f, df, scene.model.geometric_stiffening)
+                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]),
+                                                        self.loads.function_space.element.interpolation_points),
+                                         system.bm.cells[b]))
 
     def _scalar(self, form) -> float:
         return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
@@ -558,3 +570,9 @@ class WholeChainOutputs:
         for expr, cells in self.centre_exprs:
             self.centre.interpolate(expr, cells0=cells)
         return self.centre
+
+    def section_loads(self) -> fem.Function:
+        """Section forces and moments at the flexible bodies' nodes (see BodyOutputs.section_loads)."""
+        for expr, cells in self.loads_exprs:
+            self.loads.interpolate(expr, cells0=cells)
+        return self.loads
