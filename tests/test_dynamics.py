@@ -42,11 +42,11 @@ def invariant_errors(r):
             np.abs(E - E[0]).max() / E[0])
 
 
-def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two():
-    """The momenta to the solver tolerance: Newton stops on its residual tests alone here (snes_rtol
-    1e-10; newton_tol = 0), so their drift is that tolerance accumulated."""
+def midpoint_study(dts: tuple[float, ...]) -> None:
+    """The free chain under the midpoint rule at each dt (the module docstring's table): momenta to the
+    solver tolerance, energy error of order two between successive dt."""
     errors = []
-    for dt in (4e-3, 2e-3, 1e-3):
+    for dt in dts:
         scene = free_chain(dt, 1.0, "midpoint", E=1e9)
         scene.solver.newton_tol = 0.0
         r = simulate(scene, None, progress=False)
@@ -55,6 +55,18 @@ def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two
         errors.append(dE)
     rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all(np.abs(rates - 2.0) < 0.2), (errors, rates)
+
+
+def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two():
+    """The momenta to the solver tolerance: Newton stops on its residual tests alone here (snes_rtol
+    1e-10; newton_tol = 0), so their drift is that tolerance accumulated. The first two rows of the
+    table (rate 1.95); the third is in the slow study below (it doubles the run time)."""
+    midpoint_study((4e-3, 2e-3))
+
+
+@pytest.mark.slow
+def test_free_chain_midpoint_order_two_down_to_a_millisecond():
+    midpoint_study((4e-3, 2e-3, 1e-3))
 
 
 def alpha_free_chain(dt: float, rho_inf: float):
