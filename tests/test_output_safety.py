@@ -35,8 +35,7 @@ MARKER_KEYS = {"format", "complete", "scene_sha256"}
 #: channels with one row per output time (README, "Results NPZ")
 TIME_CHANNELS = {"t", "tip_u", "tip_psi", "tip_position", "joint_angles", "joint_rates", "base_position",
                  "base_velocity", "base_angular_velocity", "C1", "kinetic", "strain", "potential", "work",
-                 "dissipated", "linear_momentum", "angular_momentum", "centreline", "section_forces", "section_moments",
-                 "segment_tip_u", "segment_tip_psi", "segment_tip_position"}
+                 "dissipated", "linear_momentum", "angular_momentum", "centreline", "section_forces", "section_moments"}
 
 
 def bar_toml(name: str, t_end: float, output_every: int = 1, torque: float = 0.1) -> str:
