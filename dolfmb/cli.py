@@ -287,6 +287,18 @@ def _run_paths(args: argparse.Namespace) -> tuple[pathlib.Path, pathlib.Path | N
     return output, checkpoint
 
 
+def _has_records(path: pathlib.Path) -> bool:
+    """Whether the results file holds at least one record (a failure before the first, e.g. of a static
+    solve, leaves only the incomplete marker)."""
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return "t" in data.files and data["t"].size > 0
+    except (OSError, ValueError):
+        return False
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     output, resume = _run_paths(args)
     _check_output(output, args.scene, args.force)
@@ -309,7 +321,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         results = simulate(scene, _Output(output, digest), progress=not args.no_progress, **restart)
     except Exception as exc:
         if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
-            raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
+            if _has_records(output):
+                raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
+            raise _Handled(f"{exc} (nothing was recorded: {output} holds the incomplete marker)",
+                           EXIT_SOLVER) from exc
         raise
     wall = time.perf_counter() - start
     resumed = f", resumed from {resume}" if resume is not None else ""

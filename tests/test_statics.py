@@ -257,3 +257,21 @@ def test_dolfmb_static_command_serial_and_under_mpirun(tmp_path):
     for key in ("joint_angles", "tip_u", "tip_psi", "centreline"):
         assert np.abs(runs[2][key] - runs[0][key]).max() < 1e-12, key
 
+
+
+def test_dolfmb_static_failure_is_one_line_and_says_nothing_was_recorded(tmp_path):
+    """A static solve that fails (a mechanism) exits with code 3 and one line on stderr; the output holds
+    only the incomplete marker, and the message says so instead of pointing at results."""
+    scene = pendulum(None)
+    scene.model.gravity = (0.0, 0.0, 0.0)
+    scene.base.joint.torques = (1.0,)
+    scene_file = tmp_path / "mechanism.toml"
+    scene_file.write_text(dumps(scene_to_dict(scene.validate())))  # validate: the torque becomes a law
+    out = tmp_path / "mechanism.npz"
+    done = _cli("static", str(scene_file), "-o", str(out))
+    assert done.returncode == 3, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dolfmb: error: static solve: the stiffness")
+    assert f"nothing was recorded: {out} holds the incomplete marker" in lines[0]
+    with np.load(out) as data:
+        assert not bool(data["complete"]) and "t" not in data.files
