@@ -48,9 +48,9 @@ JOINT_KINDS = ("revolute", "universal", "spherical")
 HINGE_KINDS = JOINT_KINDS + ("fixed",)  # between bodies; "fixed" clamps the body to the inboard tip
 BASE_KINDS = ("clamped", "revolute", "universal", "spherical", "prescribed", "free")
 BODY_KINDS = ("flexible", "rigid")
-TIP_FRAMES = ("exact", "paper")
+TIP_FRAMES = ("exact", "paper")  # model.tip_frames: exp(-skew(psi)) (issue 10) or the paper's I - skew(psi)
 SOLVER_KINDS = ("dynamic", "static")  # solver.kind: a time integration, or the static equilibrium (dolfmb.statics)
-INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initial data, or the static equilibrium  # model.tip_frames: exp(-skew(psi)) (issue 10) or the paper's I - skew(psi)
+INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initial data, or the static equilibrium
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
@@ -209,7 +209,8 @@ class Solver:
     kind: "dynamic" (integrate from 0 to t_end) or "static" (the static equilibrium at t = 0 only,
     :mod:`dolfmb.statics`); initial_state: "given" (the scene's angles and initial fields) or
     "static" (start the run from the static equilibrium); load_steps: the load increments of a
-    static solve (halved on failure, see :mod:`dolfmb.statics`).
+    static solve (an increment that fails is retried at a quarter of its size, see
+    :mod:`dolfmb.statics`).
     """
 
     t_end: float = 1.0

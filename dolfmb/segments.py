@@ -12,10 +12,9 @@ segments converges to the geometrically exact beam as k grows
 :func:`expand` makes the scene that is simulated: segment j (1-based) of body
 ``name`` is the body ``name/j`` of length ``length / k`` with ``cells / k``
 cells and the body's section data; the hinges between segments are fixed
-joints; distributed loads and actuator shapes are moved onto the segments
-with ``x`` shifted to the body's coordinate (:meth:`Expr.shifted`)
-(actuators and sensors on a segmented body are not supported yet: a
-SceneError). :class:`Segments` maps the
+joints; distributed loads are moved onto the segments with ``x`` shifted to
+the body's coordinate (:meth:`Expr.shifted`) (actuators and sensors on a
+segmented body are not supported yet: a SceneError). :class:`Segments` maps the
 channels back: the results keep one entry per physical body (its tip, its
 elastic tip displacement and rotation in the axes of its root frame, its
 centreline) and give the segments' own channels as ``segment_*``.
@@ -98,7 +97,7 @@ def expand(scene: Scene) -> tuple[Scene, Segments]:
     """The scene with every body of ``segments = k > 1`` cut into k bodies (module docstring), and the map
     back to the bodies of ``scene``."""
     bodies, hinges, first, count = [], [], [], []
-    names: dict[str, list[tuple[str, float, float]]] = {}  # body -> (segment name, start, length)
+    parts: dict[str, list[tuple[str, float]]] = {}  # body -> (segment name, where it starts along the body)
     for b, body in enumerate(scene.bodies):
         if b > 0:
             hinges.append(scene.hinges[b - 1])
@@ -107,19 +106,19 @@ def expand(scene: Scene) -> tuple[Scene, Segments]:
         count.append(k)
         if k == 1:
             bodies.append(body)
-            names[body.name] = [(body.name, 0.0, getattr(body, "length", 0.0))]
+            parts[body.name] = [(body.name, 0.0)]
             continue
         length = body.length / k
-        names[body.name] = []
+        parts[body.name] = []
         for j in range(k):
             name = f"{body.name}/{j + 1}"
             bodies.append(dataclasses.replace(body, name=name, length=length, cells=body.cells // k, segments=1))
-            names[body.name].append((name, j * length, length))
+            parts[body.name].append((name, j * length))
             if j < k - 1:
                 hinges.append(Joint(kind="fixed"))
     loads = [DistributedLoad(body=name, force=tuple(_shift(v, start) for v in load.force),
                              torque=tuple(_shift(v, start) for v in load.torque))
-             for load in scene.loads for name, start, _ in names[load.body]]
+             for load in scene.loads for name, start in parts[load.body]]
     expanded = dataclasses.replace(scene, bodies=bodies, hinges=hinges, loads=loads)
     return expanded, Segments(scene, first, count)
 

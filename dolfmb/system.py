@@ -518,27 +518,21 @@ class WholeChainOutputs:
         n_local = msh.topology.index_map(1).size_local
         self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
         # centreline of the flexible bodies: R_oi + A_i^T (r + u(x))
+        # and the section forces and moments (forms.section_resultants) at the same nodes
         self.centre = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (3,))))
-        self.centre_exprs = []
-        Vx = self.centre.function_space
+        self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
+        self.centre_exprs, self.loads_exprs = [], []
+        nodes = self.centre.function_space.element.interpolation_points  # the same for both spaces
+        g = system.globals
         for b, body in enumerate(scene.bodies):
             if not isinstance(body, RigidBody):
-                g = system.globals
-                f, _ = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
+                f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
                 along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
                 pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
-                self.centre_exprs.append((fem.Expression(pos, Vx.element.interpolation_points), system.bm.cells[b]))
-        # section forces and moments (forms.section_resultants), at the same nodes as the centreline
-        self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
-        self.loads_exprs = []
-        for b, body in enumerate(scene.bodies):
-            if not isinstance(body, RigidBody):
-                g = system.globals
-                f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
+                self.centre_exprs.append((fem.Expression(pos, nodes), system.bm.cells[b]))
                 sec = system.constant_section(forms.section(body, scene.model))
                 forces, moments = forms.section_resultants(sec, f, df, scene.model.geometric_stiffening)
-                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]),
-                                                        self.loads.function_space.element.interpolation_points),
+                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes),
                                          system.bm.cells[b]))
 
     def _scalar(self, form) -> float:

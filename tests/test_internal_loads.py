@@ -12,7 +12,13 @@ References in closed form, for static solutions the elements hold exactly (P3/P4
 * a blade spinning at Omega about an axis through its root (static relative equilibrium, axial field on):
   the extensible bar N' = -rho A Omega^2 (x + u_x), N = E A u_x', u_x(0) = N(L) = 0, so
   N(x) = E A (cos(k x) / cos(k L) - 1), k = Omega sqrt(rho / E) - the centrifugal force of the
-  stretched blade (1.6e-6 more than rho A Omega^2 L^2 / 2, the blade's strain).
+  stretched blade (1.6e-6 more than rho A Omega^2 L^2 / 2, the blade's strain). u_x is not a polynomial
+  here: the tension's error (of the root tension, max over the nodes) is the P3 elements' in u_x',
+  9.0e-10 with 4 cells, 1.3e-10 with 8 (h^2.8; the same with newton_tol = 0); the test runs 8 cells and
+  asks 5e-10.
+
+Measured on the tip load: 5.6e-14 of P + q L in Q_y, 1.0e-13 of P L in M_z, both systems (tolerance 1e-11
+relative, round-off).
 """
 
 from __future__ import annotations
@@ -70,7 +76,7 @@ def test_cantilever_under_a_distributed_force_and_torque():
 
 def test_spinning_blade_tension_is_the_centrifugal_force_of_the_stretched_blade():
     Omega, L, rho, E = 5.0, 2.0, 2700.0, 7e10
-    blade = FlexibleBody(name="blade", length=L, cells=4, degree=3, rho=rho, A=1e-3, E=E, G=2.6e10, Iy=1e-8,
+    blade = FlexibleBody(name="blade", length=L, cells=8, degree=3, rho=rho, A=1e-3, E=E, G=2.6e10, Iy=1e-8,
                          Iz=1e-7, J=1e-8)
     scene = Scene(model=Model(axial=True, geometric_stiffening=True), bodies=[blade],
                   base=Base(kind="prescribed", attitude_axis=(0.0, 0.0, 1.0),
@@ -86,5 +92,5 @@ def test_spinning_blade_tension_is_the_centrifugal_force_of_the_stretched_blade(
     exact = E * 1e-3 * (np.cos(k * x) / math.cos(k * L) - 1.0)
     root, tip = np.argmin(x), np.argmax(x)
     assert abs(x[root]) < 1e-12 and abs(x[tip] - L) < 1e-9
-    assert np.allclose(tension, exact, rtol=1e-9, atol=1e-9 * exact[root])
+    assert np.abs(tension - exact).max() < 5e-10 * exact[root]  # the FE error of u_x', h^3: see the docstring
     assert tension[root] / (rho * 1e-3 * Omega**2 * L**2 / 2) - 1.0 > 1e-6  # the stretch's share

@@ -67,9 +67,10 @@ def test_segments_converge_to_the_elastica_at_second_order(alpha):
     assert np.all(errors[8] < errors[4]) and np.all(errors[4] < errors[2])
     order = np.log2(errors[4] / errors[8])
     assert np.all((order[[0, 2]] > 1.8) & (order[[0, 2]] < 2.2)) and order[1] > 1.8, order
-    # the deflection and the rotation: k^-2 is the leading term, Richardson gains a factor 10 and more
+    # the deflection and the rotation: k^-2 is the leading term, so Richardson's extrapolation of k = 4 and 8
+    # is worth more than another halving (which would leave errors[8] / 4); measured 0.005-0.079 of errors[8]
     richardson = values[8] + (values[8] - values[4]) / 3
-    assert np.all(np.abs(richardson - exact)[[0, 2]] < 0.1 * errors[8][[0, 2]]), (richardson - exact, errors[8])
+    assert np.all(np.abs(richardson - exact)[[0, 2]] < errors[8][[0, 2]] / 4), (richardson - exact, errors[8])
 
 
 def test_physical_channels_and_the_segments_own():
