@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import basix.ufl
 import numpy as np
-from dolfinx import fem, mesh
+from dolfinx import fem, la, mesh
 from mpi4py import MPI
 
 from .scene import FlexibleBody, Scene
@@ -124,3 +124,41 @@ def end_dofs(space: fem.FunctionSpace, body_mesh: BodyMesh, scene: Scene) -> np.
         ends += [x0, x0 + scene.bodies[b].length]
     ends = np.round(np.asarray(ends), 12)
     return fem.locate_dofs_geometrical(space, lambda x: np.isin(np.round(x[0], 12), ends))
+
+
+class NodalAverage:
+    """Values of a cellwise (discontinuous) quantity at the nodes of a continuous Lagrange space: the
+    mean over the cells that share the node (two inside a body, one at its ends).
+
+    Interpolating a discontinuous expression straight into a continuous space keeps, at a shared node,
+    the value of whichever cell comes last, which depends on the mesh partition (``mpirun`` gave other
+    section moments than a serial run, by 7e-4 of their largest value); the mean of the one-sided values
+    does not: a sum of two numbers is the same in either order. ``cells`` are the cells whose values count
+    (local indices, ghosts included; only the owned ones are summed, the ghosts' nodes get theirs by a
+    reverse scatter)."""
+
+    def __init__(self, target: fem.Function, cells: np.ndarray):
+        V = target.function_space
+        msh = V.mesh
+        self.target, self.bs = target, V.dofmap.bs
+        element = V.ufl_element()
+        self.cellwise = fem.Function(fem.functionspace(msh, basix.ufl.element(
+            "Lagrange", msh.basix_cell(), element.degree, shape=element.reference_value_shape, discontinuous=True)))
+        owned = cells[cells < msh.topology.index_map(msh.topology.dim).size_local]
+        self._to = V.dofmap.list[owned].ravel()
+        self._from = self.cellwise.function_space.dofmap.list[owned].ravel()
+        count = fem.Function(V)
+        np.add.at(count.x.array.reshape(-1, self.bs), self._to, 1.0)
+        count.x.scatter_reverse(la.InsertMode.add)
+        count.x.scatter_forward()
+        self._count = np.maximum(count.x.array.reshape(-1, self.bs), 1.0)  # 1 where no cell counts (zero there)
+
+    def __call__(self) -> fem.Function:
+        """The target from the current values of :attr:`cellwise` (interpolate into it first)."""
+        x = self.target.x
+        x.array[:] = 0.0
+        np.add.at(x.array.reshape(-1, self.bs), self._to, self.cellwise.x.array.reshape(-1, self.bs)[self._from])
+        x.scatter_reverse(la.InsertMode.add)
+        x.scatter_forward()
+        x.array.reshape(-1, self.bs)[:] /= self._count
+        return self.target

@@ -66,7 +66,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import chain, forms
-from .bodies import U_X, BodyMesh, build_body_mesh
+from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
 from .system import JIT_OPTIONS, RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
@@ -1119,6 +1119,7 @@ class BodyOutputs:
         forces, moments = forms.section_resultants(system._sec(), f, df, system.scene.model.geometric_stiffening)
         self._loads_expr = fem.Expression(ufl.as_vector([*forces, *moments]),
                                           self.loads.function_space.element.interpolation_points)
+        self._loads_average = NodalAverage(self.loads, self._flex_cells)  # one rule at the nodes cells share
         self._state_id = None
 
     def _refresh(self):
@@ -1184,21 +1185,22 @@ class BodyOutputs:
         return np.concatenate([P, A1.T @ base[3:] + chain.cross(R1, P)])
 
     def points(self):
-        """(hinge points and end point (N + 1, 3), C_1, V_o1, omega_1)."""
+        """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, C_1, V_o1, omega_1)."""
         system = self.system
         frames, q, w = self._refresh()
-        top, last = system.topology, len(system.scene.bodies) - 1
-        offset = chain._tip(top, last, q) if top.tip_select[last] is not None else top.next_hinge[last]
-        points = np.vstack([frames.R, frames.R[last] + frames.A[last].T @ offset])
-        return points, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
+        top = system.topology
+        offsets = np.array([chain._tip(top, b, q) if top.tip_select[b] is not None else top.next_hinge[b]
+                            for b in range(len(top.parent))])
+        ends = frames.R + np.einsum("nji,nj->ni", frames.A, offsets)
+        return frames.R.copy(), ends, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
 
     def section_loads(self) -> fem.Function:
         """Section forces (N, Q_y, Q_z) and moments (T, M_y, M_z) at the flexible bodies' nodes (body axes;
         a 6-vector Lagrange function with the centreline's nodes)."""
         self._refresh()  # the port data of the state (the tip values)
         if self._flex_cells.size:
-            self.loads.interpolate(self._loads_expr, cells0=self._flex_cells)
-        return self.loads
+            self._loads_average.cellwise.interpolate(self._loads_expr, cells0=self._flex_cells)
+        return self._loads_average()
 
     def frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Origins ``R_o`` (N, 3, inertial axes) and direction cosines ``A`` (N, 3, 3) of the body frames."""

@@ -29,8 +29,11 @@ rotations ``pi`` of 3-axis rotations (always zero, see
 :func:`pullback` instead, and the tests check one against the other).
 
 The global unknowns keep the layout of :func:`dolfmb.coupling.build_layout`;
-bodies are indexed as in ``scene.bodies`` and ``parent[i] = i - 1`` for a
-chain (body 0 sits on the base). Everything is vectorised over the columns
+bodies are indexed as in ``scene.bodies``, ``parent[i] = i - 1`` for a
+chain and ``scene.parents()`` for a tree (issue 11: parents come before
+their children, body 0 sits on the base; a body on a rigid parent sits at
+its ``mount``, and its joint frame may be turned by ``mount_rotation``,
+``C_i = C_i(theta) M_i``). Everything is vectorised over the columns
 of ``T`` and ``Z``, and what a link (a body on its parent) needs of its own
 joint and of its parent's tip is computed for all links at once
 (:class:`_Links`: the 6 x 6 transfers ``s_i = X_i s_p + Y_i w``), so that the
@@ -47,7 +50,7 @@ import numpy as np
 
 from .bodies import U_X
 from .coupling import Layout, Slot
-from .scene import FlexibleBody, Scene
+from .scene import FlexibleBody, Scene, rotation_vector_dcm
 
 I3 = np.eye(3)
 
@@ -231,6 +234,7 @@ class JointMap:
     axes: np.ndarray | None = None  # (n, 3) unit axes (revolute, universal)
     constant: np.ndarray | None = None  # fixed joint: the mounting DCM
     slot: Slot | None = None
+    mount: np.ndarray | None = None  # the turn of the joint frame from the parent's axes (trees): C = C(theta) M
 
 
 @dataclass
@@ -243,6 +247,7 @@ class Topology:
     tip_w: list[np.ndarray | None]  # same in gw
     length: np.ndarray  # (N,) body length (flexible) [m]
     next_hinge: list[np.ndarray | None]  # per rigid body: the offset of the next hinge [m]
+    mount: list[np.ndarray | None]  # per body on a rigid parent: its hinge in the parent's axes [m]
     tip_select: list[tuple | None]  # per flexible body: selection of its tip (Sq (6, nq), Sw (6, nw), present)
     ground: np.ndarray  # base attitude (3, 3)
     position: np.ndarray  # base position (3,) [m]
@@ -268,12 +273,12 @@ TIP_ORDER = (U_X, 0, 1, 2, 3, 4)
 def exact_frames_matter(scene: Scene) -> bool:
     """True when the scene asks for exact tip frames and some flexible body carries another body
     (only there do the two kinds of tip frame differ)."""
-    return scene.model.tip_frames == "exact" and any(isinstance(b, FlexibleBody) for b in scene.bodies[:-1])
+    parents = set(scene.parents()[1:])
+    return scene.model.tip_frames == "exact" and any(isinstance(scene.bodies[p], FlexibleBody) for p in parents)
 
 
 def topology(scene: Scene, layout: Layout) -> Topology:
-    """The static data of the sweep for a chain scene (``parent[i] = i - 1``)."""
-    n = len(scene.bodies)
+    """The static data of the sweep for a scene: a chain (``parent[i] = i - 1``) or a tree."""
     joints = []
     base = scene.base
     if base.kind == "clamped":
@@ -284,9 +289,17 @@ def topology(scene: Scene, layout: Layout) -> Topology:
         joints.append(JointMap("prescribed"))
     else:
         joints.append(JointMap("free", slot=layout.get("base")))
+    parent = np.array(scene.parents())
+    mount = [None]
     for k, joint in enumerate(scene.hinges):
-        name = f"joint{k + 2}"
-        joints.append(_joint_map(joint, layout.get(name) if layout.has(name) else None))
+        name, body = f"joint{k + 2}", scene.bodies[k + 1]
+        jm = _joint_map(joint, layout.get(name) if layout.has(name) else None)
+        if any(body.mount_rotation):
+            jm.mount = rotation_vector_dcm(body.mount_rotation)
+        joints.append(jm)
+        carrier = scene.bodies[parent[k + 1]]
+        mount.append(None if isinstance(carrier, FlexibleBody) else
+                     np.asarray(carrier.next_hinge if body.mount is None else body.mount, dtype=float))
     tip_q, tip_w, next_hinge = [], [], []
     for b, body in enumerate(scene.bodies):
         if isinstance(body, FlexibleBody):
@@ -313,7 +326,7 @@ def topology(scene: Scene, layout: Layout) -> Topology:
         Sq[np.flatnonzero(present), iq[present]] = 1.0
         Sw[np.flatnonzero(present), iw[present]] = 1.0
         tip_select.append((Sq, Sw, present))
-    return Topology(np.arange(n) - 1, joints, tip_q, tip_w, length, next_hinge, tip_select,
+    return Topology(parent, joints, tip_q, tip_w, length, next_hinge, mount, tip_select,
                     np.asarray(base.attitude, float), np.asarray(base.position, float), layout.nq, layout.nw,
                     layout.npert, scene.model.tip_frames == "exact")
 
@@ -365,6 +378,7 @@ class _JointPlan:
     Tz: np.ndarray
     Tjoint: np.ndarray
     only_revolute: bool  # all joints revolute, in order: one partial each
+    mount: np.ndarray | None = None  # (k, 3, 3) the joints' mounting turns M (C = C(theta) M), None: none turned
 
 
 def _joint_plan(top: "Topology", joints: list[JointMap]) -> _JointPlan:
@@ -401,7 +415,9 @@ def _joint_plan(top: "Topology", joints: list[JointMap]) -> _JointPlan:
         (uni, first(uni, 0), first(uni, 1), np.array([joints[j].slot.w.start for j in uni], dtype=int),
          K1, P1, K2, P2, a1),
         (sph, q_sph, pert), (fix, np.array([joints[j].constant for j in fix]).reshape(-1, 3, 3)),
-        z, joint, first(uni, 1), uni, bool(rev.size == k and np.all(rev == np.arange(k))))
+        z, joint, first(uni, 1), uni, bool(rev.size == k and np.all(rev == np.arange(k))),
+        None if all(jm.mount is None for jm in joints) else
+        np.array([I3 if jm.mount is None else jm.mount for jm in joints]))
 
 
 def _last(x: np.ndarray) -> np.ndarray:
@@ -467,7 +483,7 @@ def _joints(plan: _JointPlan, q: np.ndarray, dtype) -> _Joints:
     members, qi, K, P = plan.revolute
     if plan.only_revolute:
         C, dC = revolute_dcm(_first(q[..., qi]), stack(K), stack(P))
-        return _Joints(plan, C, Tw, dC, None)
+        return _mounted(_Joints(plan, C, Tw, dC, None), stack)
     C = np.empty((plan.count,) + batch + (3, 3), dtype=dtype)
     dC = []
     if members.size:
@@ -496,7 +512,17 @@ def _joints(plan: _JointPlan, q: np.ndarray, dtype) -> _Joints:
     if members.size:
         C[members] = stack(constant)
     dC = np.concatenate(dC) if dC else np.zeros((0,) + batch + (3, 3), dtype=dtype)
-    return _Joints(plan, C, Tw, dC, dTw)
+    return _mounted(_Joints(plan, C, Tw, dC, dTw), stack)
+
+
+def _mounted(joints: _Joints, stack) -> _Joints:
+    """The joints turned by their mounts (trees): ``C M`` and ``dC/dz M``; omega and ``Tw`` are those of
+    ``C`` (M is constant: ``d(C M)/dt (C M)^T = dC/dt C^T``)."""
+    M = joints.plan.mount
+    if M is not None:
+        joints.C = joints.C @ stack(M)
+        joints.dC = joints.dC @ stack(M[joints.plan.joint])
+    return joints
 
 
 # --- the links: joint and parent's tip of every body but the first --------------------------------
@@ -514,7 +540,7 @@ class _LinkPlan:
     tip_present: np.ndarray  # (f, 6): 1.0 where the component is present
     tip_length: np.ndarray  # (f, 3): (l, 0, 0)
     rigid: np.ndarray  # link indices whose parent is rigid
-    rigid_offset: np.ndarray  # (r, 3): the next hinge in the parent's axes
+    rigid_offset: np.ndarray  # (r, 3): the link's hinge in the parent's axes (its mount)
     Sw_all: np.ndarray  # (m, 6, nw): the tip selection of every link (zero rows on rigid parents)
 
     @property
@@ -542,7 +568,7 @@ def _link_plan(top: "Topology") -> _LinkPlan | None:
         plan = top.__dict__["_link_plan"] = _LinkPlan(
             body, parent, _joint_plan(top, [top.joints[i] for i in body]), flexible, Sq, Sw,
             np.maximum(index, 0), (index >= 0).astype(float), length, rigid,
-            np.array([top.next_hinge[parent[k]] for k in rigid]).reshape(-1, 3), Sw_all)
+            np.array([top.mount[body[k]] for k in rigid]).reshape(-1, 3), Sw_all)
     return plan
 
 

@@ -25,7 +25,7 @@ import ufl
 
 from . import rotations as rot
 from .bodies import FIELD_NAMES, U_X, field_count
-from .scene import FlexibleBody, Joint, RigidBody, Scene
+from .scene import FlexibleBody, Joint, RigidBody, Scene, rotation_vector_dcm
 
 
 @dataclass
@@ -204,31 +204,36 @@ def _base_frame(scene: Scene, g: Globals) -> Frame:
                  ufl.as_vector([w[3], w[4], w[5]]))
 
 
-def tip_offset(body, g: Globals, b: int):
-    """r_i(l_i) + u_i(l_i, t) (65a) of body ``b``: where the next hinge sits."""
+def tip_offset(body, g: Globals, b: int, mount=None):
+    """r_i(l_i) + u_i(l_i, t) (65a) of body ``b``: where the next hinge sits (a rigid body: ``mount``, in
+    its axes, default its next_hinge)."""
     if isinstance(body, RigidBody):
-        return g.const(body.next_hinge)
+        return g.const(body.next_hinge if mount is None else mount)
     u = g.tip_fields(b, g.gq)
     axial = g.const(body.length) + u[U_X] if len(u) > U_X else g.const(body.length)
     return ufl.as_vector([axial, u[0], u[1]])
 
 
 def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
-    """Forward recursion (3, 7, 10, 13) over the chain.
+    """Forward recursion (3, 7, 10, 13) over the chain (or tree: body ``i`` on its parent ``p``).
 
-    ``C*_i = C_i E_{i-1}(l)`` with ``E = I - skew(psi)`` (6, 7);
-    ``V_oi = C*_i [V_o,i-1 + Omega_r,i-1 x (r + u)(l) + v(l)]`` (10);
-    ``Omega_ri = C*_i [Omega_r,i-1 + Omega_e(l)] + omega_i`` (13);
-    ``R_oi = R_o,i-1 + A_{i-1}^T (r + u)(l)`` (3, inertial components).
-    With the axial field, ``(r + u)(l) = (l + u_x(l), u_y(l), u_z(l))``.
+    ``C*_i = C_i M_i E_p(l)`` with ``E = I - skew(psi)`` (6, 7) and the mounting turn ``M_i``
+    (trees; identity in a chain);
+    ``V_oi = C*_i [V_op + Omega_rp x (r + u)_p(l) + v_p(l)]`` (10);
+    ``Omega_ri = C*_i [Omega_rp + Omega_ep(l)] + omega_i`` (13);
+    ``R_oi = R_op + A_p^T (r + u)_p(l)`` (3, inertial components).
+    With the axial field, ``(r + u)(l) = (l + u_x(l), u_y(l), u_z(l))``; on a rigid parent the
+    offset is the body's mount (default the parent's next_hinge).
     """
     frames = [base_frame(scene, g)]
+    parents = scene.parents()
     for i in range(1, len(scene.bodies)):
-        prev, body = frames[-1], scene.bodies[i - 1]
-        offset = tip_offset(body, g, i - 1)
+        p = parents[i]
+        prev, body, child = frames[p], scene.bodies[p], scene.bodies[i]
+        offset = tip_offset(body, g, p, child.mount)
         if isinstance(body, FlexibleBody):
-            psi = g.tip_fields(i - 1, g.gq)
-            rate = g.tip_fields(i - 1, g.gw)
+            psi = g.tip_fields(p, g.gq)
+            rate = g.tip_fields(p, g.gw)
             E = rot.identity() - rot.skew(ufl.as_vector([psi[2], psi[3], psi[4]]))
             v_tip = ufl.as_vector([rate[U_X] if len(rate) > U_X else 0, rate[0], rate[1]])
             Omega_e = ufl.as_vector([rate[2], rate[3], rate[4]])
@@ -239,6 +244,8 @@ def chain_frames(scene: Scene, g: Globals) -> list[Frame]:
         name = f"joint{i + 1}"
         slot = g.layout.get(name) if g.layout.has(name) else None
         dcm, omega = _joint_dcm_and_rate(scene.hinges[i - 1], slot, g)
+        if any(child.mount_rotation):
+            dcm = ufl.dot(dcm, g.const(rotation_vector_dcm(child.mount_rotation)))
         cstar = ufl.dot(dcm, E)
         V_o = ufl.dot(cstar, prev.V_o + ufl.cross(prev.Omega_r, offset) + v_tip)
         Omega_r = ufl.dot(cstar, prev.Omega_r + Omega_e) + omega

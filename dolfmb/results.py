@@ -6,7 +6,8 @@ Channels (SI units; shapes with ``n_t`` output times and ``N`` bodies):
 displacement (u_x, u_y, u_z) (u_x = 0 unless the model has the axial field)
 and rotation in body axes (zero for rigid bodies); ``tip_position`` (n_t, N, 3) m, inertial position of each body's
 far end (next hinge for a rigid body); ``joint_angles``, ``joint_rates``
-(n_t, n) rad and rad/s with ``joint_names`` and ``joint_rate_names``
+(n_t, n) rad and rad/s with ``joint_names``, ``joint_rate_names`` and ``joint_body`` (the body each
+joint coordinate turns against its parent)
 (Euler parameters q0..q3 and body-axis angular velocity for spherical hinges); ``base_position`` (n_t, 3)
 m, ``base_velocity`` (n_t, 3) m/s in body-1 axes (V_o1), ``base_angular_velocity``
 (n_t, 3) rad/s (omega_1 body axes), ``C1`` (n_t, 3, 3) direction cosines of
@@ -237,7 +238,8 @@ class Recorder:
             self.meta["segment_names"] = self.meta["body_names"]
             self.meta["segment_body"] = self.segments.body_of_segment()
             self.meta["body_names"] = np.array(self.segments.names)
-        self.meta["joint_names"], self.meta["joint_rate_names"] = (np.array(n) for n in self._joint_names())
+        self.meta["joint_names"], self.meta["joint_rate_names"], self.meta["joint_body"] = (
+            np.array(n) for n in self._joint_names())
         if self.comm.rank == 0:
             Xall = np.concatenate([x for x, _ in gathered])
             Ball = np.concatenate([bb for _, bb in gathered])
@@ -259,14 +261,19 @@ class Recorder:
                 self.meta["centreline_body"] = self.segments.body_of_segment()[np.array(cb, dtype=int)]
             self._body_sorted = body_sorted
 
-    def _joint_names(self) -> tuple[list[str], list[str]]:
-        """Names of the hinge coordinates and of the hinge speeds."""
-        names, rate_names = [], []
+    def _joint_names(self) -> tuple[list[str], list[str], list[str]]:
+        """Names of the hinge coordinates and of the hinge speeds, and the body each coordinate turns
+        (slot ``jointK`` is the joint of body K with its parent)."""
+        names, rate_names, bodies = [], [], []
+        body_names = self.meta["body_names"]
+        of_segment = self.segments.body_of_segment() if self.segments is not None else None
         for slot in self.system.layout.slots:
             if slot.kind in ("hinge", "spherical"):
                 q, w = slot_names(slot, self.system.scene)
                 names, rate_names = names + q, rate_names + w
-        return names, rate_names
+                b = int(slot.name.removeprefix("joint")) - 1
+                bodies += [str(body_names[b if of_segment is None else of_segment[b]])] * len(q)
+        return names, rate_names, bodies
 
     # -- evaluation --------------------------------------------------------------
     def power(self) -> float:
@@ -332,12 +339,12 @@ class Recorder:
             if self.path is not None:
                 self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
             return
-        points, A1, V1, W1 = next(v for v in gvals_all if v is not None)
+        origins, ends, A1, V1, W1 = next(v for v in gvals_all if v is not None)
         centre = np.concatenate(centre_parts)[self._order]
         section = np.concatenate(loads_parts)[self._order]
         pts, loads = [], []
         for kind, b in self._centre_layout:
-            pts.append(points[b: b + 2] if kind == "rigid" else centre[self._body_sorted == b])
+            pts.append(np.array([origins[b], ends[b]]) if kind == "rigid" else centre[self._body_sorted == b])
             loads.append(np.zeros((2, 6)) if kind == "rigid" else section[self._body_sorted == b])  # no sections
         loads = np.concatenate(loads)
         N = len(scene.bodies)
@@ -355,9 +362,9 @@ class Recorder:
                 angles += list(u.gq.x.array[slot.q])
                 rates += list(u.gw.x.array[slot.w])
         channels = {
-            "t": t, "tip_u": tip_u, "tip_psi": tip_psi, "tip_position": points[1:],
+            "t": t, "tip_u": tip_u, "tip_psi": tip_psi, "tip_position": ends,
             "joint_angles": np.array(angles), "joint_rates": np.array(rates),
-            "base_position": points[0], "base_velocity": V1, "base_angular_velocity": W1, "C1": A1,
+            "base_position": origins[0], "base_velocity": V1, "base_angular_velocity": W1, "C1": A1,
             "kinetic": kinetic, "strain": strain, "potential": potential, "work": self.work,
             "dissipated": self.dissipated,
             "linear_momentum": momenta[:3], "angular_momentum": momenta[3:],

@@ -14,7 +14,11 @@ Conventions
   are the frame's unit vectors in inertial components).  A rotation by q
   about unit axis a gives C(q) = cos q I - sin q skew(a) + (1 - cos q) a a^T,
   r_rotated = C @ r_before (the transpose of the active Rodrigues matrix).
-* Hinge k (0-based) joins the tip of body k to O_{k+1} of body k+1.
+* Hinge k (0-based) is the joint of body k+1 with its parent: in a chain
+  (no ``parent`` keys) the tip of body k; in a tree (issue 11) the body that
+  ``bodies[k+1].parent`` names, at its tip (flexible) or at ``mount``
+  (rigid), the joint frame turned by ``mount_rotation``. The joints may be
+  given as ``hinges`` or each with its body (``joint``).
 """
 
 from __future__ import annotations
@@ -249,6 +253,28 @@ class Solver:
                              f"allowed: dt >= t_end / {MAX_STEPS:.0e} = {self.t_end / MAX_STEPS:g} s", self.dt)
 
 
+def rotation_vector_dcm(vector: Vec3) -> np.ndarray:
+    """C of a rotation vector (rad): ``r_turned = C r`` (a turn by |v| about v/|v|, module convention)."""
+    angle = float(np.linalg.norm(vector))
+    if angle == 0.0:
+        return np.eye(3)
+    return rotation_matrix(np.asarray(vector, dtype=float) / angle, angle).T
+
+
+def _check_mounting(body: Any) -> None:
+    """The tree keys a body shares (``parent``, ``mount``, ``mount_rotation``, ``joint``)."""
+    if body.parent is not None:
+        body.parent = check_str(body.parent, "parent")
+    if body.mount is not None:
+        body.mount = check_vector(body.mount, "mount", unit="m")
+    body.mount_rotation = check_vector(body.mount_rotation, "mount_rotation", unit="rad")
+    if body.joint is not None:
+        if not isinstance(body.joint, Joint):
+            raise SceneError("joint", f"must be a Joint (a table with kind = one of {', '.join(HINGE_KINDS)})",
+                             body.joint)
+        _recheck(body.joint, "joint")
+
+
 # ------------------------------------------------------------------ joints
 @dataclass(kw_only=True)
 class Joint:
@@ -337,10 +363,7 @@ class Joint:
 
     def mounting_dcm(self) -> np.ndarray:
         """C of a fixed joint's rotation vector (r_outboard = C r_inboard)."""
-        angle = float(np.linalg.norm(self.rotation))
-        if angle == 0.0:
-            return np.eye(3)
-        return rotation_matrix(np.asarray(self.rotation) / angle, angle).T
+        return rotation_vector_dcm(self.rotation)
 
     def _check_axes(self, n: int) -> None:
         raw = self.axes
@@ -489,6 +512,14 @@ class FlexibleBody:
     segments: simulate the body as this many equal bodies joined rigidly
     with exact tip frames (sub-structuring for large deflections,
     :mod:`dolfmb.segments`); cells must be a multiple of it.
+    Trees (issue 11): parent names the body this one is mounted on (default
+    the previous body in ``bodies``; the first body hangs on the base);
+    mount (m): where on a rigid parent, in its axes (default its
+    next_hinge; a flexible parent carries bodies at its tip only);
+    mount_rotation (rad, rotation vector): the turn of the joint frame from
+    the parent's axes (tip section axes on a flexible parent), in which the
+    joint's axes are given; joint: the joint with the parent, given with the
+    body instead of in ``Scene.hinges``.
     """
 
     name: str | None = None
@@ -513,6 +544,10 @@ class FlexibleBody:
     mass_damping: float = 0.0
     stiffness_damping: float = 0.0
     segments: int = 1
+    parent: str | None = None
+    mount: Vec3 | None = None
+    mount_rotation: Vec3 = (0.0, 0.0, 0.0)
+    joint: "Joint | None" = None
 
     @property
     def mass_per_length(self) -> float:
@@ -550,6 +585,7 @@ class FlexibleBody:
         self.mass_damping = check_real(self.mass_damping, "mass_damping", ge=0, unit="1/s")
         self.stiffness_damping = check_real(self.stiffness_damping, "stiffness_damping", ge=0, unit="s")
         self.segments = check_int(self.segments, "segments", ge=1)
+        _check_mounting(self)
         if self.cells % self.segments:
             raise SceneError("cells", f"must be a multiple of segments = {self.segments} (cells of the whole body, "
                              "shared equally by its segments)", self.cells)
@@ -596,7 +632,16 @@ class RigidBody:
 
     mass (kg); com (m): centre of mass from O_i, body axes; inertia (kg m^2):
     3x3 about the centre of mass, body axes; next_hinge (m): where the next
-    hinge sits, from O_i, body axes.
+    hinge sits, from O_i, body axes (in a chain, and the default mount of
+    the bodies mounted on this one).
+    Trees (issue 11): parent names the body this one is mounted on (default
+    the previous body in ``bodies``; the first body hangs on the base);
+    mount (m): where on a rigid parent, in its axes (default its
+    next_hinge; a flexible parent carries bodies at its tip only);
+    mount_rotation (rad, rotation vector): the turn of the joint frame from
+    the parent's axes (tip section axes on a flexible parent), in which the
+    joint's axes are given; joint: the joint with the parent, given with the
+    body instead of in ``Scene.hinges``.
     """
 
     name: str | None = None
@@ -604,6 +649,10 @@ class RigidBody:
     com: Vec3 = (0.0, 0.0, 0.0)
     inertia: Mat3
     next_hinge: Vec3 = (0.0, 0.0, 0.0)
+    parent: str | None = None
+    mount: Vec3 | None = None
+    mount_rotation: Vec3 = (0.0, 0.0, 0.0)
+    joint: "Joint | None" = None
 
     def __post_init__(self) -> None:
         _precheck(self)
@@ -612,6 +661,7 @@ class RigidBody:
         self.mass = check_real(self.mass, "mass", gt=0, unit="kg")
         self.com = check_vector(self.com, "com", unit="m")
         self.next_hinge = check_vector(self.next_hinge, "next_hinge", unit="m")
+        _check_mounting(self)
         m = check_matrix3(self.inertia, "inertia", "kg m^2")
         scale = float(np.abs(m).max())
         if scale == 0.0:
@@ -778,10 +828,13 @@ class Scene:
             if body.name in seen:
                 raise SceneError(f"bodies[{k}].name", "duplicate body name; names must be unique", body.name)
             seen.add(body.name)
+        self._resolve_joints()
         need = len(self.bodies) - 1
         if len(self.hinges) != need:
             raise SceneError("hinges", f"{len(self.hinges)} given but {len(self.bodies)} bodies need "
-                             f"exactly {need} (hinge k joins body k to body k+1)")
+                             f"exactly {need} (hinge k is the joint of body k+1 with its parent; or give each body after the "
+                             "first its joint)")
+        self._check_tree()
         flexible = [b.name for b in self.bodies if isinstance(b, FlexibleBody)]
         for name in ("loads", "actuators", "sensors"):
             for k, item in enumerate(getattr(self, name)):
@@ -807,6 +860,68 @@ class Scene:
         self._check_expressions()
         self._check_memory()
         return self
+
+    def _resolve_joints(self) -> None:
+        """The joints given with the bodies (tree form) become ``hinges`` (the same objects)."""
+        if self.bodies[0].joint is not None:
+            raise SceneError("bodies[0].joint", "not allowed: the first body hangs on the base, whose joint is "
+                             "base.kind with its keys")
+        carried = [k for k, b in enumerate(self.bodies) if b.joint is not None]
+        if not carried:
+            return
+        if not self.hinges:
+            missing = [k for k in range(1, len(self.bodies)) if self.bodies[k].joint is None]
+            if missing:
+                raise SceneError(f"bodies[{missing[0]}].joint", "required key missing: the other bodies give their "
+                                 "joint with the body, so every body after the first must (or give all joints as "
+                                 "hinges)")
+            self.hinges = [b.joint for b in self.bodies[1:]]
+            return
+        for k in carried:
+            if k - 1 >= len(self.hinges) or self.bodies[k].joint is not self.hinges[k - 1]:
+                raise SceneError(f"bodies[{k}].joint", f"given with the body and as hinges[{k - 1}]: give the joints "
+                                 "either with the bodies or as hinges, not both")
+
+    def parents(self) -> list[int]:
+        """The index in ``bodies`` of each body's parent (-1: the base), after :meth:`validate`."""
+        index = {b.name: k for k, b in enumerate(self.bodies)}
+        return [-1] + [k - 1 if b.parent is None else index[b.parent] for k, b in enumerate(self.bodies) if k]
+
+    def is_chain(self) -> bool:
+        """True when every body hangs on the previous one's tip (or next_hinge): no tree keys."""
+        return all(p == k - 1 for k, p in enumerate(self.parents())) and all(
+            b.mount is None and not any(b.mount_rotation) for b in self.bodies)
+
+    def _check_tree(self) -> None:
+        """Parents name earlier bodies (one root, no cycle); mounts sit on rigid parents or at a tip."""
+        first = self.bodies[0]
+        for name in ("parent", "mount"):
+            if getattr(first, name) is not None:
+                raise SceneError(f"bodies[0].{name}", "not allowed: the first body hangs on the base (at "
+                                 "base.position, turned by base.attitude)", getattr(first, name))
+        if any(first.mount_rotation):
+            raise SceneError("bodies[0].mount_rotation", "not allowed: the first body hangs on the base (turn it "
+                             "with base.attitude)", first.mount_rotation)
+        index = {b.name: k for k, b in enumerate(self.bodies)}
+        for k, body in enumerate(self.bodies[1:], start=1):
+            if body.parent is not None:
+                p = index.get(body.parent)
+                if body.parent == body.name:
+                    raise SceneError(f"bodies[{k}].parent", "a body cannot be its own parent (a cycle)", body.parent)
+                if p is None:
+                    hint = ("only bodies[0] hangs on the base (a tree has one root)" if body.parent == "base"
+                            else "no body has this name")
+                    raise SceneError(f"bodies[{k}].parent", f"{hint}; earlier bodies: "
+                                     + ", ".join(b.name for b in self.bodies[:k]), body.parent)
+                if p > k:
+                    raise SceneError(f"bodies[{k}].parent", f"body {body.parent!r} comes later (bodies[{p}]): list "
+                                     "every parent before its children (a tree has no cycles)", body.parent)
+            parent = self.bodies[k - 1 if body.parent is None else index[body.parent]]
+            if isinstance(parent, FlexibleBody) and body.mount is not None:
+                tip = np.array([parent.length, 0.0, 0.0])
+                if np.abs(np.asarray(body.mount) - tip).max() > 1e-12 * parent.length:
+                    raise SceneError(f"bodies[{k}].mount", f"parent {parent.name!r} is flexible: it carries bodies "
+                                     f"at its tip only, [{parent.length:g}, 0, 0] (m); leave mount out", body.mount)
 
     def _check_segments(self) -> None:
         """Segmented bodies need exact tip frames and take no actuators or sensors (yet)."""
@@ -1046,7 +1161,10 @@ def _body_from_dict(d: Any, path: str) -> Body:
     kind = check_choice(d["kind"], f"{path}.kind", BODY_KINDS)
     cls = FlexibleBody if kind == "flexible" else RigidBody
     _table(d, path, ("name", "kind") + _keys(cls)[1:])
-    return _make(cls, {k: v for k, v in d.items() if k != "kind"}, path)
+    rest = {k: v for k, v in d.items() if k != "kind"}
+    if "joint" in rest:
+        rest["joint"] = _make(Joint, _table(rest["joint"], f"{path}.joint", _keys(Joint)), f"{path}.joint")
+    return _make(cls, rest, path)
 
 
 def scene_from_dict(d: dict) -> Scene:
@@ -1192,17 +1310,24 @@ def scene_to_dict(scene: Scene) -> dict:
     if b.kind == "free":
         base.update(velocity=list(b.velocity), angular_velocity=list(b.angular_velocity),
                     force=laws(b.force, "base.force"), torque=laws(b.torque, "base.torque"))
+    # the tree form (joints with the bodies) stays the tree form; parent and mount only where given
+    with_bodies = len(scene.bodies) > 1 and all(b.joint is h for b, h in zip(scene.bodies[1:], scene.hinges))
     bodies = []
-    for body in scene.bodies:
+    for k, body in enumerate(scene.bodies):
         kind = "flexible" if isinstance(body, FlexibleBody) else "rigid"
-        bodies.append({"kind": kind, **{f.name: _plain(getattr(body, f.name)) for f in fields(body)}})
+        d = {"kind": kind, **{f.name: _plain(getattr(body, f.name)) for f in fields(body)
+                              if f.name not in ("parent", "mount", "joint")}}
+        d.update({name: _plain(getattr(body, name)) for name in ("parent", "mount") if getattr(body, name) is not None})
+        if with_bodies and k:
+            d["joint"] = joint(body.joint, f"bodies[{k}].joint")
+        bodies.append(d)
     return {
         "name": scene.name,
         "model": {f.name: _plain(getattr(scene.model, f.name)) for f in fields(Model)},
         "solver": {f.name: getattr(scene.solver, f.name) for f in fields(Solver)},
         "base": base,
         "bodies": bodies,
-        "hinges": [joint(h, f"hinges[{k}]") for k, h in enumerate(scene.hinges)],
+        "hinges": [] if with_bodies else [joint(h, f"hinges[{k}]") for k, h in enumerate(scene.hinges)],
         "loads": [{"body": ld.body, "force": _plain(ld.force), "torque": _plain(ld.torque)}
                   for ld in scene.loads],
         "actuators": [{"name": a.name, "body": a.body, "force": _plain(a.force), "torque": _plain(a.torque),

@@ -98,12 +98,16 @@ def expand(scene: Scene) -> tuple[Scene, Segments]:
     back to the bodies of ``scene``."""
     bodies, hinges, first, count = [], [], [], []
     parts: dict[str, list[tuple[str, float]]] = {}  # body -> (segment name, where it starts along the body)
+    # a body mounted on a segmented body sits on its last segment (a tree's parent by name)
+    tip_segment = {b.name: f"{b.name}/{b.segments}" for b in scene.bodies if getattr(b, "segments", 1) > 1}
     for b, body in enumerate(scene.bodies):
         if b > 0:
             hinges.append(scene.hinges[b - 1])
         first.append(len(bodies))
         k = body.segments if isinstance(body, FlexibleBody) else 1
         count.append(k)
+        if body.parent in tip_segment:
+            body = dataclasses.replace(body, parent=tip_segment[body.parent])
         if k == 1:
             bodies.append(body)
             parts[body.name] = [(body.name, 0.0)]
@@ -112,7 +116,9 @@ def expand(scene: Scene) -> tuple[Scene, Segments]:
         parts[body.name] = []
         for j in range(k):
             name = f"{body.name}/{j + 1}"
-            bodies.append(dataclasses.replace(body, name=name, length=length, cells=body.cells // k, segments=1))
+            mounting = {} if j == 0 else dict(parent=None, mount=None, mount_rotation=(0.0, 0.0, 0.0), joint=None)
+            bodies.append(dataclasses.replace(body, name=name, length=length, cells=body.cells // k, segments=1,
+                                              **mounting))
             parts[body.name].append((name, j * length))
             if j < k - 1:
                 hinges.append(Joint(kind="fixed"))

@@ -489,6 +489,7 @@ def describe(scene: Scene) -> str:
                      + (f", from the static equilibrium ({s.load_steps} load increment(s))"
                         if s.initial_state == "static" else ""))
     lines.append(f"base: {scene.base.kind}")
+    parents, tree = scene.parents(), not scene.is_chain()
     n_field = 0
     for b, body in enumerate(scene.bodies):
         if isinstance(body, FlexibleBody):
@@ -506,7 +507,15 @@ def describe(scene: Scene) -> str:
             joint = scene.hinges[b]
             extras = [f"{name}={list(getattr(joint, name))}" for name in ("stiffness", "damping")
                       if any(getattr(joint, name) or ())]
-            lines.append(f"  hinge {b + 2}: {joint.kind}" + (" " + " ".join(extras) if extras else ""))
+            if not tree:
+                where = ""
+            else:  # a tree: where the joint of body b + 2 sits
+                child, carrier = scene.bodies[b + 1], scene.bodies[parents[b + 1]]
+                place = ("tip" if isinstance(carrier, FlexibleBody) else
+                         f"{list(carrier.next_hinge if child.mount is None else child.mount)} m")
+                turned = f", turned by {list(child.mount_rotation)} rad" if any(child.mount_rotation) else ""
+                where = f" of body {b + 2} '{child.name}' on '{carrier.name}' at {place}{turned}"
+            lines.append(f"  hinge {b + 2}: {joint.kind}{where}" + (" " + " ".join(extras) if extras else ""))
     lines.append(f"unknowns: {n_field} interior field values + {lay.nq} global coordinates + {lay.nw} global speeds")
     for slot in lay.slots:
         lines.append(f"  {slot.name}: {slot.kind}, {slot.q.stop - slot.q.start} coordinates, {slot.w.stop - slot.w.start} speeds")

@@ -249,8 +249,8 @@ def _output_rows(system: Plant, ev: _Evaluator) -> tuple[np.ndarray, list[str]]:
             for i in range(slot.q.start, slot.q.stop):
                 rows.append(unit(off[2] + i))
                 names.append(all_names[off[2] + i])
-    # inertial tip positions (the results' tip_position: each body's outboard hinge point, the last
-    # body's end point): central differences of the kinematics in the coordinates
+    # inertial tip positions (the results' tip_position: each body's far end, a flexible body's tip or
+    # a rigid body's next hinge): central differences of the kinematics in the coordinates
     outputs = system.outputs()
     gq = system.u.gq
     base = gq.x.array.copy()
@@ -262,7 +262,7 @@ def _output_rows(system: Plant, ev: _Evaluator) -> tuple[np.ndarray, list[str]]:
         for sign in (1.0, -1.0):
             gq.x.array[:] = base
             gq.x.array[i] += sign * h
-            values.append(outputs.points()[0][1:].ravel())
+            values.append(outputs.points()[1].ravel())
         jac[:, off[2] + i] = (values[0] - values[1]) / (2 * h)
     gq.x.array[:] = base
     for b, body in enumerate(scene.bodies):

@@ -45,7 +45,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import forms
-from .bodies import ROOT, U_X, BodyMesh, build_body_mesh, end_dofs
+from .bodies import ROOT, U_X, BodyMesh, NodalAverage, build_body_mesh, end_dofs
 from .chain import exact_frames_matter
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
 from .rotations import quaternion_rate
@@ -54,10 +54,15 @@ from .scene import RigidBody, Scene
 
 # These forms are large and evaluated at a handful of quadrature points: the C
 # compiler's optimiser costs far more at JIT time than it saves at run time.
-JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_CFLAGS", "-O0 -g0").split()}
+# A process that finds another compiling the same form waits for it (FFCx's default of 10 s is
+# far less than a large form takes: two test workers or two runs building one scene failed with
+# "JIT compilation timed out"); an hour, then FFCx's own error.
+JIT_WAIT_S = 3600
+JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_CFLAGS", "-O0 -g0").split(), "timeout": JIT_WAIT_S}
 # The residual is evaluated several times per step, the Jacobian rarely (modified
 # Newton): the residual forms are smaller and worth the optimiser.
-RESIDUAL_JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_RESIDUAL_CFLAGS", "-O2 -g0").split()}
+RESIDUAL_JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_RESIDUAL_CFLAGS", "-O2 -g0").split(),
+                        "timeout": JIT_WAIT_S}
 
 
 @dataclass
@@ -499,22 +504,23 @@ class WholeChainOutputs:
 
         self.system, self.comm = system, system.comm
         scene, msh = system.scene, system.bm.mesh
-        self.energy_forms = [fem.form(f) for f in (system.T, system.V, system.power)]
-        self.potential_form = None if system.potential is None else fem.form(system.potential)
+        wait = {"timeout": JIT_WAIT_S}
+        self.energy_forms = [fem.form(f, jit_options=wait) for f in (system.T, system.V, system.power)]
+        self.potential_form = None if system.potential is None else fem.form(system.potential, jit_options=wait)
         # the dissipation function R is half the dissipated power
-        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
-        self.momentum_forms = [fem.form(f) for f in system.momentum_forms]
-        # globals-only outputs: hinge points, end point, C1, base velocities
+        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation, jit_options=wait)
+        self.momentum_forms = [fem.form(f, jit_options=wait) for f in system.momentum_forms]
+        # globals-only outputs: the bodies' origins and far ends, C1, base velocities
         frames = system.frames
         points = [fr.R_o for fr in frames]
-        last = len(scene.bodies) - 1
-        points.append(frames[last].R_o + ufl.dot(frames[last].A.T, tip_offset(scene.bodies[last], system.globals, last)))
+        points += [fr.R_o + ufl.dot(fr.A.T, tip_offset(body, system.globals, b))
+                   for b, (fr, body) in enumerate(zip(frames, scene.bodies))]
         A1 = frames[0].A
         items = [p[k] for p in points for k in range(3)]
         items += [A1[i, j] for i in range(3) for j in range(3)]
         items += [frames[0].V_o[k] for k in range(3)] + [frames[0].Omega_r[k] for k in range(3)]
         self._n_points = len(points)
-        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]))
+        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]), jit_options=wait)
         n_local = msh.topology.index_map(1).size_local
         self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
         # centreline of the flexible bodies: R_oi + A_i^T (r + u(x))
@@ -529,11 +535,14 @@ class WholeChainOutputs:
                 f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
                 along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
                 pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
-                self.centre_exprs.append((fem.Expression(pos, nodes), system.bm.cells[b]))
+                self.centre_exprs.append((fem.Expression(pos, nodes, jit_options=wait), system.bm.cells[b]))
                 sec = system.constant_section(forms.section(body, scene.model))
                 forces, moments = forms.section_resultants(sec, f, df, scene.model.geometric_stiffening)
-                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes),
+                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes, jit_options=wait),
                                          system.bm.cells[b]))
+        flexible = [cells for _, cells in self.loads_exprs]
+        self._loads_average = NodalAverage(self.loads, np.concatenate(flexible).astype(np.int32) if flexible
+                                           else np.zeros(0, dtype=np.int32))
 
     def _scalar(self, form) -> float:
         return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
@@ -552,13 +561,14 @@ class WholeChainOutputs:
         return np.array([self._scalar(f) for f in self.momentum_forms])
 
     def points(self):
-        """(hinge points and end point (N + 1, 3), C_1, V_o1, omega_1), or None on a rank without cells."""
+        """(origins (N, 3), far ends (N, 3), C_1, V_o1, omega_1), or None on a rank without cells."""
         if not len(self._eval_cells):
             return None
         values = self.global_expr.eval(self.system.bm.mesh, self._eval_cells).ravel()
         n = self._n_points
-        return (values[:3 * n].reshape(n, 3), values[3 * n:3 * n + 9].reshape(3, 3), values[3 * n + 9:3 * n + 12],
-                values[3 * n + 12:3 * n + 15])
+        points = values[:3 * n].reshape(n, 3)
+        return (points[:n // 2], points[n // 2:], values[3 * n:3 * n + 9].reshape(3, 3),
+                values[3 * n + 9:3 * n + 12], values[3 * n + 12:3 * n + 15])
 
     def centreline(self) -> fem.Function:
         for expr, cells in self.centre_exprs:
@@ -568,5 +578,5 @@ class WholeChainOutputs:
     def section_loads(self) -> fem.Function:
         """Section forces and moments at the flexible bodies' nodes (see BodyOutputs.section_loads)."""
         for expr, cells in self.loads_exprs:
-            self.loads.interpolate(expr, cells0=cells)
-        return self.loads
+            self._loads_average.cellwise.interpolate(expr, cells0=cells)
+        return self._loads_average()

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dolfmb.laws import TimeLaw
-from dolfmb.scene import Base, FlexibleBody, Joint, RigidBody, Scene, Solver
+from dolfmb.expressions import parse_expression
+from dolfmb.scene import Base, DistributedLoad, FlexibleBody, Joint, Model, RigidBody, Scene, Solver
 
 
 def aluminium_bar(name: str, length: float, cells: int = 2, E: float = 1e8, degree: int = 2, **kw) -> FlexibleBody:
@@ -119,3 +120,60 @@ def four_link_arm(dt: float, t_end: float, method: str = "alpha") -> Scene:
     scene.hinges = scene.hinges + [Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.2, -0.1)),
                                    Joint(kind="revolute", axes=((0, 1, 0),), angles=(0.2,))]
     return scene
+
+
+def free_tree(dt: float, t_end: float, method: str = "midpoint", E: float = 1e9, cells: int = 2,
+              tip_frames: str = "exact", full: bool = True) -> Scene:
+    """A free-floating tree (issue 11): a rigid hub with three flexible appendages at different
+    mounts - a spherical joint, a revolute joint on a mount turned by 180 degrees about z and a
+    fixed joint on a mount turned by -90 degrees about y (a boom) -
+    and a rigid tip mass on a universal joint at the tip of the second appendage; rigid and
+    elastic initial velocities, no load. The joints are given with the bodies (the tree form).
+    ``full=False``: the hub and the first two appendages only (small whole-chain forms)."""
+    hub = RigidBody(name="hub", mass=20.0, com=(0.05, 0.02, -0.01),
+                    inertia=((2.0, 0.1, 0.0), (0.1, 3.0, 0.05), (0.0, 0.05, 2.5)))
+    bodies = [
+        hub,
+        aluminium_bar("array_a", 1.0, cells, E, parent="hub", mount=(0.3, 0.0, 0.0),
+                      joint=Joint(kind="spherical", rotation=(0.1, 0.2, -0.3), angular_velocity=(0.5, 0.2, -0.4)),
+                      initial_velocity=(0.05, -0.02, 0.1, 0.0, 0.0)),
+        aluminium_bar("array_b", 0.8, cells, E, parent="hub", mount=(-0.3, 0.05, 0.0),
+                      mount_rotation=(0.0, 0.0, 3.141592653589793),
+                      joint=Joint(kind="revolute", axes=((0, 1, 0),), angles=(0.3,), rates=(0.7,)),
+                      initial_velocity=(0.0, 0.03, 0.0, 0.02, 0.0)),
+        aluminium_bar("boom", 0.6, cells, E, parent="hub", mount=(0.0, 0.0, 0.25),
+                      mount_rotation=(0.0, -1.5707963267948966, 0.0), joint=Joint(kind="fixed"),
+                      initial_velocity=(0.02, 0.0, 0.0, 0.0, 0.05)),
+        RigidBody(name="tip_mass", parent="array_b", mass=0.05, com=(0.02, 0.0, 0.0),
+                  inertia=((1e-5, 0.0, 0.0), (0.0, 2e-5, 0.0), (0.0, 0.0, 2e-5)),
+                  joint=Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.3, -0.2), rates=(0.7, -0.5))),
+    ]
+    base = Base(kind="free", velocity=(0.1, -0.2, 0.05), angular_velocity=(0.3, -0.5, 0.8))
+    bodies = bodies if full else bodies[:3]
+    return Scene(name="free tree", model=Model(tip_frames=tip_frames),
+                 solver=Solver(t_end=t_end, dt=dt, method=method, rho_inf=0.8), base=base, bodies=bodies)
+
+
+def fork(dt: float, t_end: float, method: str = "alpha", full: bool = True) -> Scene:
+    """A tree on a flexible trunk (issue 11): a revolute base, a flexible trunk carrying two flexible
+    branches at its tip (a revolute joint, and a spherical one on a mount turned 90 degrees about x),
+    the second branch carrying a rigid hub that carries a third branch at a mount off its axis; hinge
+    torques, a hinge spring and a distributed load on one branch. ``full=False``: the trunk and its two
+    branches only (small whole-chain forms)."""
+    trunk = aluminium_bar("trunk", 1.0, 2, 1e9, initial_velocity=(0.03, -0.01, 0.02, 0.0, 0.01))
+    left = aluminium_bar("left", 0.7, 2, 1e9, parent="trunk",
+                         joint=Joint(kind="revolute", axes=((0, 0, 1),), angles=(0.5,), rates=(-0.4,),
+                                     torques=(TimeLaw(law="sinusoid", amplitude=0.05, frequency=2.0),),
+                                     stiffness=(0.3,)))
+    right = aluminium_bar("right", 0.6, 2, 1e9, parent="trunk", mount_rotation=(1.5707963267948966, 0.0, 0.0),
+                          joint=Joint(kind="spherical", rotation=(0.0, 0.0, -0.6), angular_velocity=(0.1, -0.2, 0.3)))
+    hub = RigidBody(name="hub", parent="right", mass=0.2, com=(0.03, 0.01, 0.0),
+                    inertia=((1e-4, 0.0, 0.0), (0.0, 2e-4, 0.0), (0.0, 0.0, 2e-4)), next_hinge=(0.05, 0.0, 0.0),
+                    joint=Joint(kind="fixed", rotation=(0.0, 0.2, 0.0)))
+    twig = aluminium_bar("twig", 0.4, 2, 1e9, parent="hub", mount=(0.02, 0.04, 0.0), mount_rotation=(0.0, 0.0, 0.8),
+                         joint=Joint(kind="revolute", axes=((0, 1, 0),), angles=(-0.2,), rates=(0.5,)))
+    base = Base(kind="revolute", joint=Joint(kind="revolute", axes=((0, 1, 0),), angles=(0.2,), rates=(0.3,),
+                                             torques=(TimeLaw(law="constant", value=0.02),)))
+    loads = [DistributedLoad(body="left", force=(0.0, parse_expression("0.2*sin(5*t)*x"), 0.05))]
+    return Scene(name="fork", model=Model(tip_frames="paper"), solver=Solver(t_end=t_end, dt=dt, method=method),
+                 base=base, bodies=[trunk, left, right, hub, twig] if full else [trunk, left, right], loads=loads)

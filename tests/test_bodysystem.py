@@ -67,6 +67,9 @@ CASES = {  # (scene, midpoint?): the midpoint cases share their old forms with t
     "spin": (lambda: golden_scenes()["spin"], False),
     "hub_gravity": (hub_with_gravity, False),
     "mixed": (lambda: paper_frames(mixed_chain()), False),
+    # trees (issue 11): a free rigid hub with three appendages and a tip mass; a flexible trunk forking
+    "free_tree": (lambda: scenes.free_tree(1e-3, 1e-3, tip_frames="paper", full=False), True),
+    "fork": (lambda: scenes.fork(1e-3, 1e-3, full=False), False),
 }
 
 
@@ -169,6 +172,8 @@ RUN_CASES = {  # short runs through simulate(): the integrator and the results r
     "stiff_chain": lambda: golden_scenes()["stiff_chain"],  # alpha, hinge torques
     "spin": lambda: golden_scenes()["spin"],  # alpha, prescribed base
     "all_terms": lambda: paper_frames(scenes.loaded_arm_all_terms(1e-3, 5e-3)),  # gravity, damping, springs, loads
+    "free_tree": lambda: scenes.free_tree(2e-3, 6e-3, tip_frames="paper", full=False),  # a tree: hub, appendages
+    "fork": lambda: scenes.fork(2e-3, 6e-3, full=False),  # a tree on a flexible trunk, alpha
 }
 
 
@@ -256,6 +261,7 @@ LINEAR_CASES = {  # linear models (dolfmb.statespace) on both systems
     "hub": lambda: scenes.hub_with_appendage(1e-3, 0.01),  # rigid hub, hinge torque inputs, base loads
     "all_terms": lambda: paper_frames(scenes.loaded_arm_all_terms(1e-3, 0.01)),  # gravity, damping, springs, actuators
     "stiff_chain": lambda: golden_scenes()["stiff_chain"],  # E = 1e14 Pa: a stiff dF/dy beside dF/d(dy/dt)
+    "fork": lambda: scenes.fork(1e-3, 0.01, full=False),  # a tree: torques, a spring, a load, a forking tip
 }
 
 

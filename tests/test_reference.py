@@ -9,6 +9,11 @@ solve; slenderness limit.
 Rigid chain: closed-form checks, conservation laws, work-energy theorem, and a
 brute-force Lagrangian (material-point kinematics + complex-step derivatives,
 numerical Hessian for M and finite-difference Christoffel terms for c).
+
+Rigid tree: the chain written as a tree; M and c of a branched tree with mount
+offsets, mount rotations and a general rigid body against a body-level
+Lagrangian; conservation and work; mirror symmetry of two children; poses and
+tips against hand-written rotations; input validation.
 """
 
 import warnings
@@ -289,32 +294,42 @@ def brute_kinetic_energy(lengths, mu, Jc, axes, theta, thetadot, ngauss=3):
     return T
 
 
-def brute_mass_matrix(lengths, mu, Jc, axes, theta):
-    """Numerical Hessian of T w.r.t. thetadot (polarization: exact for quadratics)."""
-    N = len(lengths)
+def polarized_hessian(T, N):
+    """M_jk = (T(e_j + e_k) - T(e_j - e_k)) / 2 of a kinetic energy T(thetadot)
+    (polarization: exact for quadratics)."""
     M = np.zeros((N, N))
     E = np.eye(N)
     for j in range(N):
         for k in range(j, N):
-            M[j, k] = M[k, j] = 0.5 * (
-                brute_kinetic_energy(lengths, mu, Jc, axes, theta, E[j] + E[k])
-                - brute_kinetic_energy(lengths, mu, Jc, axes, theta, E[j] - E[k]))
+            M[j, k] = M[k, j] = 0.5 * (T(E[j] + E[k]) - T(E[j] - E[k]))
     return M
 
 
-def brute_bias(lengths, mu, Jc, axes, theta, thetadot, h=2e-3):
-    """c_i = sum_jk (dM_ij/dq_k - 1/2 dM_jk/dq_i) qd_j qd_k, 4th-order FD in q."""
-    N = len(lengths)
+def lagrange_bias(mass, theta, thetadot, h=2e-3):
+    """c = Mdot qd - dT/dq, i.e. c_i = sum_jk (dM_ij/dq_k - 1/2 dM_jk/dq_i) qd_j qd_k,
+    from a mass-matrix function ``mass(q)`` by 4th-order central differences in q."""
     theta = np.asarray(theta, float)
+    N = theta.size
     dM = np.zeros((N, N, N))
     for k in range(N):
         e = np.zeros(N)
         e[k] = h
-        Mf = [brute_mass_matrix(lengths, mu, Jc, axes, theta + s * e) for s in (-2, -1, 1, 2)]
+        Mf = [mass(theta + s * e) for s in (-2, -1, 1, 2)]
         dM[:, :, k] = (Mf[0] - 8 * Mf[1] + 8 * Mf[2] - Mf[3]) / (12 * h)
     qd = np.asarray(thetadot, float)
     return (np.einsum("ijk,j,k->i", dM, qd, qd)
             - 0.5 * np.einsum("jki,j,k->i", dM, qd, qd))
+
+
+def brute_mass_matrix(lengths, mu, Jc, axes, theta):
+    """Numerical Hessian of the material-point T w.r.t. thetadot."""
+    return polarized_hessian(
+        lambda qd: brute_kinetic_energy(lengths, mu, Jc, axes, theta, qd), len(lengths))
+
+
+def brute_bias(lengths, mu, Jc, axes, theta, thetadot, h=2e-3):
+    return lagrange_bias(lambda q: brute_mass_matrix(lengths, mu, Jc, axes, q), theta,
+                         thetadot, h)
 
 
 CHAIN3 = dict(lengths=[1.2, 0.7, 0.9], mu=[2.0, 3.5, 1.5],
@@ -435,3 +450,249 @@ def test_angular_momentum_matches_energy_gradient():
     H = rc.angular_momentum(**CHAIN3_SKEW, theta=th, thetadot=thd)
     M = rc.mass_matrix(**CHAIN3_SKEW, theta=th)
     assert H @ a1 == pytest.approx((M @ thd)[0], rel=1e-13)
+
+
+# ============================================================================ rigid tree
+def _Rz(t):
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _Ry(t):
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _Rx(t):
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+# hub rod on a ground z hinge; child 1 on a skew hinge, child 2 turned 120 deg
+# about z at its mount, grandchild (a general rigid body with a full inertia
+# tensor and an off-axis centre of mass) on child 1, turned 35 deg about (1,1,0)
+_K110 = np.array([[0, 0, 1], [0, 0, -1], [-1, 1, 0]]) / np.sqrt(2)
+_M3 = (np.eye(3) + np.sin(0.61) * _K110 + (1 - np.cos(0.61)) * _K110 @ _K110).T
+TREE4 = dict(lengths=[0.8, 0.7, 0.6, 0.4], mu=[2.5, 1.8, 2.2, 0.0],
+             Jc=[[0.03, 0.02, 0.04], [0.01, 0.02, 0.015], [0.02, 0.01, 0.03], [0, 0, 0]],
+             axes=[[0, 0, 1], [0.2, 1.0, 0.3], [0.3, -0.4, 1.0], [1.0, 0.2, 0.1]],
+             parent=[-1, 0, 0, 1],
+             mounts=[[0, 0, 0], [0.5, 0.1, 0.0], [0.3, -0.2, 0.05], [0.7, 0, 0]],
+             mount_rotations=[np.eye(3), np.eye(3), _Rz(2 * np.pi / 3).T, _M3],
+             bodies=[None, None, None,
+                     {"mass": 0.9, "com": [0.2, 0.05, -0.03],
+                      "inertia": [[0.02, 0.003, -0.001], [0.003, 0.015, 0.002],
+                                  [-0.001, 0.002, 0.01]]}])
+TREE4_RELATED = np.array([[1, 1, 1, 1], [1, 1, 0, 1], [1, 0, 1, 0], [1, 1, 0, 1]], bool)
+
+
+def tree_kinetic_energy(tree, theta, thetadot):
+    """T = sum_i 1/2 m_i |v_ci|^2 + 1/2 w_i . Ic_i w_i from body-level kinematics
+    (Q_i = Q_p M_i^T R_i, O_i = O_p + Q_p r_i), with velocities by complex-step
+    differentiation of O_i + Q_i c_i and Q_i w.r.t. theta."""
+    N = len(tree["lengths"])
+    axes = np.asarray(tree["axes"], float)
+    axes = axes / np.linalg.norm(axes, axis=1)[:, None]
+    props = []                              # (m, com, inertia about com)
+    for i in range(N):
+        b, l, mu, J = tree["bodies"][i], tree["lengths"][i], tree["mu"][i], tree["Jc"][i]
+        if b is None:
+            props.append((mu * l, np.array([l / 2, 0, 0]),
+                          np.diag([J[0] * l, mu * l ** 3 / 12 + J[1] * l,
+                                   mu * l ** 3 / 12 + J[2] * l])))
+        else:
+            props.append((b["mass"], np.asarray(b["com"], float), np.asarray(b["inertia"])))
+
+    def R(a, t):                            # complex-safe Rodrigues
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]], dtype=complex)
+        return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * (K @ K)
+
+    def kin(th):                            # per body (Q_i, centre of mass)
+        Q, O = [], []
+        for i in range(N):
+            p = tree["parent"][i]
+            Qp, Op = (np.eye(3), np.zeros(3)) if p < 0 else (Q[p], O[p])
+            O.append(Op + Qp @ np.asarray(tree["mounts"][i], float))
+            Q.append(Qp @ np.asarray(tree["mount_rotations"][i], float).T @ R(axes[i], th[i]))
+        return [(Q[i], O[i] + Q[i] @ props[i][1]) for i in range(N)]
+
+    h = 1e-30
+    base = kin(np.asarray(theta, complex))
+    dQ, dC = np.zeros((N, 3, 3)), np.zeros((N, 3))
+    for j in range(N):
+        th = np.asarray(theta, complex).copy()
+        th[j] += 1j * h
+        for i, (Q, C) in enumerate(kin(th)):
+            dQ[i] += Q.imag / h * thetadot[j]
+            dC[i] += C.imag / h * thetadot[j]
+    T = 0.0
+    for i in range(N):
+        Om = base[i][0].real.T @ dQ[i]      # body-axis angular-velocity tensor
+        wb = np.array([Om[2, 1], Om[0, 2], Om[1, 0]])
+        m, _, Ic = props[i]
+        T += 0.5 * m * dC[i] @ dC[i] + 0.5 * wb @ Ic @ wb
+    return T
+
+
+def test_tree_in_chain_form_reproduces_chain():
+    """parent = chain, explicit (l_parent, 0, 0) mounts, identity mount
+    rotations and the rods given as general bodies give the chain results."""
+    N = 3
+    ch = CHAIN3_SKEW
+    l, mu = np.asarray(ch["lengths"]), np.asarray(ch["mu"])
+    tree = dict(parent=[-1, 0, 1], mounts=[[0, 0, 0], [l[0], 0, 0], [l[1], 0, 0]],
+                mount_rotations=np.tile(np.eye(3), (N, 1, 1)),
+                bodies=[{"mass": mu[i] * l[i], "com": [l[i] / 2, 0, 0],
+                         "inertia": np.diag(np.array(ch["Jc"][i]) * l[i])
+                         + mu[i] * l[i] ** 3 / 12 * np.diag([0, 1, 1])} for i in range(N)])
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        th, thd, qdd = rng.uniform(-np.pi, np.pi, (3, N))
+        M = rc.mass_matrix(**ch, theta=th)
+        c = rc.bias_forces(**ch, theta=th, thetadot=thd)
+        np.testing.assert_allclose(rc.mass_matrix(**ch, theta=th, **tree), M,
+                                   rtol=0, atol=1e-14 * np.max(np.abs(M)))
+        np.testing.assert_allclose(rc.bias_forces(**ch, theta=th, thetadot=thd, **tree), c,
+                                   rtol=0, atol=1e-14 * np.max(np.abs(c)))
+        # the default tree is the chain, operation for operation
+        assert np.array_equal(rc.mass_matrix(**ch, theta=th, parent=[-1, 0, 1]), M)
+        assert np.array_equal(rc.inverse_dynamics(**ch, theta=th, thetadot=thd, thetaddot=qdd,
+                                                  parent=[-1, 0, 1]),
+                              rc.inverse_dynamics(**ch, theta=th, thetadot=thd, thetaddot=qdd))
+        np.testing.assert_allclose(rc.tip_positions(ch["lengths"], ch["axes"], th,
+                                                    parent=tree["parent"],
+                                                    mounts=tree["mounts"]),
+                                   rc.tip_positions(ch["lengths"], ch["axes"], th), atol=1e-15)
+
+
+def test_tree_mass_matrix_and_bias_against_body_level_lagrangian():
+    N = 4
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        th = rng.uniform(-np.pi, np.pi, N)
+        thd = rng.normal(size=N)
+        M = rc.mass_matrix(**TREE4, theta=th)
+        Mb = polarized_hessian(lambda qd: tree_kinetic_energy(TREE4, th, qd), N)
+        assert np.max(np.abs(M - Mb)) < 1e-10 * np.max(np.abs(M))      # observed ~1e-16
+        assert np.all(np.linalg.eigvalsh(M) > 0)
+        # coupled exactly along the branches: M_ij = 0 iff neither is an ancestor
+        related = np.abs(Mb) > 1e-3 * np.max(np.abs(M))
+        np.testing.assert_array_equal(related, TREE4_RELATED)
+        assert np.all(M[~related] == 0) and np.all(np.abs(Mb[~related]) < 1e-14)
+        T = rc.energy(**TREE4, theta=th, thetadot=thd)
+        assert T == pytest.approx(tree_kinetic_energy(TREE4, th, thd), rel=1e-13)
+        c = rc.bias_forces(**TREE4, theta=th, thetadot=thd)
+        cb = lagrange_bias(lambda q: polarized_hessian(
+            lambda qd: tree_kinetic_energy(TREE4, q, qd), N), th, thd)
+        assert np.max(np.abs(c - cb)) < 1e-7 * np.max(np.abs(cb))        # FD error ~1e-10
+        qdd = rng.normal(size=N)
+        tau = rc.inverse_dynamics(**TREE4, theta=th, thetadot=thd, thetaddot=qdd)
+        np.testing.assert_allclose(tau, M @ qdd + c, rtol=0, atol=1e-13 * np.max(np.abs(tau)))
+        np.testing.assert_allclose(rc.forward_dynamics(**TREE4, theta=th, thetadot=thd, tau=tau),
+                                   qdd, rtol=0, atol=1e-11)
+
+
+def test_tree_conservation_and_work():
+    t = np.linspace(0, 2, 21)
+    th0, thd0 = [0.3, -0.6, 1.0, 0.4], [1.2, -2.0, 2.5, 3.0]
+    th, thd = rc.simulate_chain(**TREE4, theta0=th0, thetadot0=thd0, torque=None, t_eval=t)
+    T = rc.energy(**TREE4, theta=th, thetadot=thd)
+    assert np.max(np.abs(T / T[0] - 1)) < 1e-10
+    # the ground hinge (axis z through the origin) transmits no torque about z
+    H = rc.angular_momentum(**TREE4, theta=th, thetadot=thd)
+    assert np.max(np.abs(H[:, 2] - H[0, 2])) < 1e-10 * np.max(np.abs(H))
+    assert np.ptp(H[:, 0]) > 0.1 * np.max(np.abs(H))        # x, y are not conserved
+    # H_z is the momentum conjugate to theta_0: (M thetadot)_0
+    assert H[9, 2] == pytest.approx((rc.mass_matrix(**TREE4, theta=th[9]) @ thd[9])[0],
+                                    rel=1e-12)
+    assert np.min(np.ptp(thd, axis=0)) > 0.5                 # genuinely nonlinear motion
+    torque = lambda s: np.array([0.5 * np.sin(2 * s), -0.3 + 0.2 * s, 0.4 * np.cos(3 * s),
+                                 0.1 * s])
+    th, thd, W = rc.simulate_chain(**TREE4, theta0=th0, thetadot0=thd0, torque=torque,
+                                   t_eval=t, return_work=True)
+    T = rc.energy(**TREE4, theta=th, thetadot=thd)
+    assert np.max(np.abs(T - T[0] - W)) < 1e-9 * max(1.0, np.max(T))
+    assert np.max(np.abs(W)) > 0.1 * np.max(T)
+
+
+def test_tree_symmetric_children_stay_symmetric():
+    r = 0.4
+    tree = dict(lengths=[0.0, 0.9, 0.9], mu=[0.0, 1.6, 1.6],
+                Jc=[[0, 0, 0], [0.01, 0.02, 0.03], [0.01, 0.02, 0.03]],
+                axes=[[0, 0, 1]] * 3, parent=[-1, 0, 0],
+                mounts=[[0, 0, 0], [r, 0, 0], [-r, 0, 0]],
+                mount_rotations=[np.eye(3), np.eye(3), _Rz(np.pi).T],
+                bodies=[{"mass": 2.0, "com": [0, 0, 0],
+                         "inertia": [[0.3, 0.02, 0], [0.02, 0.4, 0], [0, 0, 0.5]]}, None, None])
+    t = np.linspace(0, 3, 31)
+    th, thd = rc.simulate_chain(**tree, theta0=[0.3, 0.5, 0.5], thetadot0=[1.0, -2.0, -2.0],
+                                torque=lambda s: np.array([np.sin(s), 0, 0]), t_eval=t)
+    assert np.max(np.abs(th[:, 1] - th[:, 2])) < 1e-10
+    assert np.max(np.abs(thd[:, 1] - thd[:, 2])) < 1e-10
+    assert np.ptp(th[:, 1]) > 1.0 and np.ptp(th[:, 0]) > 0.5
+    tips = rc.tip_positions(tree["lengths"], tree["axes"], th, parent=tree["parent"],
+                            mounts=tree["mounts"], mount_rotations=tree["mount_rotations"])
+    np.testing.assert_allclose(tips[:, 2], tips[:, 1] * [-1, -1, 1], atol=1e-10)
+    # without the half turn the second child points the same way: no symmetry
+    tree["mount_rotations"] = None
+    th, _ = rc.simulate_chain(**tree, theta0=[0.3, 0.5, 0.5], thetadot0=[1.0, -2.0, -2.0],
+                              torque=lambda s: np.array([np.sin(s), 0, 0]), t_eval=t)
+    assert np.max(np.abs(th[:, 1] - th[:, 2])) > 0.1
+
+
+def test_tree_poses_hand_computed():
+    """Hub (z hinge) with child 1 on a y hinge at (l0, 0, 0), child 2 on a z
+    hinge in a frame turned +90 deg about x at m2, grandchild on an x hinge at
+    the far end of child 2."""
+    l = [1.0, 0.6, 0.5, 0.3]
+    axes = [[0, 0, 1], [0, 1, 0], [0, 0, 1], [1, 0, 0]]
+    parent = [-1, 0, 0, 2]
+    m1, m2 = np.array([1.0, 0, 0]), np.array([0.3, 0.2, -0.1])
+    mounts = [[0, 0, 0], m1, m2, [l[2], 0, 0]]
+    mrot = [np.eye(3), np.eye(3), _Rx(np.pi / 2).T, np.eye(3)]
+    t0, t1, t2, t3 = th = np.array([0.7, -0.4, 1.1, 0.9])
+    Q, O = rc.body_poses(l, axes, th, parent=parent, mounts=mounts, mount_rotations=mrot)
+    Qref = [_Rz(t0), _Rz(t0) @ _Ry(t1), _Rz(t0) @ _Rx(np.pi / 2) @ _Rz(t2),
+            _Rz(t0) @ _Rx(np.pi / 2) @ _Rz(t2) @ _Rx(t3)]
+    np.testing.assert_allclose(Q, Qref, atol=1e-15)
+    c0, s0, c1, s1, c2, s2 = np.cos(t0), np.sin(t0), np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
+    O2 = np.array([0.3 * c0 - 0.2 * s0, 0.3 * s0 + 0.2 * c0, -0.1])
+    x2 = np.array([c0 * c2, s0 * c2, s2])                # body-2 x axis = Rz Rx90 (c2, s2, 0)
+    tips_ref = [l[0] * np.array([c0, s0, 0]),
+                np.array([c0, s0, 0]) + l[1] * np.array([c0 * c1, s0 * c1, -s1]),
+                O2 + l[2] * x2,
+                O2 + (l[2] + l[3]) * x2]                 # x hinge: grandchild stays along x2
+    np.testing.assert_allclose(O, [[0, 0, 0], [c0, s0, 0], O2, O2 + l[2] * x2], atol=1e-15)
+    tips = rc.tip_positions(l, axes, th, parent=parent, mounts=mounts, mount_rotations=mrot)
+    np.testing.assert_allclose(tips, tips_ref, atol=1e-15)
+    # default mounts: (l_parent, 0, 0), the ground hinge at the origin
+    tips = rc.tip_positions(l, axes, np.array([th, 2 * th]), parent=parent)
+    for k, s in enumerate((1, 2)):
+        Qs = [_Rz(s * t0), _Rz(s * t0) @ _Ry(s * t1), _Rz(s * t0) @ _Rz(s * t2)]
+        tip0 = l[0] * Qs[0][:, 0]
+        tip2 = tip0 + l[2] * Qs[2][:, 0]
+        ref = [tip0, tip0 + l[1] * Qs[1][:, 0], tip2, tip2 + l[3] * Qs[2][:, 0]]
+        np.testing.assert_allclose(tips[k], ref, atol=1e-15)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(parent=[-1, 0, 2]), r"parent\[2\] = 2"),
+    (dict(parent=[0, 0, 1]), r"parent\[0\] = 0"),
+    (dict(parent=[-1, 0]), "parent must be 3 integers"),
+    (dict(parent=[-1, 0.5, 1]), "parent must be 3 integers"),
+    (dict(mounts=[[0, 0, 0], [1, 0, 0]]), r"mounts must be a finite \(3, 3\) array"),
+    (dict(mount_rotations=np.eye(3)), r"mount_rotations must be a finite \(3, 3, 3\)"),
+    (dict(mount_rotations=[np.eye(3), 2 * np.eye(3), np.eye(3)]), r"mount_rotations\[1\]"),
+    (dict(mount_rotations=[np.eye(3), np.diag([1, 1, -1]), np.eye(3)]), r"mount_rotations\[1\]"),
+    (dict(bodies=[None, None]), "bodies must have one entry"),
+    (dict(bodies=[None, {"mass": 1.0, "com": [0, 0, 0]}, None]), r"bodies\[1\] must be None"),
+    (dict(bodies=[None, None, {"mass": -1.0, "com": [0, 0, 0], "inertia": np.eye(3)}]),
+     r"bodies\[2\]\['mass'\]"),
+    (dict(bodies=[None, None, {"mass": 1.0, "com": [0, 0], "inertia": np.eye(3)}]),
+     r"bodies\[2\]\['com'\]"),
+    (dict(bodies=[{"mass": 1.0, "com": [0, 0, 0], "inertia": [[1, 2, 0], [0, 1, 0], [0, 0, 1]]},
+                  None, None]), r"bodies\[0\]\['inertia'\]"),
+])
+def test_tree_input_validation(kw, match):
+    with pytest.raises(ValueError, match=match):
+        rc.mass_matrix(**CHAIN3, theta=np.zeros(3), **kw)

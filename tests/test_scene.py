@@ -325,7 +325,7 @@ BROKEN = [
     (_set(["bodies", 0, "lenght"], 1.0),
      "bodies[0].lenght: unknown key; allowed: name, kind, length, cells, degree, rho, E, G, A, J, "
      "Iy, Iz, ky, kz, kx, Jxx, Jyy, Jzz, initial_displacement, initial_velocity, mass_damping, "
-     "stiffness_damping, segments"),
+     "stiffness_damping, segments, parent, mount, mount_rotation, joint"),
     (_set(["base", "kind"], "hing"),
      "base.kind = 'hing': must be one of clamped, revolute, universal, spherical, prescribed, free"),
     (_set(["hinges", 0], {"kind": "universal", "axes": [[0, 0, 1], [0, 1, 1]]}),
@@ -338,7 +338,8 @@ BROKEN = [
      "base.attitude = [[1, 0, 0], [0, 1, 0], [0, 0, -1]]: must be a rotation matrix "
      "(orthonormal, det +1, tol 1e-9)"),
     (_set(["hinges"], []),
-     "hinges: 0 given but 2 bodies need exactly 1 (hinge k joins body k to body k+1)"),
+     "hinges: 0 given but 2 bodies need exactly 1 (hinge k is the joint of body k+1 with its parent; or give "
+     "each body after the first its joint)"),
     (_set(["loads", 0, "body"], "r"),
      "loads[0].body = 'r': must name a flexible body; flexible bodies: a"),
     (_set(["loads", 0, "force"], [0, "__import__('os').system('ls')", 0]),
