@@ -14,7 +14,10 @@ body-1 axes; ``kinetic``, ``strain`` (elastic), ``potential`` (gravity and hinge
 springs), ``work`` (of the applied loads), ``dissipated`` (by damping) (n_t) J:
 kinetic + strain + potential - work + dissipated is conserved; ``linear_momentum``
 (n_t, 3) N s and ``angular_momentum`` (n_t, 3) N m s, inertial, about the
-origin; ``centreline`` (n_t, n_pts, 3) m with ``centreline_body`` (n_pts).
+origin; ``centreline`` (n_t, n_pts, 3) m with ``centreline_body`` (n_pts), and at the same
+rows ``centreline_u`` m and ``centreline_psi`` rad (the elastic fields, body axes; zero for rigid
+bodies), ``centreline_rigid`` m (the rigid chain: every elastic coordinate zero, the hinge and base
+coordinates kept), ``section_forces`` N and ``section_moments`` N m (body axes).
 :func:`dolfmb.simulate.simulate` adds the cost of the run to the metadata
 (0-d arrays, see :class:`dolfmb.simulate.RunCost`): ``cost_build_s``,
 ``cost_steps_s``, ``cost_solve_s`` s and the counts ``cost_steps``,
@@ -228,7 +231,11 @@ class Recorder:
         body_of = np.full(n_owned, -1)
         for b, x0 in system.bm.offsets.items():
             body_of[(X >= x0 - 1e-12) & (X <= x0 + scene.bodies[b].length + 1e-12)] = b
-        self._n_owned = n_owned
+        self._n_owned, self._body_of = n_owned, body_of
+        #: the tip coordinates of the flexible bodies in gq (zeroed for the rigid chain)
+        self._tip_q = np.array([i for b, body in enumerate(scene.bodies) if isinstance(body, FlexibleBody)
+                                for i in range(system.layout.get(f"tip{b + 1}").q.start,
+                                               system.layout.get(f"tip{b + 1}").q.stop)], dtype=int)
         gathered = self.comm.gather((X, body_of), root=0)
         #: sub-structuring (dolfmb.segments): the map from the simulated segments to the scene's bodies
         self.segments = getattr(system, "segments", None)
@@ -320,6 +327,7 @@ class Recorder:
         system, scene = self.system, self.system.scene
         u, lay = system.u, system.layout
         out = self.outputs
+        rigid_centre, rigid_gvals = self._rigid_chain()  # first: what follows evaluates the restored state
         kinetic, strain, potential = out.energies()
         momenta = out.momenta()
         gvals = out.points()
@@ -327,26 +335,25 @@ class Recorder:
         owned = out.centreline().x.array.reshape(-1, 3)[: self._n_owned]
         centre_parts = self.comm.gather(owned, root=0)
         loads_parts = self.comm.gather(out.section_loads().x.array.reshape(-1, 6)[: self._n_owned], root=0)
+        fields_parts = self.comm.gather(self._elastic_fields(), root=0)
         gvals_all = self.comm.gather(gvals, root=0)
+        rigid_parts = self.comm.gather(rigid_centre, root=0)
+        rigid_gvals_all = self.comm.gather(rigid_gvals, root=0)
         if self.comm.rank != 0:
             if self.path is not None:
                 self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
             return
         points, A1, V1, W1 = next(v for v in gvals_all if v is not None)
-        centre = np.concatenate(centre_parts)[self._order]
-        section = np.concatenate(loads_parts)[self._order]
-        pts, loads = [], []
-        for kind, b in self._centre_layout:
-            pts.append(points[b: b + 2] if kind == "rigid" else centre[self._body_sorted == b])
-            loads.append(np.zeros((2, 6)) if kind == "rigid" else section[self._body_sorted == b])  # no sections
-        loads = np.concatenate(loads)
+        rigid_points = next(v for v in rigid_gvals_all if v is not None)
+        pts = self._along(np.concatenate(centre_parts), lambda b: points[b: b + 2])
+        loads = self._along(np.concatenate(loads_parts), lambda b: np.zeros((2, 6)))  # no sections
+        fields = self._along(np.concatenate(fields_parts), lambda b: np.zeros((2, 6)))
+        rigid = self._along(np.concatenate(rigid_parts), lambda b: rigid_points[b: b + 2])
         N = len(scene.bodies)
         tip_u, tip_psi = np.zeros((N, 3)), np.zeros((N, 3))
         for b, body in enumerate(scene.bodies):
             if isinstance(body, FlexibleBody):
-                slot = lay.get(f"tip{b + 1}")
-                vals = np.zeros(U_X + 1)
-                vals[list(slot.components)] = u.gq.x.array[slot.q]
+                vals = self._tip_values(b)
                 tip_u[b] = [vals[U_X], vals[0], vals[1]]
                 tip_psi[b] = vals[2:U_X]
         angles, rates = [], []
@@ -361,7 +368,8 @@ class Recorder:
             "kinetic": kinetic, "strain": strain, "potential": potential, "work": self.work,
             "dissipated": self.dissipated,
             "linear_momentum": momenta[:3], "angular_momentum": momenta[3:],
-            "centreline": np.concatenate(pts),
+            "centreline": pts, "centreline_u": fields[:, :3], "centreline_psi": fields[:, 3:],
+            "centreline_rigid": rigid,
             "section_forces": loads[:, :3], "section_moments": loads[:, 3:],
         }
         if self.segments is not None:
@@ -370,6 +378,52 @@ class Recorder:
             self.data.setdefault(key, []).append(np.asarray(value, dtype=float))
         if self.path is not None:
             self.flush(write=time.perf_counter() - self._last_flush >= self.flush_seconds)
+
+    def _along(self, gathered: np.ndarray, rigid_rows) -> np.ndarray:
+        """Rows of the centreline channels from the gathered owned node values (rank 0): each flexible
+        body's nodes in order of x, ``rigid_rows(b)`` (2 rows) for a rigid body."""
+        values = gathered[self._order]
+        return np.concatenate([rigid_rows(b) if kind == "rigid" else values[self._body_sorted == b]
+                               for kind, b in self._centre_layout])
+
+    def _tip_values(self, b: int) -> np.ndarray:
+        """The tip values of flexible body ``b`` in the field order of :mod:`dolfmb.bodies` (U_X + 1 entries,
+        zero for fields the model has not)."""
+        slot = self.system.layout.get(f"tip{b + 1}")
+        vals = np.zeros(U_X + 1)
+        vals[list(slot.components)] = self.system.u.gq.x.array[slot.q]
+        return vals
+
+    def _elastic_fields(self) -> np.ndarray:
+        """(u_x, u_y, u_z, psi_x, psi_y, psi_z) at the owned centreline nodes (m, rad; body axes): the
+        nodal values of the fields, interior part plus tip basis times tip value (:mod:`dolfmb.bodies`;
+        the field space has the centreline space's nodes)."""
+        nf = self.system.bm.n_fields
+        interior = self.system.u.fq.x.array.reshape(-1, nf)[: self._n_owned]
+        phi = self.system.bm.tip_basis.x.array[: self._n_owned]
+        tips = np.zeros((self._n_owned, U_X + 1))
+        for b in np.unique(self._body_of[self._body_of >= 0]):
+            tips[self._body_of == b] = self._tip_values(int(b))
+        f = np.zeros((self._n_owned, U_X + 1))
+        f[:, :nf] = interior
+        f += phi[:, None] * tips
+        return np.column_stack([f[:, U_X], f[:, :U_X]])
+
+    def _rigid_chain(self):
+        """The owned centreline nodes and the hinge points (or None) of the rigid chain: the state with
+        every elastic coordinate (interior fields, tip values) set to zero, the hinge and base
+        coordinates kept; the state is restored before this returns."""
+        fq, gq = self.system.u.fq.x.array, self.system.u.gq.x.array
+        saved_fq, saved_tips = fq.copy(), gq[self._tip_q].copy()
+        try:
+            fq[:] = 0.0
+            gq[self._tip_q] = 0.0
+            centre = self.outputs.centreline().x.array.reshape(-1, 3)[: self._n_owned].copy()
+            points = self.outputs.points()
+            return centre, None if points is None else points[0].copy()
+        finally:
+            fq[:] = saved_fq
+            gq[self._tip_q] = saved_tips
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.array(v) for k, v in self.data.items()}

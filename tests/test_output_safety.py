@@ -35,7 +35,8 @@ MARKER_KEYS = {"format", "complete", "scene_sha256"}
 #: channels with one row per output time (README, "Results NPZ")
 TIME_CHANNELS = {"t", "tip_u", "tip_psi", "tip_position", "joint_angles", "joint_rates", "base_position",
                  "base_velocity", "base_angular_velocity", "C1", "kinetic", "strain", "potential", "work",
-                 "dissipated", "linear_momentum", "angular_momentum", "centreline", "section_forces", "section_moments"}
+                 "dissipated", "linear_momentum", "angular_momentum", "centreline", "section_forces", "section_moments",
+                 "centreline_u", "centreline_psi", "centreline_rigid"}
 
 
 def bar_toml(name: str, t_end: float, output_every: int = 1, torque: float = 0.1) -> str:
