@@ -301,6 +301,87 @@ def _set_offscreen_env() -> None:
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 
+def _extent(all_points: np.ndarray) -> tuple[float, tuple[float, ...]]:
+    """Tube radius (1 % of the span of ``all_points``) and camera bounds with a margin for the tubes."""
+    lo, hi = all_points.min(axis=0), all_points.max(axis=0)
+    span = float(np.linalg.norm(hi - lo)) or 1.0
+    radius = 0.01 * span
+    # a little margin so that tubes and the ground marker are not cut off
+    pad = 3.0 * radius
+    return radius, (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad, lo[2] - pad, hi[2] + pad)
+
+
+def _plotter(window_size: tuple[int, int]):
+    """An off-screen pyvista plotter with a white background."""
+    _set_offscreen_env()
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    plotter = pv.Plotter(off_screen=True, window_size=[int(window_size[0]), int(window_size[1])])
+    plotter.set_background("white")
+    return plotter
+
+
+def _draw_chain(plotter, shown: np.ndarray, slices: list[np.ndarray], names: list[str], radius: float,
+                base: np.ndarray, reference: np.ndarray | None = None, scalars: np.ndarray | None = None,
+                bar: dict | None = None) -> None:
+    """Add the chain to ``plotter``: each body's points ``shown`` (n_pts, 3) as a tube, coloured by body
+    (with a legend) or by ``scalars`` (n_pts) with ``bar`` = {"title", "cmap", "clim"}, a dark sphere at
+    each body's hinge, a dark cube at the ground hinge ``base`` and ``reference`` (n_pts, 3) as thin
+    grey lines."""
+    import pyvista as pv
+
+    if reference is not None:
+        for idx in slices:
+            if idx.size >= 2:
+                plotter.add_mesh(_polyline(reference[idx]), color="#9a9a9a", line_width=2)
+    legend = []
+    bar_shown = False
+    for b, idx in enumerate(slices):
+        if idx.size < 2:
+            continue
+        tube = _polyline(shown[idx])
+        if scalars is not None:
+            tube.point_data[bar["title"]] = scalars[idx]
+            plotter.add_mesh(
+                tube.tube(radius=radius, n_sides=24),
+                scalars=bar["title"],
+                cmap=bar["cmap"],
+                clim=bar["clim"],
+                smooth_shading=True,
+                show_scalar_bar=not bar_shown,
+                scalar_bar_args={
+                    "title": bar["title"],
+                    "color": "black",
+                    "vertical": False,
+                    "position_x": 0.3,
+                    "position_y": 0.04,
+                    "width": 0.4,
+                    "height": 0.07,
+                    "fmt": "%.3g",
+                },
+            )
+            bar_shown = True
+        else:
+            colour = _body_colour(b)
+            plotter.add_mesh(tube.tube(radius=radius, n_sides=24), color=colour, smooth_shading=True)
+            legend.append([names[b] if b < len(names) else f"body {b}", colour])
+        # hinge of the body
+        plotter.add_mesh(pv.Sphere(radius=1.4 * radius, center=shown[idx[0]]), color="#404040")
+
+    # ground marker at the base hinge
+    plotter.add_mesh(pv.Cube(center=base, x_length=5 * radius, y_length=5 * radius, z_length=5 * radius),
+                     color="#303030")
+
+    if legend:
+        longest = max(len(name) for name, _ in legend)
+        size = (min(0.5, 0.02 + 0.014 * longest), min(0.5, 0.045 * len(legend)))
+        box = plotter.add_legend(legend, bcolor="#f2f2f2", border=True, face="rectangle", size=size)
+        # inset from the corner (pyvista puts it flush with the window edge)
+        box.SetPosition(1.0 - size[0] - 0.02, 1.0 - size[1] - 0.08)
+        box.SetPosition2(*size)
+
+
 def render_chain(
     npz_path: PathLike,
     png_path: PathLike,
@@ -342,74 +423,17 @@ def render_chain(
     shown = _exaggerate(x, offsets, slices, float(scale))
 
     all_points = np.concatenate([centreline.reshape(-1, 3), shown])
-    lo, hi = all_points.min(axis=0), all_points.max(axis=0)
-    span = float(np.linalg.norm(hi - lo)) or 1.0
-    radius = 0.01 * span
-    # a little margin so that tubes and the ground marker are not cut off
-    pad = 3.0 * radius
-    bounds = (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad, lo[2] - pad, hi[2] + pad)
+    radius, bounds = _extent(all_points)
+    deflection_mm = 1e3 * np.linalg.norm(offsets, axis=1)
+    bar = ({"title": "elastic deflection [mm]", "cmap": "viridis", "clim": [0.0, float(deflection_mm.max()) or 1.0]}
+           if color_by == "deflection" else None)
+    base = centreline[0][slices[0][0]] if slices and slices[0].size else all_points.min(axis=0)
 
-    _set_offscreen_env()
-    import pyvista as pv
-
-    pv.OFF_SCREEN = True
-    plotter = pv.Plotter(off_screen=True, window_size=[int(window_size[0]), int(window_size[1])])
+    plotter = _plotter(window_size)
     try:
-        plotter.set_background("white")
-
         # reference: the chain at t = 0, thin grey
-        for idx in slices:
-            if idx.size >= 2:
-                plotter.add_mesh(_polyline(centreline[0][idx]), color="#9a9a9a", line_width=2)
-
-        deflection_mm = 1e3 * np.linalg.norm(offsets, axis=1)
-        clim = [0.0, float(deflection_mm.max()) or 1.0]
-        legend = []
-        bar_shown = False
-        for b, idx in enumerate(slices):
-            if idx.size < 2:
-                continue
-            tube = _polyline(shown[idx])
-            if color_by == "deflection":
-                tube.point_data["elastic deflection [mm]"] = deflection_mm[idx]
-                plotter.add_mesh(
-                    tube.tube(radius=radius, n_sides=24),
-                    scalars="elastic deflection [mm]",
-                    cmap="viridis",
-                    clim=clim,
-                    smooth_shading=True,
-                    show_scalar_bar=not bar_shown,
-                    scalar_bar_args={
-                        "title": "elastic deflection [mm]",
-                        "color": "black",
-                        "vertical": False,
-                        "position_x": 0.3,
-                        "position_y": 0.04,
-                        "width": 0.4,
-                        "height": 0.07,
-                        "fmt": "%.3g",
-                    },
-                )
-                bar_shown = True
-            else:
-                colour = _body_colour(b)
-                plotter.add_mesh(tube.tube(radius=radius, n_sides=24), color=colour, smooth_shading=True)
-                legend.append([names[b] if b < len(names) else f"body {b}", colour])
-            # hinge of the body
-            plotter.add_mesh(pv.Sphere(radius=1.4 * radius, center=shown[idx[0]]), color="#404040")
-
-        # ground marker at the base hinge
-        base = centreline[0][slices[0][0]] if slices and slices[0].size else lo
-        plotter.add_mesh(pv.Cube(center=base, x_length=5 * radius, y_length=5 * radius, z_length=5 * radius),
-                         color="#303030")
-
-        if legend:
-            longest = max(len(name) for name, _ in legend)
-            size = (min(0.5, 0.02 + 0.014 * longest), min(0.5, 0.045 * len(legend)))
-            box = plotter.add_legend(legend, bcolor="#f2f2f2", border=True, face="rectangle", size=size)
-            # inset from the corner (pyvista puts it flush with the window edge)
-            box.SetPosition(1.0 - size[0] - 0.02, 1.0 - size[1] - 0.08)
-            box.SetPosition2(*size)
+        _draw_chain(plotter, shown, slices, names, radius, base, reference=centreline[0],
+                    scalars=deflection_mm if bar is not None else None, bar=bar)
         plotter.add_axes(color="black")
         title = f"t = {t[step]:.4g} s" if title is None else title
         if scale != 1.0:
