@@ -13,9 +13,9 @@
 # aluminium bars, with **dolfmb** (flexible multibody chains in DOLFINx). It
 # runs the scene `demos/two_link_arm.toml`, writes the results to `results/`
 # (an NPZ file, a plot of the tip deflections and energies, a 3-D picture of
-# the bent arm), prints the key numbers and then checks its own numbers
-# against three things they must satisfy: the energy balance, a closed-form
-# rigid-arm solution, and the angular-momentum theorem.
+# the bent arm, a GIF of its motion), prints the key numbers and then checks
+# its own numbers against three things they must satisfy: the energy
+# balance, a closed-form rigid-arm solution, and the angular-momentum theorem.
 #
 #     python demos/two_link_arm.py [--t-end SECONDS] [--out DIR]
 #
@@ -98,7 +98,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import dolfmb  # noqa: F401  first: with the DOLFINx wheel it loads the right PETSc before dolfinx
 
 import numpy as np
-from dolfmb import viz
+from dolfmb import animate, viz
 from dolfmb.coupling import active_fields, build_layout
 from dolfmb.scene import FlexibleBody, load_scene
 from dolfmb.simulate import describe, simulate
@@ -232,6 +232,19 @@ scale = float(min(20.0, max(1.0, round(0.15 * (l1 + l2) / max(peak_defl, 1e-12))
 render_path = viz.render_chain(npz_path, out_dir / "two_link_arm_chain.png", step=step, scale=scale,
                                color_by="deflection")
 print(f"wrote {plot_path}\nwrote {render_path} (t = {t[step]:.3f} s, deflections x{scale:g})")
+# -
+
+# `dolfmb.animate` makes a movie of the run (the command line's `dolfmb
+# animate`): here a small GIF of at most 26 frames (about 5 s to draw), the
+# elastic displacement magnified by the same factor about the rigid arm (the
+# thin grey line: the arm with the same hinge angles and no deflection),
+# coloured by its size, with the time on every frame.
+
+# +
+every = max(1, -(-(len(t) - 1) // 25))
+gif_path, n_frames = animate.animate(npz_path, out_dir / "two_link_arm.gif", scale=scale, color="displacement",
+                                     every=every, fps=8, window_size=(480, 304))
+print(f"wrote {gif_path} ({n_frames} frames, every {every}. record, deflections x{scale:g})")
 # -
 
 # ## Key numbers

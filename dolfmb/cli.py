@@ -2,6 +2,9 @@
 
     dolfmb run SCENE.toml -o OUT.npz [--checkpoint-every T] [--force] [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
     dolfmb run [SCENE.toml] --resume OUT.npz [--checkpoint-every T] [...]
+    dolfmb run SCENE.toml -o OUT.npz --vtx OUT.bp
+    dolfmb vtx OUT.npz -o OUT.bp
+    dolfmb animate OUT.npz -o ARM.gif|ARM.mp4 [--scale S] [--color body|FIELD] [--camera PRESET] [--fps N] [--every K]
     dolfmb info SCENE.toml
 
 Everything heavy (DOLFINx, the solver, matplotlib, pyvista) is imported inside
@@ -98,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--png", type=pathlib.Path, metavar="PNG", help="also render the chain at the final time to this PNG"
     )
+    run.add_argument("--vtx", type=pathlib.Path, metavar="OUT.bp",
+                     help="also write the time series of the deformed centreline with its fields for ParaView "
+                          "(ADIOS2 VTX; written at the end, and after a solver failure up to it)")
     run.set_defaults(handler=_cmd_run)
 
     static = sub.add_parser(
@@ -116,7 +122,38 @@ def build_parser() -> argparse.ArgumentParser:
         "--png", type=pathlib.Path, metavar="PNG", help="also render the chain at its equilibrium to this PNG"
     )
     static.set_defaults(handler=_cmd_run, static=True, resume=None, checkpoint_every=None, no_progress=True,
-                        plot=None)
+                        plot=None, vtx=None)
+
+    vtx = sub.add_parser(
+        "vtx",
+        help="export a results NPZ to ADIOS2 VTX (OUT.bp) for ParaView",
+        description="Write the time series of the deformed centreline of OUT.npz (inertial axes) with the fields "
+                    "u, psi, displacement, section_forces and section_moments to OUT.bp (ParaView: "
+                    "ADIOS2VTXReader).",
+    )
+    vtx.add_argument("results", type=pathlib.Path, metavar="OUT.npz", help="results file")
+    vtx.add_argument("-o", "--output", type=pathlib.Path, required=True, metavar="OUT.bp",
+                     help="VTX output (a directory ending in .bp; an earlier VTX output there is replaced)")
+    vtx.set_defaults(handler=_cmd_vtx)
+
+    anim = sub.add_parser(
+        "animate",
+        help="animate a results NPZ to a GIF or MP4",
+        description="Draw the chain of OUT.npz at its output times off screen and write the movie (.gif or .mp4).",
+    )
+    anim.add_argument("results", type=pathlib.Path, metavar="OUT.npz", help="results file")
+    anim.add_argument("-o", "--output", type=pathlib.Path, required=True, metavar="ARM.gif",
+                      help="movie to write: .gif or .mp4")
+    anim.add_argument("--scale", type=_finite_float, default=1.0, metavar="S",
+                      help="magnify the elastic displacement about the rigid chain S times (1)")
+    anim.add_argument("--color", default="body", metavar="body|FIELD",
+                      help="colour by body (default) or by a field: displacement, u_x, u_y, u_z, psi_x, psi_y, "
+                           "psi_z, N, Q_y, Q_z, T, M_y, M_z")
+    anim.add_argument("--camera", default="auto", metavar="PRESET",
+                      help="auto (the normal of the plane of motion; default), iso, xy, xz or yz")
+    anim.add_argument("--fps", type=_finite_float, default=20.0, metavar="N", help="frames per second (20)")
+    anim.add_argument("--every", type=_positive_int, default=1, metavar="K", help="every K-th record (1)")
+    anim.set_defaults(handler=_cmd_animate)
 
     info = sub.add_parser(
         "info",
@@ -302,6 +339,8 @@ def _has_records(path: pathlib.Path) -> bool:
 def _cmd_run(args: argparse.Namespace) -> int:
     output, resume = _run_paths(args)
     _check_output(output, args.scene, args.force)
+    if args.vtx is not None:
+        _check_vtx(args.vtx)
     scene = _load(args.scene)
     if getattr(args, "static", False):
         scene.solver.kind = "static"
@@ -322,7 +361,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except Exception as exc:
         if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
             if _has_records(output):
-                raise _Handled(f"{exc} (results up to the failure are in {output})", EXIT_SOLVER) from exc
+                also = f" and {args.vtx}" if args.vtx is not None and _export(output, args, quiet=True) else ""
+                raise _Handled(f"{exc} (results up to the failure are in {output}{also})", EXIT_SOLVER) from exc
             raise _Handled(f"{exc} (nothing was recorded: {output} holds the incomplete marker)",
                            EXIT_SOLVER) from exc
         raise
@@ -345,6 +385,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         print(f"{PROG}: quality: {quality_summary(results)}")
 
+    if args.vtx is not None and _export(output, args):
+        print(f"{PROG}: wrote {args.vtx}")
     if getattr(args, "rank", 0) == 0 and (args.plot is not None or args.png is not None):
         try:
             from dolfmb import viz
@@ -359,6 +401,82 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise _Handled(
                 f"{exc}; --plot/--png need the viz extra: pip install 'dolfmb[viz]'", EXIT_FAILURE
             ) from exc
+    return EXIT_OK
+
+
+def _check_vtx(path: pathlib.Path, option: str = "--vtx") -> None:
+    """Refuse a VTX output path before anything runs (exit code 2)."""
+    from dolfmb.vtx import VtxError, check_vtx_path
+
+    try:
+        check_vtx_path(path, option)
+    except VtxError as exc:
+        raise _Handled(str(exc), EXIT_SCENE) from None
+
+
+def _export(output: pathlib.Path, args: argparse.Namespace, quiet: bool = False) -> bool:
+    """``run --vtx``: the results file exported to ``args.vtx`` on rank 0; a failed export is a one-line
+    error, exit code 1 (the results file stays as it is)."""
+    from dolfmb.vtx import VtxError
+
+    try:
+        return _write_vtx(output, args.vtx, args.rank, quiet)
+    except VtxError as exc:
+        raise _Handled(f"{exc} (the results are in {output}: export them with dolfmb vtx)", EXIT_FAILURE) from None
+
+
+def _write_vtx(results: pathlib.Path, vtx: pathlib.Path, rank: int, quiet: bool = False) -> bool:
+    """Export the results file to ``vtx`` on rank 0 (the other ranks: False); VtxError if it cannot be
+    done. ``quiet``: without the warning that the results are incomplete (a failed run says so itself)."""
+    if rank != 0:
+        return False
+    from dolfmb import viz
+    from dolfmb.vtx import write_vtx
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        entries = viz.load_results(results)
+    write_vtx(entries, vtx, name=str(results))
+    for warning in [] if quiet else caught:  # an incomplete file: its records are exported, with a warning
+        warnings.warn(str(warning.message), UserWarning, stacklevel=2)
+    return True
+
+
+def _results_file(path: pathlib.Path) -> None:
+    """A one-line error (exit code 2) unless ``path`` is a results file written by dolfmb."""
+    from dolfmb import viz
+
+    if not path.is_file():
+        raise _Handled(f"{path}: no such results file", EXIT_SCENE)
+    if viz.results_status(path) is None:
+        raise _Handled(f"{path}: not a dolfmb results file (an NPZ with format = '{viz.RESULTS_FORMAT}')",
+                       EXIT_SCENE)
+
+
+def _cmd_vtx(args: argparse.Namespace) -> int:
+    _results_file(args.results)
+    from dolfmb.vtx import VtxError
+
+    try:
+        if _write_vtx(args.results, args.output, args.rank):
+            print(f"{PROG}: wrote {args.output}")
+    except VtxError as exc:
+        raise _Handled(str(exc), EXIT_SCENE) from None
+    return EXIT_OK
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    _results_file(args.results)
+    from dolfmb.animate import AnimationError, animate
+
+    try:
+        out, n = animate(args.results, args.output, scale=args.scale, color=args.color, camera=args.camera,
+                         fps=args.fps, every=args.every)
+    except AnimationError as exc:
+        raise _Handled(str(exc), EXIT_SCENE) from None
+    except ImportError as exc:
+        raise _Handled(f"{exc}; animate needs the viz extra: pip install 'dolfmb[viz]'", EXIT_FAILURE) from None
+    print(f"{PROG}: wrote {out} ({n} frames)")
     return EXIT_OK
 
 

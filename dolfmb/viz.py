@@ -326,7 +326,7 @@ def _draw_chain(plotter, shown: np.ndarray, slices: list[np.ndarray], names: lis
                 base: np.ndarray, reference: np.ndarray | None = None, scalars: np.ndarray | None = None,
                 bar: dict | None = None) -> None:
     """Add the chain to ``plotter``: each body's points ``shown`` (n_pts, 3) as a tube, coloured by body
-    (with a legend) or by ``scalars`` (n_pts) with ``bar`` = {"title", "cmap", "clim"}, a dark sphere at
+    (with a legend) or by ``scalars`` (n_pts) with ``bar`` = {"title", "cmap", "clim"[, "n_labels"]}, a dark sphere at
     each body's hinge, a dark cube at the ground hinge ``base`` and ``reference`` (n_pts, 3) as thin
     grey lines."""
     import pyvista as pv
@@ -359,6 +359,7 @@ def _draw_chain(plotter, shown: np.ndarray, slices: list[np.ndarray], names: lis
                     "width": 0.4,
                     "height": 0.07,
                     "fmt": "%.3g",
+                    "n_labels": bar.get("n_labels", 5),
                 },
             )
             bar_shown = True

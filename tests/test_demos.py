@@ -72,6 +72,15 @@ def test_demo_writes_results_and_pictures(demo_run):
     _assert_png(out / "two_link_arm_tips.png")
     rgb = _assert_png(out / "two_link_arm_chain.png")
     assert rgb.shape[:2] == (800, 1200)
+    # the GIF: one frame per record (21 records in 0.2 s: every 1st), the time on each, not blank
+    import imageio.v3 as iio
+
+    frames = iio.imread(out / "two_link_arm.gif", index=None)
+    assert frames.shape == (t.size, 304, 480, 3)
+    assert f"wrote {out / 'two_link_arm.gif'} ({t.size} frames, every 1. record" in res.stdout
+    for image in frames[[0, -1]]:
+        assert np.mean(np.any(image < 200, axis=-1)) > 0.01 and np.mean(image[:30] < 80) > 0.002
+    assert np.abs(frames[0, :30].astype(int) - frames[-1, :30]).max() > 100  # the time text changes
 
 
 def test_cli_runs_the_scene_shortened(tmp_path):
