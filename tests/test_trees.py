@@ -507,3 +507,34 @@ def test_tree_run_under_mpirun_equals_serial(tmp_path):
                 "angular_momentum", "centreline", "section_moments"):
         a, b = runs[0][key], runs[2][key]
         assert np.abs(b - a).max() <= 1e-10 * max(np.abs(a).max(), 1e-300), key
+
+
+def test_static_sag_of_two_appendages_on_a_clamped_hub():
+    """A clamped hub with an appendage on each side under gravity along -y, solved statically: the root
+    shear and moment of a cantilever under its weight q = rho A g in each appendage's own axes, Q_y =
+    -q (L - x), M_z = -q (L - x)^2 / 2 on the right; the left one is turned 180 degrees about z, so gravity
+    pulls along its +y and both change sign. P4 holds the quartic deflection: exact to round-off (measured
+    8.8e-14 of q L^2 / 2; tolerance 1e-10), and the tips sag alike (1.3e-15 m)."""
+    from tests.test_internal_loads import SECTION
+
+    gravity, length = 9.81, 1.0
+    hub = RigidBody(name="hub", mass=1.0, inertia=((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0)))
+    right = FlexibleBody(name="right", length=length, cells=2, degree=4, parent="hub", mount=(0.3, 0.0, 0.0),
+                         joint=Joint(kind="fixed"), **SECTION)
+    left = FlexibleBody(name="left", length=length, cells=2, degree=4, parent="hub", mount=(-0.3, 0.0, 0.0),
+                        mount_rotation=(0.0, 0.0, math.pi), joint=Joint(kind="fixed"), **SECTION)
+    scene = Scene(name="sag", model=Model(gravity=(0.0, -gravity, 0.0)), base=Base(kind="clamped"),
+                  bodies=[hub, right, left], solver=Solver(kind="static"))
+    r = simulate(scene, progress=False)
+    q = SECTION["rho"] * SECTION["A"] * gravity
+    scale = q * length**2 / 2
+    for body, sign in ((1, 1.0), (2, -1.0)):
+        inside = r["centreline_body"] == body
+        x = np.abs(r["centreline"][0][inside, 0]) - 0.3  # along the appendage, from its root
+        np.testing.assert_allclose(r["section_forces"][0][inside, 1], -sign * q * (length - x), rtol=0,
+                                   atol=1e-10 * scale)
+        np.testing.assert_allclose(r["section_moments"][0][inside, 2], -sign * q * (length - x) ** 2 / 2, rtol=0,
+                                   atol=1e-10 * scale)
+    tips = r["tip_position"][0]
+    assert tips[1, 1] < -1e-4  # both sag along -y, by the same amount
+    np.testing.assert_allclose(tips[2], tips[1] * [-1.0, 1.0, 1.0], rtol=0, atol=1e-12)
