@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint as ckpt
+from . import estimate
 from .coupling import active_fields
 from .integrate import Integrator
 from .results import Recorder, on_every_rank, scene_digest, start_output
@@ -23,23 +24,45 @@ from .system import System
 
 
 class Progress:
-    """A one-line progress bar on stderr, shown once a run lasts a few seconds."""
+    """A one-line progress bar on stderr, shown on a terminal (stderr a tty) once a run lasts ``delay``
+    seconds, never in a log (``enabled = "always"``: also when stderr is not a terminal).
 
-    def __init__(self, total: int, enabled: bool, delay: float = 2.0):
-        self.total, self.enabled, self.delay = total, enabled and sys.stderr.isatty() or enabled == "always", delay
+    ``[####      ] 40.0%  400/1000 steps  t = 0.4/1 s  215 steps/s  eta 2.8 s``: the items done of
+    ``total`` (``unit``), the simulated time when ``dt`` (s per item) is given, the rate since the bar
+    was made (counted from ``done0``, the items done before: a resumed run's steps) and the time left at
+    that rate; :meth:`update` may add a note (a sweep's failed cases).
+    """
+
+    def __init__(self, total: int, enabled, delay: float = 2.0, unit: str = "steps", dt: float | None = None,
+                 done0: int = 0):
+        self.total, self.delay, self.unit, self.dt, self.done0 = total, delay, unit, dt, done0
+        self.enabled = enabled == "always" or bool(enabled) and sys.stderr.isatty()
         self.start = time.perf_counter()
-        self._last = 0.0
+        self._last = -math.inf  # the first update after the delay shows
+        self._width = 0
         self.shown = False
 
-    def update(self, done: int) -> None:
+    def line(self, done: int, elapsed: float, note: str = "") -> str:
+        """The text of the bar after ``elapsed`` s with ``done`` items done."""
+        frac = done / self.total if self.total else 1.0
+        rate = (done - self.done0) / elapsed if elapsed > 0 else 0.0
+        parts = [f"[{'#' * int(30 * frac):<30}] {100 * frac:5.1f}%", f"{done}/{self.total} {self.unit}"]
+        if self.dt is not None:
+            parts.append(f"t = {done * self.dt:.4g}/{self.total * self.dt:.4g} s")
+        parts.append(f"{rate:.3g} {self.unit}/s")
+        if note:
+            parts.append(note)
+        parts.append(f"eta {(self.total - done) / rate:6.1f} s" if rate > 0 else "eta -")
+        return "  ".join(parts)
+
+    def update(self, done: int, note: str = "") -> None:
         now = time.perf_counter() - self.start
         if not self.enabled or now < self.delay or now - self._last < 0.25:
             return
         self._last, self.shown = now, True
-        frac = done / self.total
-        eta = now / max(frac, 1e-12) * (1 - frac)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  {done}/{self.total} steps  eta {eta:6.1f} s")
+        text = self.line(done, now, note)
+        sys.stderr.write(f"\r{text:<{self._width}}")
+        self._width = len(text)
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -138,7 +161,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     prior = {field: 0 for field in RunCost.__dataclass_fields__}  # the cost of the parts before this one
     first = 1
     last = 0 if static else integrator.n_steps  # a static solve records its equilibrium at t = 0 only
-    bar = Progress(last, progress and comm.rank == 0)
+    bar = Progress(last, progress and comm.rank == 0, dt=None if static else scene.solver.dt)
     too_large = False
     steps_done, solve_s = 0, 0.0
     loop_start = None
@@ -150,7 +173,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
             recorder.record(0.0)
         else:
             first = _resume(previous, integrator, recorder, layout, Path(resume))
-            steps_done = first - 1
+            steps_done = bar.done0 = first - 1
             prior = {field: previous[f"cost_{field}"].item() for field in prior}
             recorder.flush()  # the results of the parts before this one, at once
         loop_start = time.perf_counter()
@@ -268,8 +291,12 @@ def build_system(scene: Scene, comm, conservative: bool):
         system = BodySystem(expanded, comm, conservative=conservative)
         system.segments = segments
         return system
-    body_local = len(scene.bodies) >= BODY_LOCAL_FROM or exact_frames_matter(scene)
-    return (BodySystem if body_local else System)(scene, comm, conservative=conservative)
+    return (BodySystem if body_local(scene) else System)(scene, comm, conservative=conservative)
+
+
+def body_local(scene: Scene) -> bool:
+    """Whether :func:`build_system` builds the body-local system for ``scene`` (else the whole-chain one)."""
+    return segmented(scene) or len(scene.bodies) >= BODY_LOCAL_FROM or exact_frames_matter(scene)
 
 
 class PhysicsWarning(UserWarning):
@@ -511,4 +538,5 @@ def describe(scene: Scene) -> str:
     for slot in lay.slots:
         lines.append(f"  {slot.name}: {slot.kind}, {slot.q.stop - slot.q.start} coordinates, {slot.w.stop - slot.w.start} speeds")
     lines.append(f"memory: ~{scene.estimate_memory() / 2**20:.3g} MiB estimated")
+    lines.append(f"cost: {estimate.summary(scene)}")
     return "\n".join(lines)

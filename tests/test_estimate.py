@@ -1,0 +1,77 @@
+"""`dolfmb info`'s cost estimate and the progress line (issue 12, item 5)."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
+from dolfmb import cli
+from dolfmb.simulate import Progress
+
+# the README's model ("Speed", dolfmb.estimate): step = c N^q (n / N / 1000)^0.56
+MODEL = {"whole-chain": (1.09e-3, 1.43), "body-local": (5.7e-3, 1.50)}
+
+BAR = """\
+[[bodies]]
+kind = "flexible"
+name = "{name}"
+length = 1.0
+cells = {cells}
+degree = 2
+rho = 2700.0
+E = 7e10
+G = 2.7e10
+A = 1e-4
+Iy = 1e-9
+Iz = 1e-9
+"""
+HINGE = '[[hinges]]\nkind = "revolute"\naxes = [[0, 1, 0]]\n'
+
+
+def scene_file(tmp_path, n_bodies: int, cells: int, tip_frames: str = "exact"):
+    text = (f'[model]\ntip_frames = "{tip_frames}"\n[solver]\nt_end = 2.0\ndt = 1e-3\n'
+            '[base]\nkind = "revolute"\naxes = [[0, 0, 1]]\n')
+    text += "".join(BAR.format(name=f"l{k}", cells=cells) + (HINGE if k < n_bodies - 1 else "")
+                    for k in range(n_bodies))
+    path = tmp_path / f"chain{n_bodies}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("n_bodies, cells, tip_frames, system", [
+    (1, 20, "exact", "whole-chain"),   # nothing rides on a flexible tip: the whole-chain system
+    (2, 10, "paper", "whole-chain"),
+    (2, 10, "exact", "body-local"),    # exact tip frames of a carrying body: body-local
+    (5, 4, "paper", "body-local"),     # 4 bodies or more
+])
+def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_frames, system):
+    assert cli.main(["info", str(scene_file(tmp_path, n_bodies, cells, tip_frames))]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("cost: "))
+    # unknowns counted independently: 5 fields, values and rates at the 2 cells + 1 nodes of each body,
+    # the base and hinge angles and rates, and the 5 tip values and rates of each body
+    unknowns = n_bodies * (2 * (2 * cells + 1) * 5 + 10) + 2 * n_bodies
+    c, q = MODEL[system]
+    step = c * n_bodies**q * (unknowns / n_bodies / 1000) ** 0.56
+    match = re.match(rf"cost: (\d+) unknowns in the linear system; estimated (\S+) ms per step \({system} system, "
+                     rf"{n_bodies} bod(y|ies);.* x 2000 steps = ~(\S+) s of stepping, plus the build$", line)
+    assert match, line
+    assert int(match[1]) == unknowns
+    assert float(match[2]) == pytest.approx(1e3 * step, rel=5e-3)  # printed to 3 digits
+    assert float(match[4]) == pytest.approx(2000 * step, rel=5e-2)  # 2 digits
+
+
+def test_progress_line_and_quiet_in_logs(capsys):
+    bar = Progress(1000, "always", delay=0.0, dt=1e-3, done0=100)
+    line = bar.line(400, 2.0, "note")  # 300 steps of this run in 2 s: 150 steps/s, 600 left
+    assert re.fullmatch(r"\[#{12} {18}\]  40\.0%  400/1000 steps  t = 0\.4/1 s  150 steps/s  note  eta +4\.0 s",
+                        line), line
+    quiet = Progress(10, True, delay=0.0)  # stderr is captured here, not a terminal
+    quiet.update(5)
+    quiet.close()
+    assert not quiet.enabled and capsys.readouterr().err == ""
+    bar.update(400)
+    bar.close()
+    err = capsys.readouterr().err
+    assert err.startswith("\r[") and "400/1000 steps" in err and err.endswith("\n")
