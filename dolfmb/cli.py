@@ -2,6 +2,7 @@
 
     dolfmb run SCENE.toml -o OUT.npz [--checkpoint-every T] [--force] [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
     dolfmb run [SCENE.toml] --resume OUT.npz [--checkpoint-every T] [...]
+    dolfmb sweep SWEEP.toml -o OUTDIR [--force | --resume] [--ranks-per-case R] [--no-progress | --progress]
     dolfmb info SCENE.toml
 
 Everything heavy (DOLFINx, the solver, matplotlib, pyvista) is imported inside
@@ -117,6 +118,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     static.set_defaults(handler=_cmd_run, static=True, resume=None, checkpoint_every=None, no_progress=True,
                         plot=None)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="run a parameter sweep of a scene (across MPI ranks under mpirun)",
+        description="Run the cases of SWEEP.toml (a base scene and values for named fields, as a grid or a list "
+                    "of cases) into OUTDIR: case_NNNN.npz per case, summary.csv and summary.npz. Under mpirun "
+                    "the cases are dealt out to groups of --ranks-per-case ranks as they become free.",
+    )
+    sweep.add_argument("sweep", type=pathlib.Path, metavar="SWEEP.toml", help="sweep file")
+    sweep.add_argument("-o", "--output", type=pathlib.Path, required=True, metavar="OUTDIR",
+                       help="folder for the case results and the summary (created if missing)")
+    again = sweep.add_mutually_exclusive_group()
+    again.add_argument("--force", action="store_true", help="replace the sweep files OUTDIR holds")
+    again.add_argument("--resume", action="store_true",
+                       help="finish the same sweep in OUTDIR: run only the cases without a complete NPZ")
+    sweep.add_argument("--ranks-per-case", type=_positive_int, default=1, metavar="R",
+                       help="MPI ranks that run one case together (1)")
+    shown = sweep.add_mutually_exclusive_group()
+    shown.add_argument("--no-progress", action="store_true", help="do not show the progress line")
+    shown.add_argument("--progress", action="store_true",
+                       help="show the progress line also when stderr is not a terminal (under mpirun, which "
+                            "pipes the ranks' output, it never is)")
+    sweep.set_defaults(handler=_cmd_sweep)
 
     info = sub.add_parser(
         "info",
@@ -362,6 +386,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from dolfmb.sweep import SweepError, load_sweep, run_sweep
+
+    start = time.perf_counter()
+    try:
+        sweep = load_sweep(args.sweep)
+        rows = run_sweep(sweep, args.output, force=args.force, resume=args.resume,
+                         ranks_per_case=args.ranks_per_case,
+                         progress="always" if args.progress else not args.no_progress)
+    except SweepError as exc:
+        raise _Handled(str(exc), EXIT_SCENE) from None
+    if args.rank != 0:
+        return EXIT_OK
+    failed = [(k, row["message"]) for k, row in sorted(rows.items()) if row["status"] != "ok"]
+    print(f"{PROG}: sweep: {len(rows)} cases, {len(rows) - len(failed)} ok, {len(failed)} failed, in "
+          f"{time.perf_counter() - start:.1f} s; wrote {args.output / 'summary.csv'} and summary.npz")
+    if failed:
+        k, message = failed[0]
+        more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
+        raise _Handled(f"{len(failed)} of {len(rows)} cases failed, see {args.output / 'summary.csv'}: case {k}: "
+                       f"{message}{more}", EXIT_FAILURE)
+    return EXIT_OK
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     scene = _load(args.scene)
     from dolfmb.simulate import describe, physics_warnings
@@ -558,7 +606,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, usage errors (code 2)
         return exc.code if isinstance(exc.code, int) else EXIT_FAILURE
     comm = None
-    if args.command in ("run", "static"):  # the only commands that run in parallel
+    if args.command in ("run", "static", "sweep"):  # the only commands that run in parallel
         from mpi4py import MPI
 
         if MPI.COMM_WORLD.size > 1:
