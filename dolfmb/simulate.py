@@ -57,8 +57,8 @@ class Progress:
 
     def update(self, done: int, note: str = "") -> None:
         now = time.perf_counter() - self.start
-        if not self.enabled or now < self.delay or now - self._last < 0.25:
-            return
+        if not self.enabled or now < self.delay or (now - self._last < 0.25 and done < self.total):
+            return  # at most 4 updates a second, and the last one
         self._last, self.shown = now, True
         text = self.line(done, now, note)
         sys.stderr.write(f"\r{text:<{self._width}}")

@@ -91,7 +91,8 @@ def parse_path(path: str) -> list[str | int]:
     pos = 0
     while pos < len(path):
         m = _TOKEN.match(path, pos)
-        if m is None or (pos == 0 and not m.group(1)) or (pos > 0 and m.group(1) and path[pos] != "."):
+        # a name after a dot, but the first without one; an index after anything but the start
+        if m is None or (m.group(1) is None and pos == 0) or (m.group(1) and (path[pos] == ".") != (pos > 0)):
             raise SweepError(f"sweep field {path!r}: not a field path; write it as in the scene's TOML layout, "
                              "e.g. bodies[0].E, solver.dt, hinges[0].stiffness[0]")
         tokens.append(m.group(1) if m.group(1) else int(m.group(2)))
