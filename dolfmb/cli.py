@@ -1,6 +1,7 @@
 """The ``dolfmb`` command line.
 
-    dolfmb run SCENE.toml -o OUT.npz [--checkpoint-every T] [--force] [--no-progress] [--plot PLOT.png] [--png CHAIN.png]
+    dolfmb run SCENE.toml -o OUT.npz [--checkpoint-every T] [--force] [--no-progress | --progress] [--plot PLOT.png]
+               [--png CHAIN.png]
     dolfmb run [SCENE.toml] --resume OUT.npz [--checkpoint-every T] [...]
     dolfmb sweep SWEEP.toml -o OUTDIR [--force | --resume] [--ranks-per-case R] [--no-progress | --progress]
     dolfmb info SCENE.toml
@@ -92,7 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "solver.t_end (the scene may change solver.t_end only) and write the whole run to OUT.npz")
     run.add_argument("--force", action="store_true",
                      help="replace OUT.npz even if it exists and is not a results file written by dolfmb")
-    run.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    shown = run.add_mutually_exclusive_group()
+    shown.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
+    shown.add_argument("--progress", action="store_true",
+                       help="show the progress bar also when stderr is not a terminal (under mpirun it never is)")
     run.add_argument(
         "--plot", type=pathlib.Path, metavar="PLOT", help="also plot tip deflections and energies to this PNG"
     )
@@ -117,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--png", type=pathlib.Path, metavar="PNG", help="also render the chain at its equilibrium to this PNG"
     )
     static.set_defaults(handler=_cmd_run, static=True, resume=None, checkpoint_every=None, no_progress=True,
-                        plot=None)
+                        progress=False, plot=None)
 
     sweep = sub.add_parser(
         "sweep",
@@ -342,7 +346,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         restart = ({} if args.checkpoint_every is None and resume is None else
                    {"checkpoint_every": args.checkpoint_every, "resume": resume, "scene_file": args.scene})
-        results = simulate(scene, _Output(output, digest), progress=not args.no_progress, **restart)
+        results = simulate(scene, _Output(output, digest), progress="always" if args.progress else not args.no_progress,
+                           **restart)
     except Exception as exc:
         if _classify(exc) == EXIT_SOLVER and output.is_file() and output.stat().st_mtime >= started_at - 1:
             if _has_records(output):

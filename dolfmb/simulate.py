@@ -98,7 +98,7 @@ class RunCost:
         return {f"cost_{name}": np.array(value) for name, value in asdict(self).items()}
 
 
-def simulate(scene: Scene, output: Path | str | None = None, progress: bool = True,
+def simulate(scene: Scene, output: Path | str | None = None, progress: bool | str = True,
              comm=None, *, scene_sha256: str | None = None, checkpoint_every: float | None = None,
              resume: Path | str | None = None, scene_file: Path | str | None = None) -> dict[str, np.ndarray]:
     """Integrate ``scene`` from 0 to ``scene.solver.t_end`` and return the channels.
@@ -161,7 +161,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool = Tr
     prior = {field: 0 for field in RunCost.__dataclass_fields__}  # the cost of the parts before this one
     first = 1
     last = 0 if static else integrator.n_steps  # a static solve records its equilibrium at t = 0 only
-    bar = Progress(last, progress and comm.rank == 0, dt=None if static else scene.solver.dt)
+    bar = Progress(last, progress if comm.rank == 0 else False, dt=None if static else scene.solver.dt)
     too_large = False
     steps_done, solve_s = 0, 0.0
     loop_start = None
