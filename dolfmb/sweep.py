@@ -454,19 +454,10 @@ def _message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
 
 
-#: what FFCx raises when another process has been compiling the same form for longer than dolfinx's JIT
-#: ``timeout`` (10 s), and the first words of dolfinx's reports of a JIT failure on a communicator (on every rank)
-JIT_TIMEOUT = "JIT compilation timed out"
-_JIT_FAILED = ("Failed JIT compilation of form", "JIT compilation failed on rank 0", "JIT cache load failed")
-#: how often a case whose build timed out waiting for another group's JIT compilation is dealt out again
-JIT_RETRIES = 30
-
-
 def run_case(sweep: Sweep, case: Case, outdir: Path, comm) -> dict:
     """Run one case on ``comm`` into ``outdir/case_NNNN.npz``; its summary row (outputs on rank 0 of
-    ``comm``). A failure is the row's message (``status = "failed"``; ``jit_wait`` when the build timed
-    out waiting for a form that another process compiles), unless it may be one rank's alone (then it
-    is raised: the other ranks of ``comm`` cannot go on)."""
+    ``comm``). A failure is the row's message (``status = "failed"``), unless it may be one rank's
+    alone (then it is raised: the other ranks of ``comm`` cannot go on)."""
     from .results import on_every_rank
     from .simulate import simulate
 
@@ -475,9 +466,9 @@ def run_case(sweep: Sweep, case: Case, outdir: Path, comm) -> dict:
         try:
             results = simulate(case.scene, outdir / case_file(sweep, case.index), progress=False, comm=comm)
         except Exception as exc:
-            if not (on_every_rank(exc, comm) or isinstance(exc, RuntimeError) and str(exc).startswith(_JIT_FAILED)):
+            if not on_every_rank(exc, comm):
                 raise
-            return {"status": "failed", "message": _message(exc), "outputs": {}, "jit_wait": JIT_TIMEOUT in str(exc)}
+            return {"status": "failed", "message": _message(exc), "outputs": {}}
     notes = list(dict.fromkeys(f"warning: {w.message}" for w in caught))
     return {"status": "ok", "message": "; ".join(notes),
             "outputs": case_outputs(sweep, case, results) if comm.rank == 0 else {}}
@@ -494,31 +485,16 @@ class _Board:
         self.lock = threading.Lock()
         self.pending = iter(todo)
         self.stopping = False
-        self.done = self.failed = self.running = 0
-        self.retries: dict[int, int] = {}
+        self.done = self.failed = 0
         self.bar = Progress(len(todo), progress, unit="cases")
         write_summary(sweep, outdir, rows)
 
     def next_case(self) -> int | None:
         with self.lock:
-            index = None if self.stopping else next(self.pending, None)
-            self.running += index is not None
-            return index
+            return None if self.stopping else next(self.pending, None)
 
     def add(self, index: int, row: dict) -> None:
-        """Record a case's row, or deal the case out again if it timed out waiting for a JIT
-        compilation while another case runs (its group is most likely compiling the same forms, with
-        a cold cache), at most :data:`JIT_RETRIES` times."""
         with self.lock:
-            self.running -= 1
-            if row.get("jit_wait") and self.running > 0 and self.retries.get(index, 0) < JIT_RETRIES:
-                self.retries[index] = self.retries.get(index, 0) + 1
-                self.pending = itertools.chain([index], self.pending)
-                return
-            if row.get("jit_wait"):
-                row = {**row, "message": row["message"] + " (waiting for the same forms' compilation by another "
-                       "process, or a compilation that was killed: see README, \"Parameter sweeps\"; --resume runs "
-                       "the failed cases again)"}
             self.rows[index] = row
             self.done += 1
             self.failed += row["status"] != "ok"

@@ -276,24 +276,3 @@ def test_an_output_folder_that_cannot_be_written(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith(f"dolfmb: error: -o {out}: {expected}") and err.count("\n") == 1, err
     assert (tmp_path / "file").read_text() == "x"
-
-
-def test_a_case_that_waited_for_another_groups_jit_compilation_is_dealt_out_again(tmp_path):
-    """FFCx gives up waiting for a form that another process compiles after dolfinx's 10 s timeout (a cold
-    cache, forms that take longer): the case goes back to the queue while another case runs, and fails
-    (with a hint) once none does (then nobody is compiling it: a killed compilation's leftover)."""
-    from dolfmb.sweep import _Board, load_sweep
-
-    board = _Board(load_sweep(write(tmp_path, GRID)), tmp_path, {}, [0, 1, 2, 3], progress=False)
-    ok = {"status": "ok", "message": "", "outputs": {"wall_s": 1.0}}
-    waited = {"status": "failed", "message": "TimeoutError: JIT compilation timed out, ...", "outputs": {},
-              "jit_wait": True}
-    assert (board.next_case(), board.next_case()) == (0, 1)
-    board.add(1, waited)  # case 0 still runs: its group may be compiling the forms
-    assert board.next_case() == 1 and board.done == 0
-    board.add(0, ok)
-    board.add(1, waited)  # nothing else runs: nobody compiles
-    assert board.done == 2 and board.failed == 1 and board.rows[1]["status"] == "failed"
-    assert "another process, or a compilation that was killed" in board.rows[1]["message"]
-    assert board.next_case() == 2
-    assert list(summary(tmp_path)["status"]) == ["ok", "failed", "pending", "pending"]
