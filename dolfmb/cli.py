@@ -506,6 +506,9 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise _Handled(f"{exc}; animate needs the viz extra: pip install 'dolfmb[viz]'", EXIT_FAILURE) from None
     print(f"{PROG}: wrote {out} ({n} frames)")
+    return EXIT_OK
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from dolfmb.sweep import SweepError, load_sweep, run_sweep
 

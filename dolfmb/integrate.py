@@ -372,7 +372,8 @@ class Integrator:
         self.lag = self._default_lag = JACOBIAN_LAG if given is None else int(given)
         opts.setValue(lag_key, 1)  # for setFromOptions below; the user's value is put back after it
         snes = ts.getSNES()
-        snes.setTolerances(rtol=self.solver.snes_rtol, atol=self.solver.snes_atol, max_it=self.solver.max_newton)
+        snes.setTolerances(rtol=self.solver.snes_rtol, atol=self.solver.snes_atol, stol=self.solver.snes_stol,
+                           max_it=self.solver.max_newton)
         snes.setConvergenceTest(self._converged)
         self._fnorm0 = math.nan
         self._static = False  # a static solve (dolfmb.statics) runs Newton: the scaled update test applies
@@ -493,17 +494,15 @@ class Integrator:
             self._nonfinite_time = float(t)
 
     def _converged(self, snes, iteration: int, norms) -> int:
-        """Newton's stopping test: PETSc's residual tests (below ``solver.snes_atol`` or below
-        ``snes_rtol`` of the first one; divergence: the residual above ``snes_divtol``, 1e4, times the
-        first one) and the physically scaled update test: the last update changed no displacement by more than
+        """Newton's stopping test: PETSc's tests (the residual below ``solver.snes_atol`` or below
+        ``snes_rtol`` of the first one; the update's 2-norm below ``solver.snes_stol`` of the state's,
+        default 1e-8; divergence: the residual above ``snes_divtol``, 1e4, times the first one)
+        and the physically scaled update test: the last update changed no displacement by more than
         ``newton_tol`` times the reference length, no rotation by more than ``newton_tol`` rad and no
         rate by more than these over the run's length (:func:`update_scales`); not in
         generalized-alpha's first step, whose start-up estimates the initial rates from its
         backward-Euler half steps (their errors divided by dt/2). Also the test of a static solve
-        (:mod:`dolfmb.statics`). PETSc's own update test (the update's 2-norm below ``snes_stol``, 1e-8,
-        of the state's) is not used: it weighs a metre like a radian and scales with the state, so a large
-        coordinate - a reaction wheel's angle after a thousand turns, a spacecraft's position on its orbit -
-        stopped Newton early (a wheel at 2000 rad let the angular momentum drift by 5e-6 N m s)."""
+        (:mod:`dolfmb.statics`)."""
         reason = PETSc.SNES.ConvergedReason
         fnorm = norms[2]
         if not math.isfinite(fnorm):
@@ -516,6 +515,8 @@ class Integrator:
             return reason.ITERATING
         if fnorm <= self.solver.snes_rtol * self._fnorm0:
             return reason.CONVERGED_FNORM_RELATIVE
+        if norms[1] < snes.getTolerances()[2] * norms[0]:
+            return reason.CONVERGED_SNORM_RELATIVE
         divergence = snes.getDivergenceTolerance()
         if divergence > 0 and fnorm > divergence * self._fnorm0:
             return reason.DIVERGED_DTOL

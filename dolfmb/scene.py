@@ -214,7 +214,10 @@ class Solver:
     :mod:`dolfmb.statics`); initial_state: "given" (the scene's angles and initial fields) or
     "static" (start the run from the static equilibrium); load_steps: the load increments of a
     static solve (an increment that fails is retried at a quarter of its size, see
-    :mod:`dolfmb.statics`).
+    :mod:`dolfmb.statics`). Newton stops when the residual is below snes_atol or snes_rtol of the
+    first one, the update's 2-norm below snes_stol of the state's (PETSc's test: a large coordinate,
+    e.g. a wheel's angle after many turns, makes it loose; 0 turns it off), or the physically scaled
+    update below newton_tol (m per m of the reference length, rad).
     """
 
     t_end: float = 1.0
@@ -223,6 +226,7 @@ class Solver:
     rho_inf: float = 0.9
     snes_rtol: float = 1e-10
     snes_atol: float = 1e-12
+    snes_stol: float = 1e-8
     newton_tol: float = 1e-9
     max_newton: int = 25
     output_every: int = 1
@@ -241,6 +245,7 @@ class Solver:
         self.rho_inf = check_real(self.rho_inf, "rho_inf", ge=0, le=1)
         self.snes_rtol = check_real(self.snes_rtol, "snes_rtol", gt=0)
         self.snes_atol = check_real(self.snes_atol, "snes_atol", gt=0)
+        self.snes_stol = check_real(self.snes_stol, "snes_stol", ge=0)
         self.newton_tol = check_real(self.newton_tol, "newton_tol", ge=0)
         self.max_newton = check_int(self.max_newton, "max_newton", ge=1)
         self.output_every = check_int(self.output_every, "output_every", ge=1, unit="steps")

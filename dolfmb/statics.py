@@ -168,7 +168,7 @@ def solve(integrator, prefix: str = "dolfmb_static_") -> StaticReport:
         opts.setValue(prefix + "snes_linesearch_type", "bt")
     snes.setFunction(static.function, F)
     snes.setJacobian(static.jacobian, integrator.J, integrator.J)
-    snes.setTolerances(rtol=solver.snes_rtol, atol=solver.snes_atol, max_it=solver.max_newton)
+    snes.setTolerances(rtol=solver.snes_rtol, atol=solver.snes_atol, stol=solver.snes_stol, max_it=solver.max_newton)
     snes.setConvergenceTest(integrator._converged)  # the time steps' tests
     direct_solver(snes.getKSP(), scene, system.comm, pivoting=True)  # at shift 0 the diagonal has zeros
     snes.setFromOptions()

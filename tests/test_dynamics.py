@@ -124,8 +124,10 @@ def test_free_chain_long_run_stays_bounded():
         assert whole < 1e-4, name
 
 
+@pytest.mark.slow
 def test_free_chain_two_second_run_stays_bounded():
-    """The long run's check over 2 s (10^3 steps, ~1 min): measured (exact tip frames) P 3.9e-5,
+    """The long run's check over 2 s (10^3 steps, ~2 min on 2 busy cores; -m slow: the default suite
+    keeps the alpha invariants' convergence over 1 s above): measured (exact tip frames) P 3.9e-5,
     H 4.6e-5, E 7.0e-5 relative, all reached within the first second (the numerical damping's leak:
     test_free_chain_alpha_invariants_converge_and_leak_only_through_the_numerical_damping)."""
     for name, (whole, first) in long_run_errors(2.0).items():
@@ -152,8 +154,11 @@ def test_energy_balance_with_loads_converges_at_order_two():
     assert np.all(np.abs(rates - 2.0) < 0.3), (errors, rates)
 
 
+@pytest.mark.slow
 def test_rigid_limit_matches_independent_rigid_multibody_solution():
-    """Very stiff bars reproduce a Newton-Euler rigid chain (hinge angles to 1e-5 over 2 s).
+    """Very stiff bars reproduce a Newton-Euler rigid chain (hinge angles to 1e-5 over 2 s). Under -m slow
+    (4000 steps, ~2 min): the default suite runs the rigid limit of a tree on the same reference's tree
+    form, stiff rods on mounts and on a rod's tip (tests/test_trees.py, 1000 steps).
 
     Measured (generalized-alpha, rho_inf = 0.5): max angle error 3.4e-5 at
     dt = 2e-3, 9.2e-6 at 1e-3; the test runs dt = 5e-4.

@@ -100,7 +100,9 @@ def errors(result: dict, reference: dict) -> tuple[float, float, float]:
             np.abs(result["tip_psi"][:, :, 2] - reference["tip_psi"]).max())
 
 
-@pytest.mark.parametrize("case", list(CASES))
+# one case in the default suite (~70 s each); all three under -m slow
+@pytest.mark.parametrize("case", [pytest.param(case, marks=() if case == "torque" else pytest.mark.slow)
+                                  for case in CASES])
 def test_exact_tip_frames_converge_to_the_planar_chain_with_exact_rotations(case, monkeypatch):
     import dolfmb.simulate as simulate_module
     from dolfmb.bodysystem import BodySystem

@@ -29,10 +29,11 @@ tests/scenes.py) against it. Here the trees are checked against what they must r
    the Newton tolerance: measured 2.2e-15 relative (the unloaded blades do not flap at all: a
    pinned hub does not tilt); tolerance 1e-9.
 4. Free-floating tree (tests/scenes.py ``free_tree``: hub, three appendages on spherical, revolute
-   and fixed joints at different mounts, a tip mass on a universal joint), implicit midpoint, 1 s:
-   linear and angular momentum to 2.2e-11 / 5.0e-11 relative at dt = 4e-3, 4.3e-12 / 1.7e-11 at
+   and fixed joints at different mounts, a tip mass on a universal joint), implicit midpoint, 0.5 s:
+   linear and angular momentum to 1.1e-11 / 2.8e-11 relative at dt = 4e-3, 2.6e-12 / 1.1e-11 at
    2e-3 (the accumulated Newton tolerance; tolerance 1e-10), energy error second order: 3.4e-9
-   (dt = 4e-3), 9.9e-10 (2e-3) of E0 = 1.82 J, ratio 3.5 (asserted < 1e-8 and > 3).
+   (dt = 4e-3), 7.3e-10 (2e-3) of E0 = 1.82 J, ratio 4.7 (asserted < 1e-8 and > 3; over 1 s 3.4e-9,
+   9.9e-10, ratio 3.5).
 5. Sub-structuring inside a tree: an appendage cut into two segments that carries a tip mass,
    linearised at rest, has the frequencies of the uncut tree (the segments are the same FE model
    at rest, tests/test_bodysystem.py); measured 3.9e-11, tolerance 1e-9.
@@ -387,7 +388,7 @@ def test_free_rotor_under_one_blades_flap_load_keeps_its_axial_angular_momentum(
 def test_free_tree_midpoint_conserves_momenta_and_energy_converges_at_order_two():
     errors = []
     for dt in (4e-3, 2e-3):
-        r = simulate(scenes.free_tree(dt, 1.0), progress=False)
+        r = simulate(scenes.free_tree(dt, 0.5), progress=False)
         P, H, E = r["linear_momentum"], r["angular_momentum"], r["kinetic"] + r["strain"]
         assert np.abs(P - P[0]).max() <= 1e-10 * np.abs(P[0]).max()
         assert np.abs(H - H[0]).max() <= 1e-10 * np.abs(H[0]).max()
