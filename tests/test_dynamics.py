@@ -57,6 +57,8 @@ def midpoint_study(dts: tuple[float, ...]) -> None:
     assert np.all(np.abs(rates - 2.0) < 0.2), (errors, rates)
 
 
+# -m slow (~2 min): the default suite runs the same study on a free-floating tree (tests/test_trees.py)
+@pytest.mark.slow
 def test_free_chain_midpoint_conserves_momenta_and_energy_converges_at_order_two():
     """The momenta to the solver tolerance: Newton stops on its residual tests alone here (snes_rtol
     1e-10; newton_tol = 0), so their drift is that tolerance accumulated. The first two rows of the
@@ -142,6 +144,9 @@ def test_free_hub_with_flexible_appendage_conserves_momenta():
     assert dE < 1e-4, dE
 
 
+# -m slow (~1 min): the default suite closes the balance with torques and loads on tests/test_gravity_damping.py's
+# damped arm (also gravity, damping, springs)
+@pytest.mark.slow
 def test_energy_balance_with_loads_converges_at_order_two():
     """kinetic + strain - work is constant up to the time-discretisation error (rate 2)."""
     errors = []
@@ -271,7 +276,7 @@ def test_feedback_torque_callback_damped_oscillator():
     assert err < 3e-6, err
 
 
-@pytest.mark.parametrize("kind", ["spherical", "universal"])
+@pytest.mark.parametrize("kind", ["spherical", pytest.param("universal", marks=pytest.mark.slow)])
 def test_ground_hinges_conserve_energy_at_order_two(kind):
     """Unloaded chains on a spherical / universal ground hinge (midpoint, 1 s).
 

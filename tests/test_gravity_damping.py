@@ -343,7 +343,10 @@ BALANCE_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(BALANCE_CASES))
+# all_terms (three steps down to 0.5 ms, ~2 min) under -m slow; its stiffening with the axial field is in the default
+# suite through tests/test_stiffening.py's slewing arm
+@pytest.mark.parametrize("case", [pytest.param(case, marks=pytest.mark.slow if case == "all_terms" else ())
+                                  for case in BALANCE_CASES])
 def test_energy_balance_with_gravity_damping_springs_and_loads_converges_at_order_two(case):
     """kinetic + strain + potential - work + dissipated is constant up to O(dt^2).
 
