@@ -69,7 +69,7 @@ from . import chain, forms
 from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import JIT_OPTIONS, JIT_WAIT_S, RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
+from .system import JIT_OPTIONS, RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
 
 #: Complex-step columns of the Jacobian evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
@@ -1111,16 +1111,14 @@ class BodyOutputs:
         R = ufl.as_vector([self.frame[k] for k in range(3)])
         A = ufl.as_matrix([[self.frame[3 + 3 * i + j] for j in range(3)] for i in range(3)])
         self._centre_expr = fem.Expression(R + ufl.dot(A.T, ufl.as_vector([along, f[0], f[1]])),
-                                           self.centre.function_space.element.interpolation_points,
-                                           jit_options={"timeout": JIT_WAIT_S})
+                                           self.centre.function_space.element.interpolation_points)
         self._flex_cells = np.flatnonzero(system.body_of_cell >= 0).astype(np.int32)
         # section forces and moments (forms.section_resultants), at the same nodes as the centreline
         self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
         _, df = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
         forces, moments = forms.section_resultants(system._sec(), f, df, system.scene.model.geometric_stiffening)
         self._loads_expr = fem.Expression(ufl.as_vector([*forces, *moments]),
-                                          self.loads.function_space.element.interpolation_points,
-                                          jit_options={"timeout": JIT_WAIT_S})
+                                          self.loads.function_space.element.interpolation_points)
         self._loads_average = NodalAverage(self.loads, self._flex_cells)  # one rule at the nodes cells share
         self._state_id = None
 

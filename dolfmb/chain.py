@@ -379,6 +379,7 @@ class _JointPlan:
     Tjoint: np.ndarray
     only_revolute: bool  # all joints revolute, in order: one partial each
     mount: np.ndarray | None = None  # (k, 3, 3) the joints' mounting turns M (C = C(theta) M), None: none turned
+    mount_partials: np.ndarray | None = None  # (K, 3, 3) M of the joint of each partial dC/dz (plan.joint)
 
 
 def _joint_plan(top: "Topology", joints: list[JointMap]) -> _JointPlan:
@@ -415,9 +416,16 @@ def _joint_plan(top: "Topology", joints: list[JointMap]) -> _JointPlan:
         (uni, first(uni, 0), first(uni, 1), np.array([joints[j].slot.w.start for j in uni], dtype=int),
          K1, P1, K2, P2, a1),
         (sph, q_sph, pert), (fix, np.array([joints[j].constant for j in fix]).reshape(-1, 3, 3)),
-        z, joint, first(uni, 1), uni, bool(rev.size == k and np.all(rev == np.arange(k))),
-        None if all(jm.mount is None for jm in joints) else
-        np.array([I3 if jm.mount is None else jm.mount for jm in joints]))
+        z, joint, first(uni, 1), uni, bool(rev.size == k and np.all(rev == np.arange(k))), *_mounts(joints, joint))
+
+
+def _mounts(joints: list[JointMap], partial_joint: np.ndarray) -> tuple:
+    """The mounting turns of the joints (k, 3, 3) and of each partial's joint, or (None, None) when none is
+    turned."""
+    if all(jm.mount is None for jm in joints):
+        return None, None
+    M = np.array([I3 if jm.mount is None else jm.mount for jm in joints])
+    return M, M[partial_joint]
 
 
 def _last(x: np.ndarray) -> np.ndarray:
@@ -521,7 +529,7 @@ def _mounted(joints: _Joints, stack) -> _Joints:
     M = joints.plan.mount
     if M is not None:
         joints.C = joints.C @ stack(M)
-        joints.dC = joints.dC @ stack(M[joints.plan.joint])
+        joints.dC = joints.dC @ stack(joints.plan.mount_partials)
     return joints
 
 

@@ -19,7 +19,7 @@ bodies) is not included.
 
 from __future__ import annotations
 
-from .scene import Scene, _unknowns
+from .scene import Scene, unknown_count
 from .segments import expand, segmented
 
 #: system -> (c in s, q): step ≈ c N^q (n / N / 1000)^STEP_CELLS_EXPONENT
@@ -34,7 +34,7 @@ def step_time(scene: Scene) -> tuple[float, str, int, int]:
 
     system = "body-local" if body_local(scene) else "whole-chain"
     runs = expand(scene)[0] if segmented(scene) else scene
-    n_bodies, unknowns = len(runs.bodies), _unknowns(runs)
+    n_bodies, unknowns = len(runs.bodies), unknown_count(runs)
     c, q = STEP_MODEL[system]
     return c * n_bodies**q * (unknowns / n_bodies / 1000) ** STEP_CELLS_EXPONENT, system, n_bodies, unknowns
 

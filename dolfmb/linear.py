@@ -20,7 +20,7 @@ from dolfinx.fem import petsc as fem_petsc
 
 from .bodies import end_dofs
 from .coupling import active_fields
-from .system import JIT_WAIT_S, System
+from .system import System
 
 
 def rest_matrices(system: System) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -43,7 +43,7 @@ def rest_matrices(system: System) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         second = sum(ufl.derivative(first, f, trials[i]) for f, i in zip(funcs, t_idx))
         blocks = ufl.extract_blocks(second)
         rows = [[blocks[i][j] for j in t_idx] for i in t_idx]
-        A = fem_petsc.assemble_matrix(fem.form(rows, jit_options={"timeout": JIT_WAIT_S}), kind="mpi")
+        A = fem_petsc.assemble_matrix(fem.form(rows), kind="mpi")
         A.assemble()
         return A.convert("dense").getDenseArray().copy()
 

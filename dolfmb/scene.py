@@ -992,7 +992,7 @@ class Scene:
         allowed = (f"allowed: cells <= {most} for this body on this machine" if most >= 1
                    else "the other bodies already fill it")
         raise SceneError(f"bodies[{k}].cells", f"the system would need about {_mib(need)} MiB "
-                         f"({show(_unknowns(self))} unknowns; dolfmb.scene.estimate_memory), more than this machine's "
+                         f"({show(unknown_count(self))} unknowns; dolfmb.scene.estimate_memory), more than this machine's "
                          f"memory of {_mib(limit)} MiB; {allowed}", body.cells)
 
     def estimate_memory(self) -> int:
@@ -1047,7 +1047,9 @@ def _global_count(scene: Scene) -> int:
     return n + sum(2 * tip for b in scene.bodies if isinstance(b, FlexibleBody))
 
 
-def _unknowns(scene: Scene, cells: dict[int, int] | None = None) -> int:
+def unknown_count(scene: Scene, cells: dict[int, int] | None = None) -> int:
+    """Unknowns of the monolithic system of ``scene`` (fields and rates, global coordinates and speeds);
+    ``cells``: other cell counts per body index."""
     cells = cells or {}
     fields_ = _field_count(scene.model)
     return _global_count(scene) + sum(2 * (cells.get(k, b.cells) * b.degree + 1) * fields_
@@ -1058,7 +1060,7 @@ def _estimate(scene: Scene, cells: dict[int, int] | None = None) -> int:
     cells = cells or {}
     fields_ = _field_count(scene.model)
     n_globals = _global_count(scene)
-    unknowns = _unknowns(scene, cells)
+    unknowns = unknown_count(scene, cells)
     nonzeros = unknowns * n_globals * 2  # dense global rows and columns
     for k, b in enumerate(scene.bodies):
         if isinstance(b, FlexibleBody):  # banded field rows, fq and fw coupled

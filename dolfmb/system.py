@@ -39,6 +39,7 @@ import basix.ufl
 import numpy as np
 import ufl
 import ufl.algorithms
+import dolfinx.jit
 from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
@@ -54,15 +55,16 @@ from .scene import RigidBody, Scene
 
 # These forms are large and evaluated at a handful of quadrature points: the C
 # compiler's optimiser costs far more at JIT time than it saves at run time.
-# A process that finds another compiling the same form waits for it (FFCx's default of 10 s is
-# far less than a large form takes: two test workers or two runs building one scene failed with
-# "JIT compilation timed out"); an hour, then FFCx's own error.
+# A process that finds another compiling the same form waits for it: FFCx's default of 10 s is far less
+# than a large form takes (two test workers or two sweep cases building one scene failed with "JIT
+# compilation timed out"). dolfmb raises DOLFINx's default once, here, for every form and expression
+# (the user's own dolfinx_jit_options.json still wins); an hour, then FFCx's own error.
 JIT_WAIT_S = 3600
-JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_CFLAGS", "-O0 -g0").split(), "timeout": JIT_WAIT_S}
+dolfinx.jit.DOLFINX_DEFAULT_JIT_OPTIONS["timeout"] = (JIT_WAIT_S, "Timeout for JIT compilation (dolfmb: 1 h)")
+JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_CFLAGS", "-O0 -g0").split()}
 # The residual is evaluated several times per step, the Jacobian rarely (modified
 # Newton): the residual forms are smaller and worth the optimiser.
-RESIDUAL_JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_RESIDUAL_CFLAGS", "-O2 -g0").split(),
-                        "timeout": JIT_WAIT_S}
+RESIDUAL_JIT_OPTIONS = {"cffi_extra_compile_args": os.environ.get("DOLFMB_RESIDUAL_CFLAGS", "-O2 -g0").split()}
 
 
 @dataclass
@@ -504,12 +506,11 @@ class WholeChainOutputs:
 
         self.system, self.comm = system, system.comm
         scene, msh = system.scene, system.bm.mesh
-        wait = {"timeout": JIT_WAIT_S}
-        self.energy_forms = [fem.form(f, jit_options=wait) for f in (system.T, system.V, system.power)]
-        self.potential_form = None if system.potential is None else fem.form(system.potential, jit_options=wait)
+        self.energy_forms = [fem.form(f) for f in (system.T, system.V, system.power)]
+        self.potential_form = None if system.potential is None else fem.form(system.potential)
         # the dissipation function R is half the dissipated power
-        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation, jit_options=wait)
-        self.momentum_forms = [fem.form(f, jit_options=wait) for f in system.momentum_forms]
+        self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
+        self.momentum_forms = [fem.form(f) for f in system.momentum_forms]
         # globals-only outputs: the bodies' origins and far ends, C1, base velocities
         frames = system.frames
         points = [fr.R_o for fr in frames]
@@ -520,7 +521,7 @@ class WholeChainOutputs:
         items += [A1[i, j] for i in range(3) for j in range(3)]
         items += [frames[0].V_o[k] for k in range(3)] + [frames[0].Omega_r[k] for k in range(3)]
         self._n_points = len(points)
-        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]), jit_options=wait)
+        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]))
         n_local = msh.topology.index_map(1).size_local
         self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
         # centreline of the flexible bodies: R_oi + A_i^T (r + u(x))
@@ -535,10 +536,10 @@ class WholeChainOutputs:
                 f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
                 along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
                 pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
-                self.centre_exprs.append((fem.Expression(pos, nodes, jit_options=wait), system.bm.cells[b]))
+                self.centre_exprs.append((fem.Expression(pos, nodes), system.bm.cells[b]))
                 sec = system.constant_section(forms.section(body, scene.model))
                 forces, moments = forms.section_resultants(sec, f, df, scene.model.geometric_stiffening)
-                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes, jit_options=wait),
+                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes),
                                          system.bm.cells[b]))
         flexible = [cells for _, cells in self.loads_exprs]
         self._loads_average = NodalAverage(self.loads, np.concatenate(flexible).astype(np.int32) if flexible
