@@ -1184,6 +1184,66 @@ class BodyOutputs:
         P = A1.T @ base[:3]
         return np.concatenate([P, A1.T @ base[3:] + chain.cross(R1, P)])
 
+    def joint_loads(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What every joint transmits, from the balance of the bodies outboard of it (issue 12, item 1),
+        at the loaded state, rates (``system.u``) and time data: where the integrator's last residual
+        was evaluated, a step's stage, the equations hold there exactly (:mod:`dolfmb.results` takes
+        them to the records' times). Each body's wrench at its origin O in its own axes is its
+        Newton-Euler balance in quasi-coordinates (the rows (76a, b) of a free frame) minus the loads
+        on it: ``dp/dt + Omega x p - F`` and ``dh/dt + Omega x h + V_o x p - M_O`` with ``p = dT/dV_o``,
+        ``h = dT/dOmega`` (the momentum resultants, their rates from the body forms: the rate
+        resultant for alpha, the difference at y +- dt/2 ydot for the midpoint rule; rigid bodies
+        M s), ``F``, ``M_O`` the distributed loads and actuators (the forcing resultants) and gravity
+        (``m A g`` at the centre of mass ``S / m``, ``S = dL/d(A g)``). The backward sweep (78) sums
+        these over each body's subtree at its joint (:func:`dolfmb.chain.pullback`).
+
+        Returns ``force`` (N, 3) N and ``moment`` (N, 3) N m: the wrench the parent (the ground or
+        the driven base for body 1) exerts on the subtree through the body's joint, at O, in the
+        body's axes (NaN for a free base: no joint), and ``torque`` (speeds of the joints, N m): each
+        joint speed's generalized force, the moment about the hinge axes (a spherical joint's moment in
+        body axes), in the order of ``joint_rates``.
+        """
+        system = self.system
+        q, w, q_rate, w_rate = system._globals()
+        kin = system.kinematics(q, w, q_rate, w_rate)
+        system.set_ports(kin, q_rate, w_rate)
+        res = system.resultants()
+        frames = kin["y"][0]
+        F, R, n = system._flex, system._rig, len(system.scene.bodies)
+        momentum, momentum_rate, applied = np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6))
+        inv_dt = float(system.inv_dt.value)
+        momentum[F] = res["momentum"][F, :6]
+        if system.conservative:
+            momentum_rate[F] = (res["momentum_plus"][F, :6] - res["momentum_minus"][F, :6]) * inv_dt
+            s_rate = (kin["plus"][0].s - kin["minus"][0].s) * inv_dt
+        else:
+            momentum_rate[F] = res["momentum_rate"][F, :6]
+            s_rate = frames.s_rate
+        if "forcing" in res:
+            applied[F] = res["forcing"][F, :6]
+        if R.size:
+            momentum[R] = np.einsum("nij,nj->ni", system._rigid_masses, frames.s[R])
+            momentum_rate[R] = np.einsum("nij,nj->ni", system._rigid_masses, s_rate[R])
+        if system.scene.model.has_gravity:
+            g_body = frames.A @ system._gravity
+            mass, first_moment = np.zeros(n), np.zeros((n, 3))
+            lay = system.port
+            mass[F], first_moment[F] = res["lagrangian"][F, lay.height], res["lagrangian"][F, lay.gravity]
+            if R.size:
+                mass[R], first_moment[R] = -system._rigid_gravities[:, 3], -system._rigid_gravities[:, :3]
+            applied[:, :3] += mass[:, None] * g_body
+            applied[:, 3:] += chain.cross(first_moment, g_body)
+        V, Omega = frames.s[:, :3], frames.s[:, 3:]
+        p, h = momentum[:, :3], momentum[:, 3:]
+        wrench = np.concatenate([momentum_rate[:, :3] + chain.cross(Omega, p),
+                                 momentum_rate[:, 3:] + chain.cross(Omega, h) + chain.cross(V, p)], axis=1) - applied
+        generalized, _, subtree = chain.pullback(system.topology, frames, w, wrench, subtrees=True)
+        if system.scene.base.kind == "free":
+            subtree[0] = np.nan
+        joint_speeds = [i for slot in system.layout.slots if slot.kind in ("hinge", "spherical")
+                        for i in range(slot.w.start, slot.w.stop)]
+        return subtree[:, :3].copy(), subtree[:, 3:].copy(), generalized[joint_speeds]
+
     def points(self):
         """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, C_1, V_o1, omega_1)."""
         system = self.system

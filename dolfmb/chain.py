@@ -842,7 +842,7 @@ def _derivatives(top: Topology, frames: Frames, w: np.ndarray) -> None:
 
 
 def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, cot_A: np.ndarray | None = None,
-             cot_R: np.ndarray | None = None, base: bool = False):
+             cot_R: np.ndarray | None = None, base: bool = False, subtrees: bool = False):
     """The backward recursion (78): vector-Jacobian products of a :func:`sweep` in O(N).
 
     With cotangents ``cot_s`` (N, ..., 6) on the frame speeds ``s_i = (V_oi, Omega_ri)``
@@ -853,7 +853,10 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
         z_bar = sum_i Z_i^T cot_s_i + dA_i/dz : cot_A_i + dR_i/dz . cot_R_i
 
     (with ``base``, also the cotangent carried to the base frame's speeds ``(V_o1, Omega_r1)``: for
-    the kinetic energy's speed derivatives, the system's momenta in base axes), the same numbers as
+    the kinetic energy's speed derivatives, the system's momenta in base axes; with ``subtrees``, that of
+    every body (N, ..., 6): ``cot_s`` summed over the body's subtree, each carried to the body's frame -
+    for per-body wrenches (force, moment about O_i, body axes) the wrench of each subtree at its joint,
+    (78)), the same numbers as
     contracting the sweep's ``T``, ``Z``, ``dA``, ``dR`` (which it does not
     need: ``frames`` may come from a sweep without derivatives), without forming them: the
     cotangents travel from the tips to the base as a force and a moment do through the hinges (a
@@ -916,6 +919,8 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
             z_bar[..., :nq] += np.einsum("f...k,fkq->...q", np.concatenate([offset_bar, psi_bar], axis=-1), plan.Sq)
             w_bar += np.einsum("f...k,fkw->...w", np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
     _base_pullback(top, w, forward.base, Sb[0, ..., :3], Sb[0, ..., 3:], Ab[0], Rb[0], w_bar, z_bar, nb)
+    if subtrees:
+        return w_bar, z_bar, Sb
     return (w_bar, z_bar, Sb[0]) if base else (w_bar, z_bar)
 
 

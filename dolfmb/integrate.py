@@ -341,6 +341,9 @@ class Integrator:
         self._failure: BaseException | None = None  # a load failure inside a PETSc callback, raised by step()
         self._nonfinite_time: float | None = None  # the first time of this step with a non-finite residual
         self._jacobian_calls = 0  # Jacobian callbacks so far: the lag's phase
+        #: called after a step with the time of its stage (alpha: t_n + alpha_f dt; midpoint: t_n + dt/2),
+        #: while the system holds the stage's state and rates, where the discrete equations hold
+        self.stage_hook = None
 
         ts = PETSc.TS().create(comm)
         ts.setOptionsPrefix(prefix)
@@ -592,6 +595,8 @@ class Integrator:
                 why = (f"Newton did not converge ({_snes_reason(reason)}, {snes.getIterationNumber()} iterations, "
                        f"residual {fnorm:.3e}); reduce solver.dt = {self.solver.dt:g} s or raise solver.max_newton")
             raise SolverError(f"step at t = {t0:.6g} s failed: {why}")
+        if self.stage_hook is not None:  # the last residual's state, rates and time: the step's stage
+            self.stage_hook(float(self.system.time.value))
         u = self.system.u
         X = ts.getSolution()
         X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)

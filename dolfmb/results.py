@@ -224,6 +224,7 @@ class Recorder:
         self._dissipation_prev = 0.0
         self._power_prev: float | None = None
         self._t_prev: float | None = None
+        self._stages: list[tuple] = []  # (t, joint force, moment, torque) of the last stages (stage)
         scene = system.scene
         self.outputs = system.outputs()
         Vx = self.outputs.centre.function_space
@@ -310,6 +311,8 @@ class Recorder:
 
     #: the accumulators of :meth:`accumulate_work` that a checkpoint keeps (issue 9, "Restart")
     ACCUMULATORS = ("work", "dissipated", "_dissipation_prev", "_power_prev", "_t_prev")
+    #: what a stage of :meth:`stage` holds, in order (time, s; then the joint loads)
+    STAGE_FIELDS = ("t", "force", "moment", "torque")
 
     def continuation(self) -> dict[str, np.ndarray]:
         """What :meth:`resume` needs to go on with this recording: the channels so far as
@@ -318,6 +321,9 @@ class Recorder:
         out = {f"channel_{key}": np.array(rows) for key, rows in self.data.items()}
         out.update({f"recorder_{name.lstrip('_')}": np.array(getattr(self, name), dtype=float)
                     for name in self.ACCUMULATORS})
+        if self._stages:  # the joint loads of the last stages (solver.joint_loads)
+            for k, name in enumerate(self.STAGE_FIELDS):
+                out[f"recorder_stage_{name}"] = np.array([stage[k] for stage in self._stages])
         return out
 
     def resume(self, entries: dict[str, np.ndarray], drop_last: bool = False) -> None:
@@ -329,8 +335,17 @@ class Recorder:
                          for key, rows in entries.items() if key.startswith("channel_")}
         for name in self.ACCUMULATORS:
             setattr(self, name, float(entries[f"recorder_{name.lstrip('_')}"]))
+        if "recorder_stage_t" in entries:
+            columns = [entries[f"recorder_stage_{name}"] for name in self.STAGE_FIELDS]
+            self._stages = [(float(columns[0][k]), *(c[k] for c in columns[1:])) for k in range(len(columns[0]))]
+
+    def stage(self, t: float) -> None:
+        """Keep the joint loads at a step's stage (time ``t``, s; the system holding the stage's state
+        and rates: :attr:`dolfmb.integrate.Integrator.stage_hook`), the last two of them."""
+        self._stages = self._stages[-1:] + [(t, *self.outputs.joint_loads())]
 
     def record(self, t: float) -> None:
+        """Evaluate and keep the channels of the state at time ``t`` (s)."""
         system, scene = self.system, self.system.scene
         u, lay = system.u, system.layout
         out = self.outputs
@@ -346,6 +361,7 @@ class Recorder:
         gvals_all = self.comm.gather(gvals, root=0)
         rigid_parts = self.comm.gather(rigid_centre, root=0)
         rigid_gvals_all = self.comm.gather(rigid_gvals, root=0)
+        joint_loads = self._joint_loads(t) if scene.solver.joint_loads else None  # last: it may set the rates
         if self.comm.rank != 0:
             if self.path is not None:
                 self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
@@ -379,12 +395,31 @@ class Recorder:
             "centreline_rigid": rigid,
             "section_forces": loads[:, :3], "section_moments": loads[:, 3:],
         }
+        if joint_loads is not None:
+            channels["joint_force"], channels["joint_moment"], channels["joint_torque"] = joint_loads
         if self.segments is not None:
             channels = self.segments.physical(channels, *segment_frames)
         for key, value in channels.items():
             self.data.setdefault(key, []).append(np.asarray(value, dtype=float))
         if self.path is not None:
             self.flush(write=time.perf_counter() - self._last_flush >= self.flush_seconds)
+
+    def _joint_loads(self, t: float) -> tuple[np.ndarray, ...]:
+        """``joint_force``, ``joint_moment`` (N, 3) and ``joint_torque`` (joint speeds) at time ``t``
+        (:meth:`dolfmb.bodysystem.BodyOutputs.joint_loads`; every rank): a static solution's at rest;
+        else from the last two steps' stages, where the discrete equations hold exactly, extrapolated
+        linearly to ``t`` (second order, as the integrators); NaN before the second step."""
+        if self.system.scene.solver.kind == "static":
+            for f in self.system.u.rates:
+                f.x.array[:] = 0.0
+            return self.outputs.joint_loads()
+        if len(self._stages) < 2:
+            n = len(self.system.scene.bodies)
+            return (np.full((n, 3), np.nan), np.full((n, 3), np.nan),
+                    np.full(len(self.meta["joint_rate_names"]), np.nan))
+        (t1, *before), (t2, *last) = self._stages
+        weight = (t - t2) / (t2 - t1)
+        return tuple(b + (1.0 + weight) * (a - b) for a, b in zip(last, before))
 
     def _along(self, gathered: np.ndarray, rigid_rows) -> np.ndarray:
         """Rows of the centreline channels from the gathered owned node values (rank 0): each flexible

@@ -217,7 +217,9 @@ class Solver:
     :mod:`dolfmb.statics`). Newton stops when the residual is below snes_atol or snes_rtol of the
     first one, the update's 2-norm below snes_stol of the state's (PETSc's test: a large coordinate,
     e.g. a wheel's angle after many turns, makes it loose; 0 turns it off), or the physically scaled
-    update below newton_tol (m per m of the reference length, rad).
+    update below newton_tol (m per m of the reference length, rad). joint_loads: record the
+    reaction force, moment and torque of every joint (results ``joint_force``, ``joint_moment``,
+    ``joint_torque``; the run then uses the body-local system, :func:`dolfmb.simulate.body_local`).
     """
 
     t_end: float = 1.0
@@ -233,9 +235,11 @@ class Solver:
     kind: str = "dynamic"
     initial_state: str = "given"
     load_steps: int = 1
+    joint_loads: bool = False
 
     def __post_init__(self) -> None:
         _precheck(self)
+        self.joint_loads = check_bool(self.joint_loads, "joint_loads")
         self.kind = check_choice(self.kind, "kind", SOLVER_KINDS)
         self.initial_state = check_choice(self.initial_state, "initial_state", INITIAL_STATES)
         self.load_steps = check_int(self.load_steps, "load_steps", ge=1, unit="increments")

@@ -90,6 +90,10 @@ class Segments:
             half = math.atan2(float(np.linalg.norm(q[1:])), float(q[0]))
             tip_psi[b] = q[1:] * (2.0 * half / math.sin(half)) if half > 0 else 2.0 * q[1:]
         out.update(tip_u=tip_u, tip_psi=tip_psi, tip_position=tip_position)
+        for key in ("joint_force", "joint_moment"):  # a body's joint is its first segment's
+            if key in channels:
+                out[f"segment_{key}"] = channels[key]
+                out[key] = channels[key][self.first]
         return out
 
 

@@ -177,7 +177,12 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool | st
             prior = {field: previous[f"cost_{field}"].item() for field in prior}
             recorder.flush()  # the results of the parts before this one, at once
         loop_start = time.perf_counter()
+        output_every = scene.solver.output_every
         for n in range(first, last + 1):
+            # joint loads: the stages of the two steps up to a record (Recorder.stage)
+            needed = scene.solver.joint_loads and (n % output_every in (0, (output_every - 1) % output_every)
+                                                   or n >= last - 1)
+            integrator.stage_hook = recorder.stage if needed else None
             step_start = time.perf_counter()
             t = integrator.step()
             solve_s += time.perf_counter() - step_start
@@ -283,7 +288,8 @@ def build_system(scene: Scene, comm, conservative: bool):
     :data:`BODY_LOCAL_FROM` or more bodies, else the whole-chain :class:`~dolfmb.system.System`
     (serial and under MPI alike). Both give the same residual and Jacobian to round-off
     (``tests/test_bodysystem.py``). Exact tip frames (``model.tip_frames = "exact"``) are in the
-    body-local system only: a scene that needs them runs on it at any size. A scene with segmented
+    body-local system only: a scene that needs them runs on it at any size, and so does one that asks for
+    its joint loads (``solver.joint_loads``: they come from its backward sweep). A scene with segmented
     bodies runs its expanded scene (:func:`dolfmb.segments.expand`) on the body-local system, which
     then carries the map back to the scene's bodies as ``system.segments``."""
     if segmented(scene):  # sub-structuring: the segments are bodies of the body-local system
@@ -296,7 +302,8 @@ def build_system(scene: Scene, comm, conservative: bool):
 
 def body_local(scene: Scene) -> bool:
     """Whether :func:`build_system` builds the body-local system for ``scene`` (else the whole-chain one)."""
-    return segmented(scene) or len(scene.bodies) >= BODY_LOCAL_FROM or exact_frames_matter(scene)
+    return (segmented(scene) or len(scene.bodies) >= BODY_LOCAL_FROM or exact_frames_matter(scene)
+            or scene.solver.joint_loads)
 
 
 class PhysicsWarning(UserWarning):

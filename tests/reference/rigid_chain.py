@@ -58,6 +58,7 @@ __all__ = [
     "mass_matrix",
     "bias_forces",
     "inverse_dynamics",
+    "joint_wrenches",
     "forward_dynamics",
     "simulate_chain",
     "energy",
@@ -233,7 +234,8 @@ def _transforms(tree, theta):
 
 
 # --------------------------------------------------------------------------- dynamics
-def _rnea(model, theta, thetadot, thetaddot):
+def _rnea(model, theta, thetadot, thetaddot, wrenches=False):
+    """Hinge torques; with ``wrenches`` the spatial forces f_i transmitted across the joints (N, 6)."""
     tree, _, Iw, S = model
     N, par = tree.lengths.size, tree.parent
     Xs = _transforms(tree, theta)
@@ -250,7 +252,7 @@ def _rnea(model, theta, thetadot, thetaddot):
         tau[i] = S[i] @ f[i]
         if par[i] >= 0:
             f[par[i]] = f[par[i]] + Xs[i].T @ f[i]
-    return tau
+    return np.array(f) if wrenches else tau
 
 
 def _crba(model, theta):
@@ -279,6 +281,16 @@ def inverse_dynamics(lengths, mu, Jc, axes, theta, thetadot, thetaddot, *, paren
     model = _model(lengths, mu, Jc, axes, parent, mounts, mount_rotations, bodies)
     return _rnea(model, np.asarray(theta, float), np.asarray(thetadot, float),
                  np.asarray(thetaddot, float))
+
+
+def joint_wrenches(lengths, mu, Jc, axes, theta, thetadot, thetaddot, *, parent=None,
+                   mounts=None, mount_rotations=None, bodies=None):
+    """What each joint transmits (recursive Newton-Euler): (N, 6) spatial forces f_i = [moment about
+    O_i; force] that the parent (the ground for body 0) exerts on body i and everything outboard of it,
+    body-i axes, N m and N (Featherstone's f_i after the backward pass; tau_i = S_i . f_i)."""
+    model = _model(lengths, mu, Jc, axes, parent, mounts, mount_rotations, bodies)
+    return _rnea(model, np.asarray(theta, float), np.asarray(thetadot, float),
+                 np.asarray(thetaddot, float), wrenches=True)
 
 
 def bias_forces(lengths, mu, Jc, axes, theta, thetadot, *, parent=None, mounts=None,
