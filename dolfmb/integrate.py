@@ -66,7 +66,8 @@ class CallbackError(SolverError):
 def load_source(name: str, scene: Scene) -> tuple[str, str]:
     """``(description, unit)`` of the load input ``name`` of :meth:`System.inputs`.
 
-    ``"joint2.torque1"`` -> ``"hinge torque joint2.torque1 (hinges[0].torques[0])"``,
+    ``"joint2.torque1"`` -> ``"hinge torque joint2.torque1 (hinges[0].torques[0])"`` (tree form:
+    ``bodies[1].joint.torques[0]``),
     ``"base.force_x"`` -> ``"base load base.force_x (base.force[0])"``, ``"actuator.u"`` ->
     ``"actuator 'u' (actuators[k].signal)"``: the input name and the scene path it comes from.
     """
@@ -78,7 +79,7 @@ def load_source(name: str, scene: Scene) -> tuple[str, str]:
         k = next((k for k, a in enumerate(scene.actuators) if a.name == tail), None)
         return f"actuator '{tail}' (actuators[{k}].signal)", "the actuator's input u"
     joint, dof = int(head.removeprefix("joint")), int(tail.removeprefix("torque"))
-    path = "base.torques" if joint == 1 else f"hinges[{joint - 2}].torques"
+    path = "base.torques" if joint == 1 else f"{scene.hinge_path(joint - 2)}.torques"
     return f"hinge torque {name} ({path}[{dof - 1}])", "N m"
 
 
@@ -711,11 +712,17 @@ class Integrator:
         and body-axis angular velocity for spherical ones), ``state["tipK"] =
         {"values", "rates"}`` for the tip of flexible body K: the active fields
         in the order (u_y, u_z, psi_x, psi_y, psi_z[, u_x]) of ``state["tipK"]["fields"]``
-        (m, rad; per second), body axes - what sensors at the tips would measure.
+        (m, rad; per second), body axes - what sensors at the tips would measure; a free base's
+        ``state["base"] = {"position", "attitude", "velocity", "angular_velocity"}``: R_o1 (m, inertial
+        axes), the Euler parameters of C_1, V_o1 (m/s) and omega_1 (rad/s) in body-1 axes.
         """
         u, state = self.system.u, {"t": t}
         for slot in self.system.layout.slots:
-            if slot.kind in ("hinge", "spherical"):
+            if slot.kind == "base-free":
+                q, w = u.gq.x.array[slot.q], u.gw.x.array[slot.w]
+                state["base"] = {"position": q[:3].copy(), "attitude": q[3:7].copy(), "velocity": w[:3].copy(),
+                                 "angular_velocity": w[3:].copy()}
+            elif slot.kind in ("hinge", "spherical"):
                 state[slot.name] = {"angles": u.gq.x.array[slot.q].copy(), "rates": u.gw.x.array[slot.w].copy()}
             elif slot.kind == "tip":
                 state[slot.name] = {"values": u.gq.x.array[slot.q].copy(), "rates": u.gw.x.array[slot.w].copy(),

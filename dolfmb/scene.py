@@ -475,8 +475,9 @@ class Base:
         self.angular_velocity = check_vector(
             (0, 0, 0) if self.angular_velocity is None else self.angular_velocity,
             "angular_velocity", unit="rad/s")
-        self.force = _zero_laws(3) if self.force is None else _laws(self.force, "force", 3, "N")
-        self.torque = _zero_laws(3) if self.torque is None else _laws(self.torque, "torque", 3, "N m")
+        self.force = _zero_laws(3) if self.force is None else _laws(self.force, "force", 3, "N", callables=True)
+        self.torque = (_zero_laws(3) if self.torque is None
+                       else _laws(self.torque, "torque", 3, "N m", callables=True))
 
     # prescribed motion -------------------------------------------------
     def position_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -890,6 +891,11 @@ class Scene:
             if k - 1 >= len(self.hinges) or self.bodies[k].joint is not self.hinges[k - 1]:
                 raise SceneError(f"bodies[{k}].joint", f"given with the body and as hinges[{k - 1}]: give the joints "
                                  "either with the bodies or as hinges, not both")
+
+    def hinge_path(self, k: int) -> str:
+        """Where ``hinges[k]`` was given in the scene: ``"bodies[k+1].joint"`` (tree form) or ``"hinges[k]"``,
+        for messages that name the field."""
+        return f"bodies[{k + 1}].joint" if self.bodies[k + 1].joint is self.hinges[k] else f"hinges[{k}]"
 
     def parents(self) -> list[int]:
         """The index in ``bodies`` of each body's parent (-1: the base), after :meth:`validate`."""

@@ -132,7 +132,7 @@ class _Static:
 
 def _unsprung(scene) -> list[str]:
     """The joints that only the loads can hold (no spring): the usual cause of a singular statics."""
-    joints = [("base.joint", scene.base.joint)] + [(f"hinges[{k}]", h) for k, h in enumerate(scene.hinges)]
+    joints = [("base.joint", scene.base.joint)] + [(scene.hinge_path(k), h) for k, h in enumerate(scene.hinges)]
     return [f"{path} ({joint.kind})" for path, joint in joints
             if joint is not None and joint.kind != "fixed" and not any(k > 0 for k in (joint.stiffness or ()))]
 

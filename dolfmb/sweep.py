@@ -43,8 +43,8 @@ import numpy as np
 from .scene import FlexibleBody, Scene, SceneError, load_scene, scene_from_dict, scene_to_dict
 
 #: the scalar outputs a sweep can put in its summary, with the columns each gives (README table)
-OUTPUTS = ("peak_tip_deflection", "final_joint_angles", "peak_root_moment", "energy_residual", "wall_time",
-           "newton_iterations")
+OUTPUTS = ("peak_tip_deflection", "final_joint_angles", "peak_root_moment", "peak_joint_torque", "energy_residual",
+           "wall_time", "newton_iterations")
 MANIFEST = "sweep.json"
 MANIFEST_FORMAT = "dolfmb-sweep"
 _KEYS = ("scene", "outputs", "grid", "cases")
@@ -261,6 +261,11 @@ def load_sweep(path: str | Path) -> Sweep:
     # a case of [[cases]] that leaves a field out runs with the base scene's value: its column shows it
     cases = tuple(Case(k, {p: values.get(p, field_value(base, p)) for p in fields}, _case_scene(base, k, values))
                   for k, values in enumerate(sets))
+    if "peak_joint_torque" in data.get("outputs", ()):
+        without = next((c for c in cases if not c.scene.solver.joint_loads), None)
+        if without is not None:
+            raise SweepError(f"outputs: peak_joint_torque needs solver.joint_loads = true (case {without.index} has "
+                             "false): set it in the base scene")
     return Sweep(path, scene_path, tuple(fields), cases, tuple(dict.fromkeys(outputs)))
 
 
@@ -274,6 +279,8 @@ def output_columns(name: str, scene: Scene, results: dict[str, np.ndarray]) -> d
     ``final.<joint coordinate>`` (rad; Euler parameters for a spherical hinge): ``joint_angles`` at
     the last time, named by ``joint_names``; ``peak_root_moment.<body>`` (N m): max over the times of
     sqrt(M_y^2 + M_z^2) of ``section_moments`` at the body's first centreline point (its root);
+    ``peak_joint_torque.<joint speed>`` (N m): max over the times of |``joint_torque``|, named by
+    ``joint_rate_names`` (with ``solver.joint_loads``; none without);
     ``energy_residual``: ``quality_energy_residual`` (:func:`dolfmb.simulate.run_quality`);
     ``wall_s`` (s): ``cost_build_s + cost_steps_s``; ``newton_iterations``: ``cost_newton_iterations``.
     """
@@ -289,6 +296,11 @@ def output_columns(name: str, scene: Scene, results: dict[str, np.ndarray]) -> d
         moments = np.asarray(results["section_moments"])
         return {f"peak_root_moment.{n}": float(np.max(np.linalg.norm(moments[:, np.argmax(rows == b), 1:], axis=-1)))
                 for b, n in flexible}
+    if name == "peak_joint_torque":
+        if "joint_torque" not in results:
+            return {}
+        torques = np.abs(np.asarray(results["joint_torque"]))
+        return {f"peak_joint_torque.{n}": float(np.nanmax(torques[:, k])) for k, n in enumerate(results["joint_rate_names"])}
     if name == "energy_residual":
         return {"energy_residual": float(results["quality_energy_residual"])}
     if name == "wall_time":

@@ -335,3 +335,44 @@ def test_fixed_joint_is_the_limit_of_a_stiff_hinge_spring():
         hub.append(np.abs(spring["joint_angles"][:, 0] - fixed["joint_angles"][:, 0]).max())
     assert 8.0 < tip[0] / tip[1] < 12.0 and 8.0 < hub[0] / hub[1] < 12.0, (tip, hub)
     assert tip[1] < 1e-7 and hub[1] < 1e-7
+
+
+def test_free_base_loads_may_be_feedback_callables():
+    """A free base's force and torque take callables f(t, state) as joint torques do: constant ones give
+    the time laws' run (the same numbers: 1e-13), and the state they see carries the base's motion."""
+    import dataclasses
+
+    from mpi4py import MPI
+
+    from dolfmb.integrate import Integrator
+    from dolfmb.laws import TimeLaw
+    from dolfmb.scene import SceneError
+    from dolfmb.simulate import build_system
+    from tests.scenes import hub_with_appendage
+
+    laws = hub_with_appendage(5e-3, 0.05)
+    laws.base = dataclasses.replace(laws.base, force=(TimeLaw(law="constant", value=0.4), 0.0, 0.0),
+                                    torque=(0.0, 0.0, TimeLaw(law="constant", value=-0.2)))
+    seen = []
+
+    def push(t, state):
+        seen.append(state["base"])
+        return 0.4
+
+    callbacks = hub_with_appendage(5e-3, 0.05)
+    callbacks.base = dataclasses.replace(callbacks.base, force=(push, 0.0, 0.0),
+                                         torque=(0.0, 0.0, lambda t, state: -0.2))
+    a, b = simulate(laws, progress=False), simulate(callbacks, progress=False)
+    for key in ("base_position", "base_angular_velocity", "angular_momentum", "tip_u"):
+        assert np.abs(a[key] - b[key]).max() <= 1e-13 * np.abs(a[key]).max(), key
+    assert np.abs(a["linear_momentum"][-1] - a["linear_momentum"][0]).max() > 1e-3  # the push matters
+    assert seen and set(seen[-1]) == {"position", "attitude", "velocity", "angular_velocity"}
+    start = Integrator(build_system(callbacks, MPI.COMM_WORLD, conservative=True))
+    try:
+        state = start.joint_state(0.0)["base"]
+        assert np.allclose(state["velocity"], callbacks.base.velocity) and np.allclose(state["attitude"], [1, 0, 0, 0])
+        assert np.allclose(state["angular_velocity"], callbacks.base.angular_velocity)
+    finally:
+        start.destroy()
+    with pytest.raises(SceneError, match=r"force\[0\] = 'push'"):
+        dataclasses.replace(callbacks.base, force=("push", 0.0, 0.0))

@@ -74,15 +74,22 @@ def test_cantilever_under_a_distributed_force_and_torque():
     assert np.allclose(moments[:, 0], mx * (L - x), rtol=1e-11, atol=1e-11)
 
 
+SPIN = dict(Omega=5.0, L=2.0, rho=2700.0, E=7e10)  # rad/s, m, kg/m^3, Pa; A = 1e-3 m^2
+
+
+def spinning_blade(joint_loads: bool = False) -> Scene:
+    """A blade on a hub spinning at SPIN["Omega"] about z, in its static relative equilibrium."""
+    blade = FlexibleBody(name="blade", length=SPIN["L"], cells=8, degree=3, rho=SPIN["rho"], A=1e-3, E=SPIN["E"],
+                         G=2.6e10, Iy=1e-8, Iz=1e-7, J=1e-8)
+    return Scene(model=Model(axial=True, geometric_stiffening=True), bodies=[blade],
+                 base=Base(kind="prescribed", attitude_axis=(0.0, 0.0, 1.0),
+                           attitude_law=TimeLaw("rate", rate=SPIN["Omega"])),
+                 solver=Solver(kind="static", t_end=0.01, dt=1e-3, joint_loads=joint_loads))
+
+
 def test_spinning_blade_tension_is_the_centrifugal_force_of_the_stretched_blade():
-    Omega, L, rho, E = 5.0, 2.0, 2700.0, 7e10
-    blade = FlexibleBody(name="blade", length=L, cells=8, degree=3, rho=rho, A=1e-3, E=E, G=2.6e10, Iy=1e-8,
-                         Iz=1e-7, J=1e-8)
-    scene = Scene(model=Model(axial=True, geometric_stiffening=True), bodies=[blade],
-                  base=Base(kind="prescribed", attitude_axis=(0.0, 0.0, 1.0),
-                            attitude_law=TimeLaw("rate", rate=Omega)),
-                  solver=Solver(kind="static", t_end=0.01, dt=1e-3))
-    r = simulate(scene, progress=False)
+    Omega, L, rho, E = SPIN["Omega"], SPIN["L"], SPIN["rho"], SPIN["E"]
+    r = simulate(spinning_blade(), progress=False)
     inside = r["centreline_body"] == 0
     centre = r["centreline"][0][inside]
     k = Omega * math.sqrt(rho / E)

@@ -8,6 +8,8 @@ References and measured errors:
 
 * a static cantilever with a tip weight under gravity: the clamp's reaction P + q L and moment
   P L + q L^2 / 2, exact (round-off, 1e-12 relative; the fixed joint to the weight carries P);
+* a blade spinning on a hub in its relative equilibrium: the hub's pull equals the closed-form root
+  tension of the stretched blade (5.2e-12 relative; tolerance 1e-10);
 * a chain of three very stiff bars on revolute hinges about z, y, x driven by hinge torques: the joint
   wrenches of the independent rigid-body reference (Featherstone's RNEA, ``joint_wrenches`` of
   tests/reference/rigid_chain.py) at dolfmb's own angles and rates with the reference's accelerations
@@ -25,6 +27,7 @@ References and measured errors:
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -38,7 +41,7 @@ from dolfmb.scene import Base, Model, scene_from_dict, scene_to_dict
 from dolfmb.simulate import simulate
 from tests import scenes
 from tests.reference import rigid_chain as rc
-from tests.test_internal_loads import GRAVITY, SECTION
+from tests.test_internal_loads import GRAVITY, SECTION, SPIN, spinning_blade
 from tests.test_restart import InterruptedIntegrator, hub_toml
 from tests.test_statics import _cli
 
@@ -61,6 +64,19 @@ def test_static_cantilever_root_reaction_is_the_weight_and_its_moment():
     assert np.linalg.norm(moment[1]) < 1e-12 * P  # ... at its centre of mass, O: no moment
     assert r["tip_u"][0, 0, 1] < -0.01 and abs(force[1, 0]) > 0.1  # it bends: the tip frame turned
     assert r["joint_torque"].shape == (1, 0)  # no joint speeds: clamped base, fixed joint
+
+
+def test_spinning_blade_root_reaction_is_the_centrifugal_force():
+    """The hub holds the stretched blade in: joint_force = -(E A (1 / cos kL - 1), 0, 0), the root tension
+    of the closed form in tests/test_internal_loads.py, here from the balance of the blade: measured
+    5.2e-12 relative (the section force at the root, from u_x', is off by 1.3e-10: the balance integrates
+    the inertia of the FE displacement, which converges faster than its derivative)."""
+    r = simulate(spinning_blade(joint_loads=True), progress=False)
+    k = SPIN["Omega"] * math.sqrt(SPIN["rho"] / SPIN["E"])
+    tension = SPIN["E"] * 1e-3 * (1.0 / math.cos(k * SPIN["L"]) - 1.0)
+    force, moment = r["joint_force"][0, 0], r["joint_moment"][0, 0]
+    assert abs(force[0] + tension) < 1e-10 * tension, (force, tension)
+    assert np.abs(force[1:]).max() < 1e-10 * tension and np.abs(moment).max() < 1e-10 * tension * SPIN["L"]
 
 
 def _stiff_chain_errors(dt: float) -> float:

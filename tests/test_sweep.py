@@ -276,3 +276,49 @@ def test_an_output_folder_that_cannot_be_written(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith(f"dolfmb: error: -o {out}: {expected}") and err.count("\n") == 1, err
     assert (tmp_path / "file").read_text() == "x"
+
+
+def test_peak_joint_torque_column_is_the_held_load_moment(tmp_path, capsys):
+    """A cantilever on a sprung revolute base under a uniform load q (static): the spring holds the root
+    moment, peak_joint_torque = q L^2 / 2 (the joint loads' balance: round-off); without
+    solver.joint_loads the output is refused before any case runs."""
+    L = 1.0
+    scene = f"""\
+name = "sprung beam"
+[solver]
+kind = "static"
+joint_loads = true
+[base]
+kind = "revolute"
+stiffness = [50.0]
+[[bodies]]
+kind = "flexible"
+name = "beam"
+length = {L}
+cells = 2
+degree = 2
+rho = 2700.0
+E = 7e10
+G = 2.7e10
+A = 1e-4
+Iy = 1e-9
+Iz = 1e-9
+[[loads]]
+body = "beam"
+force = [0.0, 1.0, 0.0]
+torque = [0.0, 0.0, 0.0]
+"""
+    (tmp_path / "beam.toml").write_text(scene)
+    (tmp_path / "sweep.toml").write_text('scene = "beam.toml"\noutputs = ["peak_joint_torque"]'
+                                         '\n[grid]\n"loads[0].force[1]" = [0.5, 2.0]\n')
+    assert cli.main(["sweep", str(tmp_path / "sweep.toml"), "-o", str(tmp_path / "out")]) == 0
+    s = summary(tmp_path / "out")
+    (column,) = [key for key in s if key.startswith("peak_joint_torque.")]
+    np.testing.assert_allclose(s[column], np.array([0.5, 2.0]) * L**2 / 2, rtol=1e-10)
+    (tmp_path / "beam.toml").write_text(scene.replace("joint_loads = true\n", ""))
+    capsys.readouterr()
+    assert cli.main(["sweep", str(tmp_path / "sweep.toml"), "-o", str(tmp_path / "out2")]) == cli.EXIT_SCENE
+    err = capsys.readouterr().err
+    assert "outputs: peak_joint_torque needs solver.joint_loads = true (case 0 has false)" in err and \
+        len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out2").exists()

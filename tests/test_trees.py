@@ -539,3 +539,19 @@ def test_static_sag_of_two_appendages_on_a_clamped_hub():
     tips = r["tip_position"][0]
     assert tips[1, 1] < -1e-4  # both sag along -y, by the same amount
     np.testing.assert_allclose(tips[2], tips[1] * [-1.0, 1.0, 1.0], rtol=0, atol=1e-12)
+
+
+def test_messages_name_a_tree_joint_where_it_was_given():
+    """Error paths of hinge loads (integrate.load_source, the statics' unsprung list) name the field the
+    scene gave: ``bodies[k].joint`` in tree form, ``hinges[k - 1]`` in chain form."""
+    from dolfmb.integrate import load_source
+    from dolfmb.statics import _unsprung
+
+    tree = load_scene_text(TREE_TOML)
+    assert tree.hinge_path(0) == "bodies[1].joint"
+    assert load_source("joint2.torque1", tree)[0] == "hinge torque joint2.torque1 (bodies[1].joint.torques[0])"
+    loose = load_scene_text(TREE_TOML.replace(", stiffness = [5.0] }", " }", 1))
+    assert _unsprung(loose) == ["bodies[1].joint (revolute)"]
+    chain = scenes.loaded_arm(1e-3, 0.01)
+    assert chain.hinge_path(0) == "hinges[0]"
+    assert load_source("joint2.torque1", chain)[0] == "hinge torque joint2.torque1 (hinges[0].torques[0])"
