@@ -521,7 +521,8 @@ def describe(scene: Scene) -> str:
         lines.append(f"solver: method={s.method} dt={s.dt:g} s t_end={s.t_end:g} s "
                      f"({int(round(s.t_end / s.dt))} steps)" + (f" rho_inf={s.rho_inf:g}" if s.method == "alpha" else "")
                      + (f", from the static equilibrium ({s.load_steps} load increment(s))"
-                        if s.initial_state == "static" else ""))
+                        if s.initial_state == "static" else "")
+                     + (", joint loads recorded (body-local system)" if s.joint_loads else ""))
     lines.append(f"base: {scene.base.kind}")
     parents, tree = scene.parents(), not scene.is_chain()
     n_field = 0
