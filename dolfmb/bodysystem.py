@@ -337,9 +337,9 @@ class BodySystem:
         if self.scene.model.has_gravity:
             rows[..., lay.gravity] = chain.mv(frames.A, self._gravity)
             rows[..., lay.height] = frames.R @ self._gravity
-        tip = self._tip
-        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(gq[..., tip["q"]], -1, 0)
-        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(gw[..., tip["w"]], -1, 0)
+        tip, batch = self._tip, rows.shape[1:-1]  # the globals broadcast over the sweep's batch
+        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(np.broadcast_to(gq, batch + gq.shape[-1:])[..., tip["q"]], -1, 0)
+        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(np.broadcast_to(gw, batch + gw.shape[-1:])[..., tip["w"]], -1, 0)
         return rows
 
     def _set_port(self, function: fem.Function, rows: np.ndarray) -> None:
@@ -552,6 +552,16 @@ class BodySystem:
             out = out + self._tip_values(resultant, tip["port_w"], tip["w"], out.shape)
         return out
 
+    def speed_map(self, T: np.ndarray, tips: bool = True) -> np.ndarray:
+        """``Tp_b = dsigma_b/dw`` (N, ..., P, nw) of every body's port (zero for rigid bodies and the
+        components that are not speeds): ``speeds_conjugate(T, r, tips)`` is ``sum_b Tp_b^T r_b``."""
+        out = np.zeros(T.shape[:-2] + (self.port.size, T.shape[-1]), dtype=T.dtype)
+        out[self._flex, ..., :6, :] = T[self._flex]
+        if tips:
+            tip = self._tip
+            out[tip["body"], ..., tip["port_w"], tip["w"]] = 1.0
+        return out
+
     def _tip_values(self, per_body: np.ndarray, ports: np.ndarray, rows: np.ndarray, shape) -> np.ndarray:
         """The tips' port components of a per-body array (N, ..., P) placed in a global vector ``shape``."""
         out = np.zeros(shape, dtype=per_body.dtype)
@@ -574,8 +584,8 @@ class BodySystem:
         g = self._gravity
         gravity = self.scene.model.has_gravity
         n = len(self.scene.bodies)
-        batch = np.broadcast_shapes(frames.A.shape[1:-2], lagrangian.shape[1:-1], q.shape[:-1])
-        dtype = np.result_type(lagrangian, frames.A, q)
+        batch = np.broadcast_shapes(frames.s.shape[1:-1], lagrangian.shape[1:-1], q.shape[:-1])
+        dtype = np.result_type(lagrangian, frames.s, q)
 
         def bodies(x, tail):  # (n', [batch], *tail) -> (n', *batch, *tail)
             x = x.reshape(x.shape[:1] + (1,) * (len(batch) + 1 + len(tail) - x.ndim) + x.shape[1:])
@@ -621,20 +631,27 @@ class BodySystem:
                                   self.rates[2].x.array[:lay.nq], self.rates[3].x.array[:lay.nw])
         return tuple(v.copy() for v in self._global_views)
 
-    def kinematics(self, q, w, q_rate, w_rate) -> dict:
+    def kinematics(self, q, w, q_rate, w_rate, at: dict | None = None) -> dict:
         """The sweeps of a state (or of a batch of states, leading axes): ``"y"`` (for alpha with its
         rates); for the midpoint rule also ``"plus"`` and ``"minus"`` at ``y +- dt/2 ydot``. Values:
-        (frames, q, w)."""
+        (frames, q, w). ``at``: the kinematics of the same coordinates and coordinate rate (one
+        state), of which only the speeds change (:func:`dolfmb.chain.respeed`)."""
         top = self.topology
+
+        def sweep(key, qs, ws, data, **rates):
+            if at is None:
+                return chain.sweep(top, qs, ws, data, **rates)
+            return chain.respeed(top, at[key][0], ws, rates.get("w_rate"))
+
         if not self.conservative:
-            frames = chain.sweep(top, q, w, self.prescribed, q_rate=q_rate, w_rate=w_rate,
-                                 prescribed_rate=self.prescribed_rate)
+            frames = sweep("y", q, w, self.prescribed, q_rate=q_rate, w_rate=w_rate,
+                           prescribed_rate=self.prescribed_rate)
             return {"y": (frames, q, w)}
-        kin = {"y": (chain.sweep(top, q, w, self.prescribed), q, w)}
+        kin = {"y": (sweep("y", q, w, self.prescribed), q, w)}
         h = 0.5 * float(self.dt.value)
         for key, sign, data in (("plus", 1, self.prescribed_plus), ("minus", -1, self.prescribed_minus)):
             qs, ws = q + sign * h * q_rate, w + sign * h * w_rate
-            kin[key] = (chain.sweep(top, qs, ws, data), qs, ws)
+            kin[key] = (sweep(key, qs, ws, data), qs, ws)
         return kin
 
     def port_rate_rows(self, frames: chain.Frames, q_rate: np.ndarray, w_rate: np.ndarray) -> np.ndarray:
@@ -680,19 +697,21 @@ class BodySystem:
         Linear in the resultants ``res`` (arrays (N, P) or (N, P, k) -> rows (nw,) or (nw, k)); with
         ``direct`` the terms that need no resultant are added (rigid bodies, springs, hinge loads).
         """
+        return self._speed_rows(kin, q_rate, self._conjugates(kin, res, direct))
+
+    def _conjugates(self, kin: dict, res: dict, direct: bool) -> dict:
+        """What the rows (57) take of the resultants, mapped to the globals: ``m`` = dT/dw, its rate
+        ``m_rate`` (alpha) or its values ``m_plus``, ``m_minus`` at ``y +- dt/2 ydot`` (midpoint), all
+        (..., nw); ``ell`` = dL/dz (..., nz); ``f`` the generalized forces (..., nw) or None."""
         frames, q, w = kin["y"]
-        m = self.speeds_conjugate(frames.T, res["momentum"])
+        out = {"m": self.speeds_conjugate(frames.T, res["momentum"])}
         if direct:
-            m = m + self._rigid_momentum(frames.T, frames.s)
+            out["m"] = out["m"] + self._rigid_momentum(frames.T, frames.s)
         if self.conservative:
-            rate = 0.0
-            for key, sign in (("plus", 1), ("minus", -1)):
-                fr, qs, _ = kin[key]
+            for key in ("plus", "minus"):
+                fr = kin[key][0]
                 ms = self.speeds_conjugate(fr.T, res[f"momentum_{key}"])
-                if direct:
-                    ms = ms + self._rigid_momentum(fr.T, fr.s)
-                rate = rate + sign * self.directions_transposed(qs, ms)
-            rate = rate * float(self.inv_dt.value)
+                out[f"m_{key}"] = ms + self._rigid_momentum(fr.T, fr.s) if direct else ms
         else:
             m_rate = (self.speeds_conjugate(frames.T_rate, res["momentum"], tips=False)
                       + self.speeds_conjugate(frames.T, res["momentum_rate"]))
@@ -700,13 +719,26 @@ class BodySystem:
                 R, M = self._rig, self._rigid_masses
                 m_rate = (m_rate + np.einsum("n...ji,njk,n...k->...i", frames.T_rate[R], M, frames.s[R])
                           + np.einsum("n...ji,njk,n...k->...i", frames.T[R], M, frames.s_rate[R]))
-            rate = self.direction_rate_transposed(q, q_rate, m) + self.directions_transposed(q, m_rate)
-        ell = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
-        out = rate + self.hamel_transposed(w, m) - self.coordinate_rows(q, ell)
+            out["m_rate"] = m_rate
+        out["ell"] = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
         f = self.speeds_conjugate(frames.T, res["forcing"]) if "forcing" in res else None
         if direct:
             f = self.direct_force(frames, w) if f is None else f + self.direct_force(frames, w)
-        return out if f is None else out - self.directions_transposed(q, f)
+        out["f"] = f
+        return out
+
+    def _speed_rows(self, kin: dict, q_rate: np.ndarray, c: dict) -> np.ndarray:
+        """The rows (57) from the conjugates ``c`` of :meth:`_conjugates` (linear in them)."""
+        _, q, w = kin["y"]
+        if self.conservative:
+            rate = 0.0
+            for key, sign in (("plus", 1), ("minus", -1)):
+                rate = rate + sign * self.directions_transposed(kin[key][1], c[f"m_{key}"])
+            rate = rate * float(self.inv_dt.value)
+        else:
+            rate = self.direction_rate_transposed(q, q_rate, c["m"]) + self.directions_transposed(q, c["m_rate"])
+        out = rate + self.hamel_transposed(w, c["m"]) - self.coordinate_rows(q, c["ell"])
+        return out if c["f"] is None else out - self.directions_transposed(q, c["f"])
 
     # --- the whole residual --------------------------------------------------------
     def residual_blocks(self) -> list[np.ndarray]:
@@ -820,11 +852,14 @@ class BodySystem:
         return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()),
                                        shape=(A.getLocalSize()[0], A.getSize()[1]))
 
-    def port_derivatives(self, q, w, q_rate, w_rate, shift: float):
+    def port_derivatives(self, kin: dict, q_rate, w_rate, shift: float):
         """d(port data)/d(gq, gw) + shift d/d(dgq/dt, dgw/dt), (N, P, nq + nw) per port function,
         and the columns of the global rows at fixed resultants: by complex step (exact to round-off: no
         subtraction), the columns in batched evaluations of :data:`COLUMN_CHUNK` at a time (a batched
-        sweep holds N x chunk x 6 x nw numbers)."""
+        sweep holds N x chunk x 6 x nw numbers), at the state's kinematics ``kin``. The speed columns
+        leave the coordinates as they are: in batches of their own (when that adds no batch) their
+        sweeps reuse the coordinates' part of ``kin`` (joints, tips, ``T``) and evaluate only the speeds."""
+        _, q, w = kin["y"]
         nq, nw = self.layout.nq, self.layout.nw
         n_columns = nq + nw
         h = 1e-30
@@ -833,40 +868,62 @@ class BodySystem:
         N, P = len(self.scene.bodies), self.port.size
         columns = {name: np.zeros((N, P, n_columns)) for name in names}
         kinematic, dynamic = np.zeros((nq, n_columns)), np.zeros((nw, n_columns))
-        for start in range(0, n_columns, COLUMN_CHUNK):
-            chunk = slice(start, min(start + COLUMN_CHUNK, n_columns))
+        # the coordinate columns, then the speed columns, unless that takes more batches than all at once
+        parts = ((0, nq), (nq, n_columns))
+        if sum(-(-(stop - begin) // COLUMN_CHUNK) for begin, stop in parts) > -(-n_columns // COLUMN_CHUNK):
+            parts = ((0, n_columns),)
+        chunks = [slice(start, min(start + COLUMN_CHUNK, stop)) for begin, stop in parts
+                  for start in range(begin, stop, COLUMN_CHUNK)]
+        for chunk in chunks:
             e = _unit_rows(chunk, n_columns, 1j * h)  # one row per column of the Jacobian
             qc, wc = q + e[:, :nq], w + e[:, nq:]
             qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
-            kin = self.kinematics(qc, wc, qrc, wrc)
-            frames = kin["y"][0]
+            speeds = chunk.start >= nq
+            batch = self.kinematics(q, wc, q_rate, wrc, at=kin) if speeds else self.kinematics(qc, wc, qrc, wrc)
+            frames = batch["y"][0]
             rows = {"port": self._port_rows(frames, qc, wc)}
             if self.conservative:
                 for key in ("plus", "minus"):
-                    fr, qs, ws = kin[key]
+                    fr, qs, ws = batch[key]
                     rows[f"port_{key}"] = self._port_rows(fr, qs, ws)
             else:
                 rows["port_rate"] = self.port_rate_rows(frames, qrc, wrc)
             for name in names:  # (N, chunk, P) -> (N, P, chunk)
                 columns[name][:, :, chunk] = np.moveaxis(rows[name].imag / h, 1, 2)
             kinematic[:, chunk] = (self.kinematic_rows(qc, wc, qrc).imag / h).T
-            dynamic[:, chunk] = (self.global_dynamics(kin, qrc, res).imag / h).T
+            dyn = self.global_dynamics(batch, q_rate if speeds else qrc, res)
+            dynamic[:, chunk] = (np.broadcast_to(dyn, (e.shape[0], nw)).imag / h).T
         return columns, kinematic, dynamic
 
     def resultant_rows(self, kin: dict, q_rate: np.ndarray) -> np.ndarray:
         """d(global dynamic rows)/d(resultants) at fixed kinematics, (nw, N k P) over the bodies' stacked
-        resultants: the rows (57) are linear in the resultants (through the backward sweep (78)), so
-        their columns are the rows of unit resultants, :data:`COLUMN_CHUNK` per batched sweep."""
+        resultants: the rows (57) are linear in the resultants, so their columns are the rows of unit
+        resultants. Their conjugates (:meth:`_conjugates`) are rows of the speed maps ``Tp_b``
+        (:meth:`speed_map`: no sum over the bodies) and, for the Lagrangian's, one batched backward
+        sweep (78) of the unit resultants of every body."""
         names = self.resultant_names
         N, k, P = len(self.scene.bodies), len(names), self.port.size
-        n = N * k * P
-        out = np.empty((self.layout.nw, n))
-        for start in range(0, n, COLUMN_CHUNK):
-            chunk = slice(start, min(start + COLUMN_CHUNK, n))
-            parts = _unit_rows(chunk, n, 1.0).T.reshape(N, k, P, -1)  # (N, k, P, batch)
-            unit = {r: np.moveaxis(parts[:, j], -1, 1) for j, r in enumerate(names)}  # (N, batch, P)
-            out[:, chunk] = self.global_dynamics(kin, q_rate, unit, direct=False).T
-        return out
+        frames, q, w = kin["y"]
+        nw, nz = self.layout.nw, self.topology.nz
+        j = names.index
+        speeds = self.speed_map(frames.T)
+        c = {"m": np.zeros((N, k, P, nw)), "ell": np.zeros((N, k, P, nz)),
+             "f": np.zeros((N, k, P, nw)) if "forcing" in names else None}
+        c["m"][:, j("momentum")] = speeds
+        if self.conservative:
+            for key in ("plus", "minus"):
+                c[f"m_{key}"] = np.zeros((N, k, P, nw))
+                c[f"m_{key}"][:, j(f"momentum_{key}")] = self.speed_map(kin[key][0].T)
+        else:
+            c["m_rate"] = np.zeros((N, k, P, nw))
+            c["m_rate"][:, j("momentum")] = self.speed_map(frames.T_rate, tips=False)
+            c["m_rate"][:, j("momentum_rate")] = speeds
+        if c["f"] is not None:
+            c["f"][:, j("forcing")] = speeds
+        unit = np.moveaxis(np.eye(N * P).reshape(N * P, N, P), 1, 0)  # (N, N P, P): column (b, i) = e_b e_i
+        c["ell"][:, j("lagrangian")] = self.coordinate_gradient(frames, unit, q, w, direct=False).reshape(N, P, nz)
+        flat = {key: None if v is None else v.reshape(N * k * P, -1) for key, v in c.items()}
+        return self._speed_rows(kin, q_rate, flat).T
 
     def jacobian_blocks(self, shift: float, fe_blocks: bool = True) -> list[list[object]]:
         """dF/dY + shift dF/d(dY/dt) at the loaded state by the chain rule (no boundary rows).
@@ -890,7 +947,7 @@ class BodySystem:
         q, w, q_rate, w_rate = self._globals()
         kin = self.kinematics(q, w, q_rate, w_rate)
         self.set_ports(kin, q_rate, w_rate)
-        dport, kinematic, dynamic = self.port_derivatives(q, w, q_rate, w_rate, shift)
+        dport, kinematic, dynamic = self.port_derivatives(kin, q_rate, w_rate, shift)
         # d(port data)/d(globals) of all port functions, body by body: (N kp P, nq + nw)
         kp = len(dport)
         stacked = np.stack(list(dport.values()), axis=1).reshape(N * kp * P, nq + nw)

@@ -219,6 +219,10 @@ class TipRotation:
         """``d(J(psi) v)/dpsi`` (..., 3, 3) at fixed ``v`` (..., 3)."""
         _, beta, gamma, dbeta, dgamma = self.coefficients
         psi, s = self.psi, self.s
+        if v.ndim > psi.ndim:  # v has more batch axes (a sweep whose speeds alone carry a batch)
+            nb = v.ndim - 2
+            psi = _lift(psi, nb, 1)
+            s, beta, gamma, dbeta, dgamma = (_lift(np.asarray(x), nb, 0) for x in (s, beta, gamma, dbeta, dgamma))
         pv = np.sum(psi * v, axis=-1)
         tail = (np.asarray(dbeta)[..., None] * cross(psi, v)
                 + np.asarray(dgamma)[..., None] * (psi * pv[..., None] - v * s[..., None]))
@@ -665,13 +669,16 @@ def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> 
 class _Forward:
     """What :func:`pullback` needs of a sweep: the links, the base joint (or the free base's
     ``(C, dC/dquat)``) and, per link, the parent's tip motion ``a = V_op + Omega_rp x offset + v(l)``,
-    ``b = Omega_rp + Omega_e(l)`` and the tip's ``dpsi/dt`` from the speeds."""
+    ``b = Omega_rp + Omega_e(l)`` and the tip's ``dpsi/dt`` from the speeds; for :func:`respeed` the
+    driven base's speeds carried through the links and their rate (``extra``, ``extra_rate``)."""
 
     links: _Links
     base: object
-    a: np.ndarray
-    b: np.ndarray
-    psi_rate: np.ndarray | None
+    a: np.ndarray | None = None
+    b: np.ndarray | None = None
+    psi_rate: np.ndarray | None = None
+    extra: np.ndarray | None = None
+    extra_rate: np.ndarray | None = None
 
 
 def _tip(top: Topology, p: int, q: np.ndarray) -> np.ndarray:
@@ -691,7 +698,10 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     rates ``T_rate`` and ``s_rate`` (63): the virtual rotations have no rate.
 
     ``q``, ``w`` and the rates may carry leading batch axes (..., nq): then every per-body
-    output is (N, ..., components) - many states in one sweep (not with ``derivatives``).
+    output is (N, ..., components) - many states in one sweep (not with ``derivatives``). When only
+    the speeds carry them (``q`` and ``q_rate`` one state), what depends on the coordinates alone
+    (joints, tips, ``A``, ``R``, ``T``, ``T_rate``) is computed once, real, and returned with
+    singleton batch axes that broadcast against the speeds' (``s``, ``s_rate``).
 
     What does not depend on the parents' motion (joints, tip frames, the 6 x 6 transfers X_i and
     Y_i of :class:`_Links`) is computed for all links at once; the recursion itself is
@@ -699,23 +709,24 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     """
     n, nw = len(top.parent), top.nw
     rates = q_rate is not None
-    batch = np.broadcast_shapes(q.shape[:-1], w.shape[:-1], *(x.shape[:-1] for x in (q_rate, w_rate)
-                                                              if x is not None))
+    # the coordinates' batch (joints, tips, A, R, T) and the whole batch (the speeds)
+    geometry = np.broadcast_shapes(q.shape[:-1], *((q_rate.shape[:-1],) if rates else ()))
+    batch = np.broadcast_shapes(geometry, w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
     if derivatives and batch:
         raise ValueError("sweep: derivatives=True takes one state, not a batch")
     # complex inputs give complex outputs (complex-step derivatives of the sweep)
-    dt = np.result_type(q, w, float, *(x for x in (prescribed, q_rate, w_rate, prescribed_rate) if x is not None))
-    if q.shape[:-1] != batch:
-        q = np.broadcast_to(q, batch + q.shape[-1:])
-    z_rate = np.concatenate([np.broadcast_to(q_rate, batch + q_rate.shape[-1:]),
-                             np.zeros(batch + (top.npert,))], axis=-1) if rates else None
-    A = np.empty((n,) + batch + (3, 3), dtype=dt)
-    R = np.empty((n,) + batch + (3,), dtype=dt)
-    T = np.zeros((n,) + batch + (6, nw), dtype=dt)
-    T_rate = np.zeros((n,) + batch + (6, nw), dtype=dt) if rates else None
+    dt = np.result_type(q, float, *(x for x in (prescribed, q_rate, prescribed_rate) if x is not None))
+    if q.shape[:-1] != geometry:
+        q = np.broadcast_to(q, geometry + q.shape[-1:])
+    z_rate = np.concatenate([np.broadcast_to(q_rate, geometry + q_rate.shape[-1:]),
+                             np.zeros(geometry + (top.npert,))], axis=-1) if rates else None
+    A = np.empty((n,) + geometry + (3, 3), dtype=dt)
+    R = np.empty((n,) + geometry + (3,), dtype=dt)
+    T = np.zeros((n,) + geometry + (6, nw), dtype=dt)
+    T_rate = np.zeros((n,) + geometry + (6, nw), dtype=dt) if rates else None
     # the prescribed base's speeds are data, not a part of T w: carried apart (and their rate)
-    extra = np.zeros((n,) + batch + (6,), dtype=dt)
-    extra_rate = np.zeros((n,) + batch + (6,), dtype=dt)
+    extra = np.zeros((n,) + geometry + (6,), dtype=dt)
+    extra_rate = np.zeros((n,) + geometry + (6,), dtype=dt)
     base = _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T, T_rate, extra, extra_rate, dt)
     links = _links(top, q, z_rate, dt)
     if links is not None:
@@ -728,24 +739,45 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
             if rates:
                 T_rate[i] = links.X_rate[k] @ T[p] + X[k] @ T_rate[p] + links.Y_rate[k]
                 extra_rate[i] = mv(links.X_rate[k], extra[p]) + mv(X[k], extra_rate[p])
-    s = np.einsum("n...ij,...j->n...i", T, w) + extra
+    record = _Forward(links, base, extra=extra, extra_rate=extra_rate if rates else None)
+    frames = _speeds(top, record, A, R, T, T_rate, w, w_rate)
+    if derivatives:
+        _derivatives(top, frames, w)
+    return frames
+
+
+def respeed(top: Topology, frames: Frames, w: np.ndarray, w_rate: np.ndarray | None = None) -> Frames:
+    """:func:`sweep` at the coordinates (coordinate rate, driven base motion) of ``frames`` and the
+    speeds ``w`` (and ``w_rate``, with a coordinate rate), which may carry batch axes: the coordinates'
+    part of the sweep (joints, tips, ``A``, ``R``, ``T``, ``T_rate``) is taken from ``frames``."""
+    return _speeds(top, frames.records, frames.A, frames.R, frames.T, frames.T_rate, w, w_rate)
+
+
+def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_rate: np.ndarray | None) -> Frames:
+    """The speeds' part of a sweep: ``s``, ``s_rate`` and the pullback's records from the coordinates'
+    part; the coordinates' arrays get singleton axes for a batch of the speeds alone."""
+    links, nw = record.links, top.nw
+    batch = np.broadcast_shapes(A.shape[1:-2], w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
+    nb = len(batch)
+    A, R, T = _lift(A, nb, 2), _lift(R, nb, 1), _lift(T, nb, 2)
+    s = np.einsum("n...ij,...j->n...i", T, w) + _lift(record.extra, nb, 1)
     s_rate = None
-    if rates:
-        s_rate = np.einsum("n...ij,...j->n...i", T, w_rate) + np.einsum("n...ij,...j->n...i", T_rate, w) + extra_rate
+    if T_rate is not None:
+        T_rate = _lift(T_rate, nb, 2)
+        s_rate = (np.einsum("n...ij,...j->n...i", T, w_rate) + np.einsum("n...ij,...j->n...i", T_rate, w)
+                  + _lift(record.extra_rate, nb, 1))
     a = b = psi_rate = None
     if links is not None:  # the parents' tip motion of every link, for the pullback (10, 13)
         plan = links.plan
         sp = s[plan.parent]
-        tip_w = mv(plan.Sw_all.reshape((-1,) + (1,) * len(batch) + (6, nw)), w)  # (v, dpsi/dt)(l)
-        a = sp[..., :3] + cross(sp[..., 3:], offset) + tip_w[..., :3]  # V_op + Omega_rp x offset + v(l)
+        tip_w = mv(plan.Sw_all.reshape((-1,) + (1,) * nb + (6, nw)), w)  # (v, dpsi/dt)(l)
+        a = sp[..., :3] + cross(sp[..., 3:], _lift(links.offset, nb, 1)) + tip_w[..., :3]  # V_op + Omega_rp x offset + v(l)
         b = sp[..., 3:] + tip_w[..., 3:]  # Omega_rp + Omega_e(l)
         if links.tip is not None:
             psi_rate = tip_w[plan.flexible, ..., 3:]
-            b[plan.flexible] = sp[plan.flexible, ..., 3:] + mv(links.tip.J, psi_rate)
-    frames = Frames(A, R, s, T, T_rate=T_rate, s_rate=s_rate, records=_Forward(links, base, a, b, psi_rate))
-    if derivatives:
-        _derivatives(top, frames, w)
-    return frames
+            b[plan.flexible] = sp[plan.flexible, ..., 3:] + mv(_lift(links.tip.J, nb, 2), psi_rate)
+    return Frames(A, R, s, T, T_rate=T_rate, s_rate=s_rate,
+                  records=_Forward(links, record.base, a, b, psi_rate, record.extra, record.extra_rate))
 
 
 def _lift(x: np.ndarray, batch: int, tail: int) -> np.ndarray:

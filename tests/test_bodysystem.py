@@ -151,6 +151,48 @@ def test_jacobian_equals_the_whole_chain_lagrangian(name):
             assert np.max(np.abs(a - b), initial=0.0) <= 1e-13 * max(scale, 1e-300), f"block {i}{j}"
 
 
+def exact_arm() -> BodySystem:
+    """The four-link arm (alpha) with exact tip frames at a random state (tip rotations up to ~0.6 rad)."""
+    scene = scenes.four_link_arm(1e-3, 0.01)
+    scene.model.tip_frames = "exact"
+    system = BodySystem(scene, conservative=False)
+    system.dt.value, system.inv_dt.value = 7e-3, 1.0 / 7e-3
+    system.update_loads(0.37)
+    rng = np.random.default_rng(13)
+    for k, functions in enumerate(zip(system.state, system.rates)):
+        for f in functions:
+            values = rng.normal(size=f.x.array.size) * 0.2
+            if k < 2:
+                values.reshape(-1, system.bm.n_fields)[end_dofs(f.function_space, system.bm, scene)] = 0.0
+            f.x.array[:] = values
+    return system
+
+
+@pytest.mark.parametrize("name", ["free_chain", "mixed", "fork", "exact_arm"])
+def test_jacobian_does_not_depend_on_how_its_columns_are_batched(name, monkeypatch):
+    """The complex-step columns in batches of nq, so that the speed columns come in batches of their
+    own whose sweeps reuse the state's coordinates (:func:`dolfmb.chain.respeed`), give the Jacobian
+    of the default batching (all columns in one batch for these scenes, the path that equals the
+    whole-chain system's): midpoint with a free base, alpha with a driven base and every joint kind, a
+    tree, exact tip frames. Measured identical; tolerance 1e-14 of each block's largest entry."""
+    import dolfmb.bodysystem as bodysystem
+
+    system = exact_arm() if name == "exact_arm" else loaded_pair(name)[1]
+    assert system.layout.nq + system.layout.nw <= bodysystem.COLUMN_CHUNK  # one batch by default
+    shift = 2.0 / float(system.dt.value)
+    expected = system.jacobian_blocks(shift)
+    monkeypatch.setattr(bodysystem, "COLUMN_CHUNK", system.layout.nq)
+    got = system.jacobian_blocks(shift)
+    for i in range(4):
+        for j in range(4):
+            a, b = expected[i][j], got[i][j]
+            assert (a is None) == (b is None)
+            if a is None:
+                continue
+            a, b = (x.toarray() if hasattr(x, "toarray") else np.asarray(x) for x in (a, b))
+            assert np.max(np.abs(a - b), initial=0.0) <= 1e-14 * np.max(np.abs(a), initial=0.0), f"block {i}{j}"
+
+
 def revolute_chain(n: int) -> Scene:
     bodies = [scenes.aluminium_bar(f"link{i + 1}", 1.0 - 0.01 * i, 4, 1e9) for i in range(n)]
     hinges = [Joint(kind="revolute", axes=((0, 0, 1),)) for _ in range(n - 1)]
