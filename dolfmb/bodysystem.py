@@ -69,10 +69,14 @@ from . import chain, forms
 from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import JIT_OPTIONS, RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
+from .system import RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
 
 #: Complex-step columns of the Jacobian evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
+#: The body-local Jacobian forms are few and the same for any number of bodies: compiled with the
+#: residual forms' flags (``DOLFMB_RESIDUAL_CFLAGS``, default ``-O2``), not the whole-chain system's
+#: ``-O0`` (README, "Body-local system (issue 8)": their assembly 2-4x faster, compilation ~2 s longer).
+JACOBIAN_JIT_OPTIONS = RESIDUAL_JIT_OPTIONS
 
 SECTION = ("mass_per_length", "Jxx", "Jyy", "Jzz", "torsion_rigidity", "EIy", "EIz", "kGAy", "kGAz",
            "axial_rigidity", "mass_damping", "stiffness_damping", "origin")
@@ -791,12 +795,12 @@ class BodySystem:
                 block = expand_derivatives(ufl.derivative(form, f, trials[field])
                                            + self.shift * ufl.derivative(form, rate, trials[field]))
                 if not block.empty():
-                    self.jacobian_forms[name, field] = fem.form(block, jit_options=JIT_OPTIONS)
+                    self.jacobian_forms[name, field] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
             block = expand_derivatives(sum(
                 ufl.derivative(form, function, ufl.as_vector([stacked_trial[j * P + i] for i in range(P)]))
                 for j, function in enumerate(ports)))
             if not block.empty():
-                self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JIT_OPTIONS)
+                self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
         # the FE x FE blocks DOLFINx assembles into the monolithic Jacobian; a zero diagonal block still
         # carries the Dirichlet diagonal (and names the spaces)
         fe = {(i, j): self.jacobian_forms.get((row, col)) for i, row in enumerate(("field_kinematics", "field_dynamics"))
@@ -807,7 +811,7 @@ class BodySystem:
         for i, V in enumerate(self.spaces):
             if self._fe_forms[i][i] is None:
                 self._fe_forms[i][i] = fem.form(zero * ufl.TestFunction(V)[0] * ufl.TrialFunction(V)[0] * dx,
-                                                jit_options=JIT_OPTIONS)
+                                                jit_options=JACOBIAN_JIT_OPTIONS)
 
     def _body_sum(self, width: int, columns: bool = False):
         """(N width) x (cells width) sparse matrix: per-body sums of cellwise vectors of ``width`` over
@@ -1016,7 +1020,7 @@ class BodySystem:
         trial = [ufl.TrialFunction(V) for V in self.spaces]
         dx = ufl.dx(domain=self.bm.mesh)
         pattern = [[self._fe_forms[i][j] if i < 2 and j < 2 and self._fe_forms[i][j] is not None
-                    else fem.form(test[i][0] * trial[j][0] * dx, jit_options=JIT_OPTIONS) for j in range(4)]
+                    else fem.form(test[i][0] * trial[j][0] * dx, jit_options=JACOBIAN_JIT_OPTIONS) for j in range(4)]
                    for i in range(4)]
         return fem_petsc.create_matrix(pattern, kind="mpi")
 
