@@ -75,7 +75,7 @@ from .system import RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
 COLUMN_CHUNK = 64
 #: The body-local Jacobian forms are few and the same for any number of bodies: compiled with the
 #: residual forms' flags (``DOLFMB_RESIDUAL_CFLAGS``, default ``-O2``), not the whole-chain system's
-#: ``-O0`` (README, "Body-local system (issue 8)": their assembly 2-4x faster, compilation ~2 s longer).
+#: ``-O0`` (README, "Body-local system (issue 8)": their assembly ~1.6x faster, the cold build ~1 s longer).
 JACOBIAN_JIT_OPTIONS = RESIDUAL_JIT_OPTIONS
 
 SECTION = ("mass_per_length", "Jxx", "Jyy", "Jzz", "torsion_rigidity", "EIy", "EIz", "kGAy", "kGAz",
@@ -342,8 +342,9 @@ class BodySystem:
             rows[..., lay.gravity] = chain.mv(frames.A, self._gravity)
             rows[..., lay.height] = frames.R @ self._gravity
         tip, batch = self._tip, rows.shape[1:-1]  # the globals broadcast over the sweep's batch
-        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(np.broadcast_to(gq, batch + gq.shape[-1:])[..., tip["q"]], -1, 0)
-        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(np.broadcast_to(gw, batch + gw.shape[-1:])[..., tip["w"]], -1, 0)
+        gq, gw = (np.broadcast_to(g, batch + g.shape[-1:]) for g in (gq, gw))
+        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(gq[..., tip["q"]], -1, 0)
+        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(gw[..., tip["w"]], -1, 0)
         return rows
 
     def _set_port(self, function: fem.Function, rows: np.ndarray) -> None:

@@ -771,7 +771,8 @@ def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_r
         plan = links.plan
         sp = s[plan.parent]
         tip_w = mv(plan.Sw_all.reshape((-1,) + (1,) * nb + (6, nw)), w)  # (v, dpsi/dt)(l)
-        a = sp[..., :3] + cross(sp[..., 3:], _lift(links.offset, nb, 1)) + tip_w[..., :3]  # V_op + Omega_rp x offset + v(l)
+        offset = _lift(links.offset, nb, 1)
+        a = sp[..., :3] + cross(sp[..., 3:], offset) + tip_w[..., :3]  # V_op + Omega_rp x offset + v(l)
         b = sp[..., 3:] + tip_w[..., 3:]  # Omega_rp + Omega_e(l)
         if links.tip is not None:
             psi_rate = tip_w[plan.flexible, ..., 3:]
