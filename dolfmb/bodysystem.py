@@ -342,9 +342,9 @@ class BodySystem:
             rows[..., lay.gravity] = chain.mv(frames.A, self._gravity)
             rows[..., lay.height] = frames.R @ self._gravity
         tip, batch = self._tip, rows.shape[1:-1]  # the globals broadcast over the sweep's batch
-        gq, gw = (np.broadcast_to(g, batch + g.shape[-1:]) for g in (gq, gw))
-        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(gq[..., tip["q"]], -1, 0)
-        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(gw[..., tip["w"]], -1, 0)
+        gq, gw = (chain.spread(g, batch + g.shape[-1:]) for g in (gq, gw))
+        rows[tip["body"], ..., tip["port_q"]] = chain._first(gq[..., tip["q"]])
+        rows[tip["body"], ..., tip["port_w"]] = chain._first(gw[..., tip["w"]])
         return rows
 
     def _set_port(self, function: fem.Function, rows: np.ndarray) -> None:
@@ -474,8 +474,8 @@ class BodySystem:
     @staticmethod
     def _like(x: np.ndarray, *others: np.ndarray) -> np.ndarray:
         """A writable copy of the global vector(s) ``x`` broadcast over the batch axes of ``others``."""
-        batch = np.broadcast_shapes(x.shape[:-1], *(o.shape[:-1] for o in others))
-        return np.array(np.broadcast_to(x, batch + x.shape[-1:]), dtype=np.result_type(x, *others))
+        batch = chain.batch_shape(x.shape[:-1], *(o.shape[:-1] for o in others))
+        return np.array(chain.spread(x, batch + x.shape[-1:]), dtype=np.result_type(x, *others))
 
     def directions_transposed(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``D^T x``: the speed rows of a speed-conjugate ``x`` (..., nw). ``D`` is the identity but for a
@@ -519,7 +519,7 @@ class BodySystem:
         """``D_q^T l_q + D_pi^T l_pi`` of a coordinate gradient ``ell`` (..., nz): to the speed rows, with
         the virtual rotations of 3-axis rotations (``B^T dL/dq`` of (57))."""
         nq = self.layout.nq
-        batch = np.broadcast_shapes(q.shape[:-1], ell.shape[:-1])
+        batch = chain.batch_shape(q.shape[:-1], ell.shape[:-1])
         out = np.zeros(batch + (self.layout.nw,), dtype=np.result_type(q, ell))
         out[..., self._plain_w] = ell[..., self._plain_q]
         for slot in self._free:
@@ -570,7 +570,7 @@ class BodySystem:
     def _tip_values(self, per_body: np.ndarray, ports: np.ndarray, rows: np.ndarray, shape) -> np.ndarray:
         """The tips' port components of a per-body array (N, ..., P) placed in a global vector ``shape``."""
         out = np.zeros(shape, dtype=per_body.dtype)
-        out[..., rows] = np.moveaxis(per_body[self._tip["body"], ..., ports], 0, -1)
+        out[..., rows] = chain._last(per_body[self._tip["body"], ..., ports])
         return out
 
     def _rigid_momentum(self, T: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -589,12 +589,12 @@ class BodySystem:
         g = self._gravity
         gravity = self.scene.model.has_gravity
         n = len(self.scene.bodies)
-        batch = np.broadcast_shapes(frames.s.shape[1:-1], lagrangian.shape[1:-1], q.shape[:-1])
+        batch = chain.batch_shape(frames.s.shape[1:-1], lagrangian.shape[1:-1], q.shape[:-1])
         dtype = np.result_type(lagrangian, frames.s, q)
 
         def bodies(x, tail):  # (n', [batch], *tail) -> (n', *batch, *tail)
             x = x.reshape(x.shape[:1] + (1,) * (len(batch) + 1 + len(tail) - x.ndim) + x.shape[1:])
-            return np.broadcast_to(x, x.shape[:1] + batch + tail)
+            return chain.spread(x, x.shape[:1] + batch + tail)
 
         cot_s = np.zeros((n,) + batch + (6,), dtype=dtype)
         cot_s[F] = bodies(lagrangian[F, ..., :6], (6,))
@@ -665,8 +665,8 @@ class BodySystem:
                         dtype=np.result_type(frames.s_rate, q_rate, w_rate))
         rows[..., :6] = frames.s_rate
         tip = self._tip
-        rows[tip["body"], ..., tip["port_q"]] = np.moveaxis(q_rate[..., tip["q"]], -1, 0)
-        rows[tip["body"], ..., tip["port_w"]] = np.moveaxis(w_rate[..., tip["w"]], -1, 0)
+        rows[tip["body"], ..., tip["port_q"]] = chain._first(q_rate[..., tip["q"]])
+        rows[tip["body"], ..., tip["port_w"]] = chain._first(w_rate[..., tip["w"]])
         return rows
 
     def set_ports(self, kin: dict, q_rate: np.ndarray, w_rate: np.ndarray) -> None:

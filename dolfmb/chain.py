@@ -74,11 +74,23 @@ def hat(a: np.ndarray) -> np.ndarray:
     """``skew`` of vectors (..., 3) -> (..., 3, 3)."""
     if a.ndim == 1:
         return skew(a)
-    out = np.zeros(a.shape + (3,), dtype=np.result_type(a, float))
-    out[..., 0, 1], out[..., 0, 2] = -a[..., 2], a[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = a[..., 2], -a[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -a[..., 1], a[..., 0]
-    return out
+    out = np.zeros(a.shape[:-1] + (9,), dtype=np.result_type(a, float))
+    out[..., _HAT_PLUS], out[..., _HAT_MINUS] = a, -a  # (x, y, z) at the row-major places of +-x, +-y, +-z
+    return out.reshape(a.shape + (3,))
+
+
+_HAT_PLUS, _HAT_MINUS = np.array([7, 2, 3]), np.array([5, 6, 1])
+
+
+def batch_shape(*shapes: tuple) -> tuple:
+    """``np.broadcast_shapes`` of batch shapes, without its cost when they are all the same (one state)."""
+    first = shapes[0]
+    return first if all(x == first for x in shapes[1:]) else np.broadcast_shapes(*shapes)
+
+
+def spread(x: np.ndarray, shape: tuple) -> np.ndarray:
+    """``np.broadcast_to(x, shape)``, or ``x`` itself when it has that shape already."""
+    return x if x.shape == shape else np.broadcast_to(x, shape)
 
 
 def mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -101,7 +113,16 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a x b`` of 3-vectors (..., 3) (``np.cross`` costs several times more on one pair)."""
     c = (a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
          a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
-    return np.array(c) if a.ndim == 1 and b.ndim == 1 else np.stack(c, axis=-1)
+    return _components(c)
+
+
+def _components(c: tuple) -> np.ndarray:
+    """Three arrays of one shape (...) -> their stack (..., 3) (``np.stack`` costs more on small arrays)."""
+    if np.ndim(c[0]) == 0:
+        return np.array(c)
+    out = np.empty(c[0].shape + (3,), dtype=np.result_type(*c))
+    out[..., 0], out[..., 1], out[..., 2] = c
+    return out
 
 
 def _scale(x) -> np.ndarray:
@@ -160,8 +181,10 @@ for _j, _c in enumerate((_ALPHA, _BETA, _GAMMA, _DBETA, _DGAMMA)):
 def _series(s: np.ndarray) -> tuple[np.ndarray, ...]:
     """The five series at once: the powers s^0 .. s^13 times the coefficient table (s < 1: no
     cancellation)."""
-    powers = np.cumprod(np.broadcast_to(s[..., None], s.shape + (_SERIES_TERMS - 1,)), axis=-1)
-    return tuple(np.moveaxis(powers @ _COEFFICIENTS[1:] + _COEFFICIENTS[0], -1, 0))
+    powers = np.empty(s.shape + (_SERIES_TERMS - 1,), dtype=s.dtype)
+    powers[...] = s[..., None]
+    values = np.cumprod(powers, axis=-1, out=powers) @ _COEFFICIENTS[1:] + _COEFFICIENTS[0]
+    return tuple(values[..., j] for j in range(_COEFFICIENTS.shape[1]))
 
 
 def rotation_coefficients(s: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -710,15 +733,15 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     n, nw = len(top.parent), top.nw
     rates = q_rate is not None
     # the coordinates' batch (joints, tips, A, R, T) and the whole batch (the speeds)
-    geometry = np.broadcast_shapes(q.shape[:-1], *((q_rate.shape[:-1],) if rates else ()))
-    batch = np.broadcast_shapes(geometry, w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
+    geometry = batch_shape(q.shape[:-1], *((q_rate.shape[:-1],) if rates else ()))
+    batch = batch_shape(geometry, w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
     if derivatives and batch:
         raise ValueError("sweep: derivatives=True takes one state, not a batch")
     # complex inputs give complex outputs (complex-step derivatives of the sweep)
     dt = np.result_type(q, float, *(x for x in (prescribed, q_rate, prescribed_rate) if x is not None))
     if q.shape[:-1] != geometry:
         q = np.broadcast_to(q, geometry + q.shape[-1:])
-    z_rate = np.concatenate([np.broadcast_to(q_rate, geometry + q_rate.shape[-1:]),
+    z_rate = np.concatenate([spread(q_rate, geometry + q_rate.shape[-1:]),
                              np.zeros(geometry + (top.npert,))], axis=-1) if rates else None
     A = np.empty((n,) + geometry + (3, 3), dtype=dt)
     R = np.empty((n,) + geometry + (3,), dtype=dt)
@@ -757,14 +780,14 @@ def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_r
     """The speeds' part of a sweep: ``s``, ``s_rate`` and the pullback's records from the coordinates'
     part; the coordinates' arrays get singleton axes for a batch of the speeds alone."""
     links, nw = record.links, top.nw
-    batch = np.broadcast_shapes(A.shape[1:-2], w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
+    batch = batch_shape(A.shape[1:-2], w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
     nb = len(batch)
     A, R, T = _lift(A, nb, 2), _lift(R, nb, 1), _lift(T, nb, 2)
-    s = np.einsum("n...ij,...j->n...i", T, w) + _lift(record.extra, nb, 1)
+    s = mv(T, w) + _lift(record.extra, nb, 1)
     s_rate = None
     if T_rate is not None:
         T_rate = _lift(T_rate, nb, 2)
-        s_rate = (np.einsum("n...ij,...j->n...i", T, w_rate) + np.einsum("n...ij,...j->n...i", T_rate, w)
+        s_rate = (mv(T, w_rate) + mv(T_rate, w)
                   + _lift(record.extra_rate, nb, 1))
     a = b = psi_rate = None
     if links is not None:  # the parents' tip motion of every link, for the pullback (10, 13)
@@ -784,7 +807,8 @@ def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_r
 def _lift(x: np.ndarray, batch: int, tail: int) -> np.ndarray:
     """A per-body or per-link array (k, [sweep batch], *tail) with singleton axes for ``batch``
     batch axes: the sweep's arrays broadcast against the cotangents' batch."""
-    return x.reshape(x.shape[:1] + (1,) * (batch + 1 + tail - x.ndim) + x.shape[1:])
+    missing = batch + 1 + tail - x.ndim
+    return x if missing == 0 else x.reshape(x.shape[:1] + (1,) * missing + x.shape[1:])
 
 
 def _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T, T_rate, extra, extra_rate, dtype):
@@ -900,12 +924,12 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
     n, nw, nq = len(top.parent), top.nw, top.nq
     A, s, forward = frames.A, frames.s, frames.records
     links = forward.links
-    batch = np.broadcast_shapes(A.shape[1:-2], cot_s.shape[1:-1], w.shape[:-1])
+    batch = batch_shape(A.shape[1:-2], cot_s.shape[1:-1], w.shape[:-1])
     nb = len(batch)
     dtype = np.result_type(A, w, cot_s, float)
 
     def per_body(x, tail):  # (N, [batch], *tail) -> a writable (N, *batch, *tail) copy
-        return np.array(np.broadcast_to(_lift(x, nb, len(tail)), (n,) + batch + tail), dtype=dtype)
+        return np.array(spread(_lift(x, nb, len(tail)), (n,) + batch + tail), dtype=dtype)
 
     Sb = per_body(cot_s, (6,))  # the cotangents of (V_o, Omega_r), carried to the parents
     Ab = np.zeros((n,) + batch + (3, 3), dtype=dtype) if cot_A is None else per_body(cot_A, (3, 3))
@@ -959,7 +983,7 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
 
 def _axial(M: np.ndarray) -> np.ndarray:
     """``v`` with ``sum(M * skew(x)) = v . x`` for every x: the axial vector of ``M - M^T`` (..., 3)."""
-    return np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], axis=-1)
+    return _components((M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]))
 
 
 def _base_pullback(top, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar, nb):
