@@ -554,7 +554,7 @@ class BodySystem:
         out = np.einsum("n...ij,n...i->...j", T[F], resultant[F, ..., :6])
         if tips:
             tip = self._tip
-            out = out + self._tip_values(resultant, tip["port_w"], tip["w"], out.shape)
+            out = self._add_tips(out, resultant, tip["port_w"], tip["w"])
         return out
 
     def speed_map(self, T: np.ndarray, tips: bool = True) -> np.ndarray:
@@ -567,10 +567,11 @@ class BodySystem:
             out[tip["body"], ..., tip["port_w"], tip["w"]] = 1.0
         return out
 
-    def _tip_values(self, per_body: np.ndarray, ports: np.ndarray, rows: np.ndarray, shape) -> np.ndarray:
-        """The tips' port components of a per-body array (N, ..., P) placed in a global vector ``shape``."""
-        out = np.zeros(shape, dtype=per_body.dtype)
-        out[..., rows] = chain._last(per_body[self._tip["body"], ..., ports])
+    def _add_tips(self, out: np.ndarray, per_body: np.ndarray, ports: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """A new global vector ``out`` (..., n) plus the tips' port components of a per-body array (N, ..., P)
+        at its indices ``rows`` (one each): added in place unless the dtypes differ."""
+        out = out.astype(np.result_type(out, per_body), copy=False)
+        out[..., rows] += chain._last(per_body[self._tip["body"], ..., ports])
         return out
 
     def _rigid_momentum(self, T: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -611,7 +612,7 @@ class BodySystem:
                 cot_R[R] -= bodies(dP[:, 3:4] * g, (3,))
         out = chain.pullback(self.topology, frames, w, cot_s, cot_A, cot_R)[1]
         tip = self._tip
-        out = out + self._tip_values(lagrangian, tip["port_q"], tip["q"], out.shape)
+        out = self._add_tips(out, lagrangian, tip["port_q"], tip["q"])
         if direct and self._springs[0].size:
             index, stiffness, neutral = self._springs
             out[..., index] -= stiffness * (q[..., index] - neutral)

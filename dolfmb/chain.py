@@ -102,7 +102,7 @@ def mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def tr(M: np.ndarray) -> np.ndarray:
     """Transpose of the last two axes."""
-    return np.swapaxes(M, -1, -2)
+    return M.mT
 
 
 def outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -577,6 +577,7 @@ class _LinkPlan:
     rigid: np.ndarray  # link indices whose parent is rigid
     rigid_offset: np.ndarray  # (r, 3): the link's hinge in the parent's axes (its mount)
     Sw_all: np.ndarray  # (m, 6, nw): the tip selection of every link (zero rows on rigid parents)
+    pairs: list[tuple[int, int]]  # (body, parent) of every link as Python ints: the recursions' loops
 
     @property
     def all_flexible(self) -> bool:
@@ -603,7 +604,8 @@ def _link_plan(top: "Topology") -> _LinkPlan | None:
         plan = top.__dict__["_link_plan"] = _LinkPlan(
             body, parent, _joint_plan(top, [top.joints[i] for i in body]), flexible, Sq, Sw,
             np.maximum(index, 0), (index >= 0).astype(float), length, rigid,
-            np.array([top.mount[body[k]] for k in rigid]).reshape(-1, 3), Sw_all)
+            np.array([top.mount[body[k]] for k in rigid]).reshape(-1, 3), Sw_all,
+            list(zip(body.tolist(), parent.tolist())))
     return plan
 
 
@@ -614,7 +616,11 @@ class _Links:
 
         s_i = X_i s_p + Y_i w,   X = [[C*, -C* skew(offset)], [0, C*]],   Y = [[C* S_u], [C* J S_psi + Tw]]
 
-    (10, 13 with C* = C E), and with a coordinate rate their rates."""
+    (10, 13 with C* = C E), and with a coordinate rate their rates. The sweep carries ``T``, ``T_rate``
+    and the driven base's speeds ``extra``, ``extra_rate`` at once, as the columns of one array per body
+    ``S = [[T, extra], [T_rate, extra_rate]]`` (12, nw + 1), by one product per link ``S_i = B_i S_p + W_i``:
+    ``B = [[X, 0], [X_rate, X]]``, ``W = [[Y, 0], [Y_rate, 0]]`` (without a rate the top rows alone);
+    ``X`` is a view of ``B``."""
 
     plan: _LinkPlan
     joints: _Joints
@@ -622,10 +628,9 @@ class _Links:
     Cs: np.ndarray
     offset: np.ndarray
     tip: TipRotation | None  # exact frames: the flexible parents' tip rotations (f, ...)
-    X: np.ndarray
-    Y: np.ndarray
-    X_rate: np.ndarray | None = None
-    Y_rate: np.ndarray | None = None
+    X: np.ndarray  # (m, ..., 6, 6), a view of B
+    B: np.ndarray  # (m, ..., 12, 12) with a coordinate rate, else (m, ..., 6, 6)
+    W: np.ndarray  # (m, ..., 12 or 6, nw + 1)
 
 
 def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> _Links | None:
@@ -658,12 +663,18 @@ def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> 
         if f.size:
             E[f], offset[f], JS[f] = tip_E, tip_offset, tip_JS
     Cs = joints.C @ E
-    X = np.zeros(Cs.shape[:-2] + (6, 6), dtype=dtype)
+    # the sweep's stacked transfer (:class:`_Links`): X, Y (and X_rate, Y_rate) are its blocks
+    width = 6 if z_rate is None else 12
+    B = np.zeros(Cs.shape[:-2] + (width, width), dtype=dtype)
+    W = np.zeros(Cs.shape[:-2] + (width, top.nw + 1), dtype=dtype)
+    X, Y = B[..., :6, :6], W[..., :6, :-1]
     X[..., :3, :3] = X[..., 3:, 3:] = Cs
-    X[..., :3, 3:] = -Cs @ hat(offset)
+    K_offset = hat(offset)
+    X[..., :3, 3:] = -Cs @ K_offset
     Su = plan.Sw_all[:, :3].reshape((m,) + ones + (3, top.nw))
-    Y = np.concatenate([Cs @ Su, Cs @ JS + joints.Tw], axis=-2)
-    links = _Links(plan, joints, E, Cs, offset, tip, X, Y)
+    Y[..., :3, :] = Cs @ Su
+    Y[..., 3:, :] = Cs @ JS + joints.Tw
+    links = _Links(plan, joints, E, Cs, offset, tip, X, B, W)
     if z_rate is None:
         return links
     C_rate, Tw_rate = joints.rates(z_rate)
@@ -681,10 +692,12 @@ def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> 
             dJS = Cs @ dJS
         else:
             Cs_rate[f] -= joints.C[f] @ hat(rates[..., 3:])
-    X_rate = np.zeros_like(X)
+    B[..., 6:, 6:] = X
+    X_rate, Y_rate = B[..., 6:, :6], W[..., 6:, :-1]
     X_rate[..., :3, :3] = X_rate[..., 3:, 3:] = Cs_rate
-    X_rate[..., :3, 3:] = -Cs_rate @ hat(offset) - Cs @ hat(offset_rate)
-    links.X_rate, links.Y_rate = X_rate, np.concatenate([Cs_rate @ Su, Cs_rate @ JS + dJS + Tw_rate], axis=-2)
+    X_rate[..., :3, 3:] = -Cs_rate @ K_offset - Cs @ hat(offset_rate)
+    Y_rate[..., :3, :] = Cs_rate @ Su
+    Y_rate[..., 3:, :] = Cs_rate @ JS + dJS + Tw_rate
     return links
 
 
@@ -745,23 +758,19 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
                              np.zeros(geometry + (top.npert,))], axis=-1) if rates else None
     A = np.empty((n,) + geometry + (3, 3), dtype=dt)
     R = np.empty((n,) + geometry + (3,), dtype=dt)
-    T = np.zeros((n,) + geometry + (6, nw), dtype=dt)
-    T_rate = np.zeros((n,) + geometry + (6, nw), dtype=dt) if rates else None
-    # the prescribed base's speeds are data, not a part of T w: carried apart (and their rate)
-    extra = np.zeros((n,) + geometry + (6,), dtype=dt)
-    extra_rate = np.zeros((n,) + geometry + (6,), dtype=dt)
+    # T (and T_rate) and the prescribed base's speeds, data, not a part of T w: carried apart (and their
+    # rate), as the columns of one array per body (:class:`_Links`)
+    S = np.zeros((n,) + geometry + (12 if rates else 6, nw + 1), dtype=dt)
+    T, extra = S[..., :6, :nw], S[..., :6, nw]
+    T_rate, extra_rate = (S[..., 6:, :nw], S[..., 6:, nw]) if rates else (None, np.zeros((n,) + geometry + (6,), dtype=dt))
     base = _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T, T_rate, extra, extra_rate, dt)
     links = _links(top, q, z_rate, dt)
     if links is not None:
-        X, Y, Cs, offset = links.X, links.Y, links.Cs, links.offset
-        for k, (i, p) in enumerate(zip(links.plan.body, links.plan.parent)):  # parents before children
-            T[i] = X[k] @ T[p] + Y[k]
-            extra[i] = mv(X[k], extra[p])
+        B, W, Cs, offset = links.B, links.W, links.Cs, links.offset
+        for k, (i, p) in enumerate(links.plan.pairs):  # parents before children
+            S[i] = B[k] @ S[p] + W[k]  # T, T_rate, extra, extra_rate
             A[i] = Cs[k] @ A[p]
             R[i] = R[p] + mv(tr(A[p]), offset[k])
-            if rates:
-                T_rate[i] = links.X_rate[k] @ T[p] + X[k] @ T_rate[p] + links.Y_rate[k]
-                extra_rate[i] = mv(links.X_rate[k], extra[p]) + mv(X[k], extra_rate[p])
     record = _Forward(links, base, extra=extra, extra_rate=extra_rate if rates else None)
     frames = _speeds(top, record, A, R, T, T_rate, w, w_rate)
     if derivatives:
@@ -932,28 +941,34 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
         return np.array(spread(_lift(x, nb, len(tail)), (n,) + batch + tail), dtype=dtype)
 
     Sb = per_body(cot_s, (6,))  # the cotangents of (V_o, Omega_r), carried to the parents
-    Ab = np.zeros((n,) + batch + (3, 3), dtype=dtype) if cot_A is None else per_body(cot_A, (3, 3))
-    Rb = np.zeros((n,) + batch + (3,), dtype=dtype) if cot_R is None else per_body(cot_R, (3,))
+    # without cotangents on the attitudes and origins (no gravity, no rigid body) theirs stay zero: left out
+    positions = cot_A is not None or cot_R is not None
+    Ab = Rb = None
+    if positions:
+        Ab = np.zeros((n,) + batch + (3, 3), dtype=dtype) if cot_A is None else per_body(cot_A, (3, 3))
+        Rb = np.zeros((n,) + batch + (3,), dtype=dtype) if cot_R is None else per_body(cot_R, (3,))
     w_bar = np.zeros(batch + (nw,), dtype=dtype)
     z_bar = np.zeros(batch + (top.nz,), dtype=dtype)
     if links is not None:
         plan = links.plan
         Cs, offset, X = _lift(links.Cs, nb, 2), _lift(links.offset, nb, 1), _lift(links.X, nb, 2)
         for k in reversed(range(plan.body.size)):  # children before parents
-            i, p = plan.body[k], plan.parent[k]
+            i, p = plan.pairs[k]
             # s_i = X_i s_p + ...: (V_op, Omega_rp) get X^T of the child's (a force at the next hinge
             # adds offset x force to the parent's moment); A_i = C* A_p, R_oi = R_op + A_p^T offset
             Sb[p] += mv(X[k].mT, Sb[i])
-            Ab[p] += Cs[k].mT @ Ab[i] + outer(offset[k], Rb[i])
-            Rb[p] += Rb[i]
+            if positions:
+                Ab[p] += Cs[k].mT @ Ab[i] + outer(offset[k], Rb[i])
+                Rb[p] += Rb[i]
         # each link's own terms, with the final cotangents of its body
         body, parent = plan.body, plan.parent
-        Vi, Wi, Ai, Ri = Sb[body, ..., :3], Sb[body, ..., 3:], Ab[body], Rb[body]
+        Vi, Wi = Sb[body, ..., :3], Sb[body, ..., 3:]
         joints = links.joints
         a_bar, b_bar = mv(Cs.mT, Vi), mv(Cs.mT, Wi)
         w_bar += np.einsum("m...ki,m...k->...i", _lift(joints.Tw, nb, 2), Wi)
-        Cs_bar = (outer(Wi, _lift(forward.b, nb, 1)) + outer(Vi, _lift(forward.a, nb, 1))
-                  + Ai @ tr(_lift(A[parent], nb, 2)))
+        Cs_bar = outer(Wi, _lift(forward.b, nb, 1)) + outer(Vi, _lift(forward.a, nb, 1))
+        if positions:
+            Cs_bar = Cs_bar + Ab[body] @ tr(_lift(A[parent], nb, 2))
         C_bar = Cs_bar @ tr(_lift(links.E, nb, 2))  # C* = C E
         jp = joints.plan
         if jp.z.size:
@@ -962,8 +977,9 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
             z_bar[..., jp.Tz] += _last(np.sum(Wi[jp.Tjoint] * mv(_lift(joints.dTw, nb, 2), w), axis=-1))
         f = plan.flexible
         if f.size:  # the flexible parents' tips: offset (r + u)(l), rotation psi(l) and their rates
-            offset_bar = (mv(_lift(A[parent[f]], nb, 2), Ri[f])
-                          + cross(a_bar[f], _lift(s[parent[f]][..., 3:], nb, 1)))
+            offset_bar = cross(a_bar[f], _lift(s[parent[f]][..., 3:], nb, 1))
+            if positions:
+                offset_bar = mv(_lift(A[parent[f]], nb, 2), Rb[body[f]]) + offset_bar
             E_bar = tr(_lift(joints.C[f], nb, 2)) @ Cs_bar[f]
             if links.tip is None:  # E = I - skew(psi): psi_bar = -vee-part of E_bar
                 psi_bar, rate_bar = -_axial(E_bar), b_bar[f]
@@ -975,7 +991,8 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
                 rate_bar = mv(J, b_bar[f])
             z_bar[..., :nq] += np.einsum("f...k,fkq->...q", np.concatenate([offset_bar, psi_bar], axis=-1), plan.Sq)
             w_bar += np.einsum("f...k,fkw->...w", np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
-    _base_pullback(top, w, forward.base, Sb[0, ..., :3], Sb[0, ..., 3:], Ab[0], Rb[0], w_bar, z_bar, nb)
+    Ab0, Rb0 = (Ab[0], Rb[0]) if positions else (None, None)
+    _base_pullback(top, w, forward.base, Sb[0, ..., :3], Sb[0, ..., 3:], Ab0, Rb0, w_bar, z_bar, nb)
     if subtrees:
         return w_bar, z_bar, Sb
     return (w_bar, z_bar, Sb[0]) if base else (w_bar, z_bar)
@@ -987,6 +1004,7 @@ def _axial(M: np.ndarray) -> np.ndarray:
 
 
 def _base_pullback(top, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar, nb):
+    """The base frame's share of :func:`pullback` (``Ab``, ``Rb`` None: no cotangents on A_1 and R_o1)."""
     jm = top.joints[0]
     if jm.kind in ("clamped", "prescribed"):
         return
@@ -994,6 +1012,8 @@ def _base_pullback(top, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar, nb):
         slot = jm.slot
         C, dCq = record
         w_bar[..., slot.w] += np.concatenate([Vb, Wb], axis=-1)
+        if Ab is None:
+            return
         z_bar[..., slot.q.start:slot.q.start + 3] += Rb
         z_bar[..., slot.q.start + 3:slot.q.start + 7] += np.einsum("...ij,...ijk->...k", Ab, dCq)
         for k, z in enumerate(top.pert(slot)):  # A = (I - skew(pi)) C at pi = 0
@@ -1001,9 +1021,9 @@ def _base_pullback(top, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar, nb):
         return
     joint = record
     w_bar += mv(tr(joint.Tw[0]), Wb)
-    C_bar = Ab @ top.ground.T
     jp = joint.plan
-    if jp.z.size:
+    if jp.z.size and Ab is not None:
+        C_bar = Ab @ top.ground.T
         z_bar[..., jp.z] += _last(np.sum(C_bar * _lift(joint.dC, nb, 2), axis=(-2, -1)))
     if jp.Tz.size:
         z_bar[..., jp.Tz] += _last(np.sum(Wb * mv(_lift(joint.dTw, nb, 2), w), axis=-1))
