@@ -8,6 +8,7 @@ References and measured errors:
 
 * a static cantilever with a tip weight under gravity: the clamp's reaction P + q L and moment
   P L + q L^2 / 2, exact (round-off, 1e-12 relative; the fixed joint to the weight carries P);
+* the cantilever cut into two segments: the root reaction and the force at the cut, P + q L / 2 (round-off);
 * a blade spinning on a hub in its relative equilibrium: the hub's pull equals the closed-form root
   tension of the stretched blade (5.2e-12 relative; tolerance 1e-10);
 * a chain of three very stiff bars on revolute hinges about z, y, x driven by hinge torques: the joint
@@ -64,6 +65,26 @@ def test_static_cantilever_root_reaction_is_the_weight_and_its_moment():
     assert np.linalg.norm(moment[1]) < 1e-12 * P  # ... at its centre of mass, O: no moment
     assert r["tip_u"][0, 0, 1] < -0.01 and abs(force[1, 0]) > 0.1  # it bends: the tip frame turned
     assert r["joint_torque"].shape == (1, 0)  # no joint speeds: clamped base, fixed joint
+
+
+def test_segmented_cantilever_joint_loads_at_the_root_and_at_the_cut():
+    """The cantilever with its tip weight cut into two segments (exact frames at the cut, large sag): the
+    body's row is its first segment's, the root reaction P + q L exactly; the cut carries the outboard
+    half's weight P + q L / 2 (force balance: exact whatever the deflection; its moment is smaller than
+    the linear P L/2 + q L^2/8 because the sagging half's arms shorten)."""
+    P, L = 3.0, 1.0
+    beam = FlexibleBody(name="beam", length=L, cells=4, degree=4, segments=2, **SECTION)
+    weight = RigidBody(name="weight", mass=P / GRAVITY, inertia=np.diag([1e-6] * 3).tolist())
+    scene = Scene(model=Model(gravity=(0.0, -GRAVITY, 0.0)), base=Base(kind="clamped"), bodies=[beam, weight],
+                  hinges=[Joint(kind="fixed")], solver=Solver(kind="static", joint_loads=True))
+    r = simulate(scene, progress=False)
+    q = SECTION["rho"] * SECTION["A"] * GRAVITY
+    assert r["joint_force"].shape == (1, 2, 3) and r["segment_joint_force"].shape == (1, 3, 3)
+    assert np.allclose(r["joint_force"][0, 0], [0.0, P + q * L, 0.0], rtol=0, atol=1e-12 * (P + q * L))
+    cut = r["segment_joint_force"][0, 1]
+    assert abs(np.linalg.norm(cut) - (P + q * L / 2)) < 1e-12 * (P + q * L / 2)
+    assert abs(cut[0]) > 0.1 * np.linalg.norm(cut)  # the cut's axes are turned: it sags
+    assert 0.9 < r["segment_joint_moment"][0, 1, 2] / (P * L / 2 + q * L**2 / 8) < 1.0
 
 
 def test_spinning_blade_root_reaction_is_the_centrifugal_force():
