@@ -1183,6 +1183,9 @@ class BodyOutputs:
         self._loads_expr = fem.Expression(ufl.as_vector([*forces, *moments]),
                                           self.loads.function_space.element.interpolation_points)
         self._loads_average = NodalAverage(self.loads, self._flex_cells)  # one rule at the nodes cells share
+        #: the joints' speeds in gw, in the order of the joint_rates channel (joint_loads)
+        self._joint_speeds = np.array([i for slot in system.layout.slots if slot.kind in ("hinge", "spherical")
+                                       for i in range(slot.w.start, slot.w.stop)], dtype=int)
         self._state_id = None
 
     def _refresh(self):
@@ -1303,9 +1306,7 @@ class BodyOutputs:
         generalized, _, subtree = chain.pullback(system.topology, frames, w, wrench, subtrees=True)
         if system.scene.base.kind == "free":
             subtree[0] = np.nan
-        joint_speeds = [i for slot in system.layout.slots if slot.kind in ("hinge", "spherical")
-                        for i in range(slot.w.start, slot.w.stop)]
-        return subtree[:, :3].copy(), subtree[:, 3:].copy(), generalized[joint_speeds]
+        return subtree[:, :3].copy(), subtree[:, 3:].copy(), generalized[self._joint_speeds]
 
     def points(self):
         """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, C_1, V_o1, omega_1)."""
