@@ -61,7 +61,6 @@ import ufl
 from dolfinx import cpp as _cpp
 from dolfinx import fem, la
 from dolfinx.fem import petsc as fem_petsc
-from dolfinx.la import petsc as la_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -69,7 +68,7 @@ from . import chain, forms
 from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import RESIDUAL_JIT_OPTIONS, Unknowns, interior_conditions
+from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions, vector_pieces
 
 #: Complex-step columns of the Jacobian evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
@@ -1013,6 +1012,61 @@ class BodySystem:
                                                         for V in self.spaces])
         return self._is
 
+    def coupled_globals(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Indices in gq and gw of the globals body ``b``'s port depends on (62)-(65): the joints on its
+        path to the ground (a free base's slot among them), the tips of its flexible ancestors and its
+        own tip, whole slots. Its FE rows couple with these globals only, and these globals' rows with
+        its FE dofs only (the rows (57) are the port's pullback): the Jacobian's borders are sparse."""
+        top, lay = self.topology, self.layout
+        slots = []
+        a = b
+        while a >= 0:
+            slots.append(top.joints[a].slot)
+            a = int(top.parent[a])
+            if a >= 0 and a in self.flexible:
+                slots.append(lay.get(f"tip{a + 1}"))
+        if b in self.flexible:
+            slots.append(lay.get(f"tip{b + 1}"))
+        slots = [slot for slot in slots if slot is not None]
+        q = np.unique(np.concatenate([np.arange(slot.q.start, slot.q.stop) for slot in slots] + [np.zeros(0, int)]))
+        w = np.unique(np.concatenate([np.arange(slot.w.start, slot.w.stop) for slot in slots] + [np.zeros(0, int)]))
+        return q.astype(PETSc.IntType), w.astype(PETSc.IntType)
+
+    def _borders(self) -> list[tuple[int, list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray]]:
+        """Per flexible body: ``(b, rows, columns, q, w)`` with its dofs in each FE block as this rank's
+        owned rows and as local columns (owned, then ghosts), and :meth:`coupled_globals` (made once)."""
+        if not hasattr(self, "_border_data"):
+            self._border_data = []
+            for b in self.flexible:
+                cells = np.flatnonzero(self.body_of_cell == b)
+                rows, columns = [], []
+                for V in self.spaces[:2]:
+                    bs, n_owned = V.dofmap.index_map_bs, V.dofmap.index_map_bs * V.dofmap.index_map.size_local
+                    nodes = np.unique(V.dofmap.list[cells])
+                    dofs = (nodes[:, None] * bs + np.arange(bs)).ravel().astype(PETSc.IntType)
+                    rows.append(dofs[dofs < n_owned])
+                    columns.append(dofs)
+                self._border_data.append((b, rows, columns, *self.coupled_globals(b)))
+        return self._border_data
+
+    def _border_pattern(self, i: int, j: int, shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
+        """The kept entries of the border block (i, j) of :meth:`jacobian_blocks` (FE rows by globals or
+        global rows by FE columns, local numbering) from :meth:`_borders`, as CSR ``(indptr, indices)`` and
+        their positions in the dense block's flat array (made once per block)."""
+        if not hasattr(self, "_border_patterns"):
+            self._border_patterns = {}
+        if (i, j) not in self._border_patterns:
+            keep = np.zeros(shape, dtype=bool)
+            for _, rows, columns, q, w in self._borders():
+                if i < 2:
+                    keep[np.ix_(rows[i], (q, w)[j - 2])] = True
+                else:
+                    keep[np.ix_((q, w)[i - 2], columns[j])] = True
+            r, c = np.nonzero(keep)  # row-major: CSR order
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=shape[0]))]).astype(PETSc.IntType)
+            self._border_patterns[i, j] = (indptr, c.astype(PETSc.IntType), r * shape[1] + c)
+        return self._border_patterns[i, j]
+
     def create_matrix(self) -> PETSc.Mat:
         """The Jacobian's matrix: FE x FE blocks with the pattern of the body forms, dense borders to and
         from the globals (every FE dof couples with every global through the ports)."""
@@ -1026,27 +1080,26 @@ class BodySystem:
                    for i in range(4)]
         return fem_petsc.create_matrix(pattern, kind="mpi")
 
-    def load(self, Y: PETSc.Vec, Ydot: PETSc.Vec) -> None:
-        """The state and its rate from the integrator's vectors into the block functions."""
-        for v in (Y, Ydot):
-            v.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-        fem_petsc.assign(Y, self.u.state)
-        fem_petsc.assign(Ydot, self.u.rates)
+    load = System.load  # the state and its rate from the integrator's vectors into the block functions
 
     def assemble_residual(self, Y: PETSc.Vec, F: PETSc.Vec) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
         blocks = self.residual_blocks()
-        owned, ghosts = [], []
-        for k, (V, values) in enumerate(zip(self.spaces, blocks)):
-            bs, im = V.dofmap.index_map_bs, V.dofmap.index_map
-            n, n_all = bs * im.size_local, bs * (im.size_local + im.num_ghosts)
-            if k >= 2:  # the globals, computed alike on every rank: only the owner's copy counts
-                full = np.zeros(n_all)
-                full[:min(values.size, n)] = values[:n]
-                values = full
-            owned.append(values[:n])
-            ghosts.append(values[n:n_all])
-        la_petsc.assign(owned + ghosts, F)
+        if not hasattr(self, "_residual_slices"):  # (owned, ghosts) of each block in F's local form
+            pieces = [where for _, where in vector_pieces(self.u.state)]
+            self._residual_slices = list(zip(pieces[:4], pieces[4:]))
+        with F.localForm() as local:
+            out = local.array_w
+            for k, (values, (owned, ghosts)) in enumerate(zip(blocks, self._residual_slices)):
+                n = owned.stop - owned.start
+                if k >= 2:  # the globals, computed alike on every rank: only the owner's copy counts
+                    out[owned] = 0.0
+                    out[ghosts] = 0.0
+                    m = min(values.size, n)
+                    out[owned.start:owned.start + m] = values[:m]
+                else:
+                    out[owned] = values[:n]
+                    out[ghosts] = values[n:n + ghosts.stop - ghosts.start]
         F.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
         with F.localForm() as local, Y.localForm() as y:
             local.array[self._dirichlet_local] = y.array[self._dirichlet_local]  # Y - 0
@@ -1081,8 +1134,12 @@ class BodySystem:
                 if j < 2:
                     block[:, self._dirichlet_block[j]] = 0.0
                 sub = J.getLocalSubMatrix(iss[i], iss[j])
-                sub.setValuesLocal(np.arange(rows[i], dtype=PETSc.IntType), np.arange(columns[j], dtype=PETSc.IntType),
-                                   block, addv=PETSc.InsertMode.ADD_VALUES)
+                if i >= 2 and j >= 2:  # the global block: dense
+                    sub.setValuesLocal(np.arange(rows[i], dtype=PETSc.IntType),
+                                       np.arange(columns[j], dtype=PETSc.IntType), block, addv=PETSc.InsertMode.ADD_VALUES)
+                else:  # a border: each body's dofs with its coupled globals only
+                    indptr, indices, flat = self._border_pattern(i, j, block.shape)
+                    sub.setValuesLocalCSR(indptr, indices, block.ravel()[flat], addv=PETSc.InsertMode.ADD_VALUES)
                 J.restoreLocalSubMatrix(iss[i], iss[j], sub)
         J.assemble()
 

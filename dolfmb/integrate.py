@@ -36,7 +36,7 @@ from .bodies import FIELD_NAMES, N_FIELDS
 from .coupling import active_fields
 from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector
 from .scene import FlexibleBody, Scene
-from .system import System
+from .system import System, load_vector, vector_pieces
 
 
 JACOBIAN_LAG = 20
@@ -383,8 +383,11 @@ class Integrator:
         self._static = False  # a static solve (dolfmb.statics) runs Newton: the scaled update test applies
         self._update_weights = system.create_vector()  # 1 / update_scales: Newton's scaled update test
         self._scaled_update = system.create_vector()
+        self._converged_by_update = False  # the update passed the scaled test: its residual is not needed
         direct_solver(snes.getKSP(), scene, comm)
         ts.setFromOptions()
+        if snes.getType() == PETSc.SNES.Type.NEWTONLS and snes.getLineSearch().getType() == "basic":
+            snes.setLineSearchPreCheck(self._update_precheck)
         if given is None:
             opts.delValue(lag_key)
         else:
@@ -407,6 +410,7 @@ class Integrator:
         ts.setSolution(self.x)
         ts.setUp()
         self._saved = self.x.duplicate()
+        self._state_pieces = vector_pieces(system.u.state)  # where the state functions sit in a vector
         self._mid = self.x.duplicate()  # work vector of at_midpoint
         self._jacobian_state = self.x.duplicate()  # where the Jacobian was last assembled: Y, dY/dt, t, shift
         self._jacobian_rate = self.x.duplicate()
@@ -474,7 +478,16 @@ class Integrator:
         return rate
 
     def _residual_callback(self, ts, t, Y, Ydot, F):
-        """PETSc's residual callback: :meth:`_ifunction` with generalized-alpha's stage rate."""
+        """PETSc's residual callback: :meth:`_ifunction` with generalized-alpha's stage rate; after an
+        update that passed Newton's scaled test (:meth:`_update_precheck`) only the state, its rate and
+        the time data are loaded (the step's stage, for :attr:`stage_hook`) and F is zero."""
+        if self._converged_by_update:
+            if self.alpha is not None:
+                Ydot = self._alpha_rate(Y, Ydot)
+            self._load_state(Y, Ydot)
+            self._set_time_in_callback(t)  # a failure here was met at this time already, and is kept
+            F.zeroEntries()
+            return
         if self.alpha is not None:
             if self._rate is not None and ts.getAlphaParams() == (1.0, 1.0, 1.0):
                 # TSALPHA's start-up (two backward-Euler half steps that estimate V0, with its parameters
@@ -497,6 +510,22 @@ class Integrator:
         if self._nonfinite_time is None and not math.isfinite(F.norm()):
             self._nonfinite_time = float(t)
 
+    def _update_test_applies(self) -> bool:
+        """Newton's scaled update test is on (``solver.newton_tol`` > 0) and applies to this solve."""
+        return self.solver.newton_tol > 0 and (self._static or not (self.alpha is not None and self._rate is None))
+
+    def _scaled_update_norm(self, update) -> float:
+        """The largest change of ``update`` relative to :func:`update_scales` (the update test's measure)."""
+        self._scaled_update.pointwiseMult(update, self._update_weights)
+        return self._scaled_update.norm(PETSc.NormType.INFINITY)
+
+    def _update_precheck(self, X, Y) -> None:
+        """SNES's line-search pre-check, after each linear solve (the basic line search: the update ``Y``
+        is taken whole, X - Y): if ``Y`` passes the scaled update test, Newton stops after it whatever the
+        residual there (:meth:`_converged`), so the residual at X - Y is not evaluated
+        (:meth:`_residual_callback`): one residual evaluation less per step, the same iterates."""
+        self._converged_by_update = self._update_test_applies() and self._scaled_update_norm(Y) <= self.solver.newton_tol
+
     def _converged(self, snes, iteration: int, norms) -> int:
         """Newton's stopping test: PETSc's tests (the residual below ``solver.snes_atol`` or below
         ``snes_rtol`` of the first one; the update's 2-norm below ``solver.snes_stol`` of the state's,
@@ -505,9 +534,13 @@ class Integrator:
         ``newton_tol`` times the reference length, no rotation by more than ``newton_tol`` rad and no
         rate by more than these over the run's length (:func:`update_scales`); not in
         generalized-alpha's first step, whose start-up estimates the initial rates from its
-        backward-Euler half steps (their errors divided by dt/2). Also the test of a static solve
-        (:mod:`dolfmb.statics`)."""
+        backward-Euler half steps (their errors divided by dt/2). An update that passed the scaled test
+        already before its residual was asked for (:meth:`_update_precheck`) ends Newton at once, without
+        that residual. Also the test of a static solve (:mod:`dolfmb.statics`)."""
         reason = PETSc.SNES.ConvergedReason
+        if self._converged_by_update:  # the update test passed before the residual (_update_precheck)
+            self._converged_by_update = False
+            return reason.CONVERGED_SNORM_RELATIVE
         fnorm = norms[2]
         if not math.isfinite(fnorm):
             return reason.DIVERGED_FNORM_NAN
@@ -524,10 +557,8 @@ class Integrator:
         divergence = snes.getDivergenceTolerance()
         if divergence > 0 and fnorm > divergence * self._fnorm0:
             return reason.DIVERGED_DTOL
-        if self.solver.newton_tol > 0 and (self._static or not (self.alpha is not None and self._rate is None)):
-            self._scaled_update.pointwiseMult(snes.getSolutionUpdate(), self._update_weights)
-            if self._scaled_update.norm(PETSc.NormType.INFINITY) <= self.solver.newton_tol:
-                return reason.CONVERGED_SNORM_RELATIVE
+        if self._update_test_applies() and self._scaled_update_norm(snes.getSolutionUpdate()) <= self.solver.newton_tol:
+            return reason.CONVERGED_SNORM_RELATIVE
         if iteration >= self.solver.max_newton:
             return reason.DIVERGED_MAX_IT
         return reason.ITERATING
@@ -573,6 +604,7 @@ class Integrator:
         ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
         self._failure, self._nonfinite_time = None, None
+        self._converged_by_update = False
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -583,6 +615,7 @@ class Integrator:
             ts.setTime(t0)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
             self.lag = 1
+            self._converged_by_update = False
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
@@ -601,7 +634,7 @@ class Integrator:
         u = self.system.u
         X = ts.getSolution()
         X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-        fem_petsc.assign(X, u.state)
+        load_vector(X, self._state_pieces)
         finite = all(np.all(np.isfinite(f.x.array)) for f in u.state)
         if not self.system.comm.allreduce(finite, op=MPI.LAND):  # every rank raises, or none
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")

@@ -151,6 +151,34 @@ def test_jacobian_equals_the_whole_chain_lagrangian(name):
             assert np.max(np.abs(a - b), initial=0.0) <= 1e-13 * max(scale, 1e-300), f"block {i}{j}"
 
 
+@pytest.mark.parametrize("name", list(CASES) + ["exact_arm"])
+def test_jacobian_borders_vanish_outside_the_coupled_globals(name):
+    """The assembled Jacobian keeps of its borders only each body's FE dofs by the globals its port
+    depends on (BodySystem.coupled_globals: the joints on its path to the ground, its flexible
+    ancestors' tips, its own tip) and those globals' rows by its FE dofs. At a random state every
+    other border entry of the dense blocks is exactly zero, for every scene kind (chains, trees,
+    rigid bodies, free, driven and clamped bases, exact tip frames); the pattern leaves entries out
+    wherever a flexible body does not couple with all globals."""
+    system = exact_arm() if name == "exact_arm" else loaded_pair(name)[1]
+    blocks = system.jacobian_blocks(2.0 / float(system.dt.value))
+    nq, nw = system.layout.nq, system.layout.nw
+    kept = {(i, j): np.zeros(np.shape(blocks[i][j]), dtype=bool) for i in range(4) for j in range(4)
+            if blocks[i][j] is not None and (i < 2) != (j < 2)}
+    for _, rows, columns, q, w in system._borders():
+        for (i, j), mask in kept.items():
+            if i < 2:
+                mask[np.ix_(rows[i], (q, w)[j - 2])] = True
+            else:
+                mask[np.ix_((q, w)[i - 2], columns[j])] = True
+    left_out = 0
+    for (i, j), mask in kept.items():
+        block = np.asarray(blocks[i][j])
+        assert np.all(block[~mask] == 0.0), f"block {i}{j}: {np.count_nonzero(block[~mask])} entries outside"
+        left_out += np.count_nonzero(~mask)
+    sparse = any(q.size < nq or w.size < nw for _, _, _, q, w in system._borders())
+    assert (left_out > 0) == sparse
+
+
 def exact_arm() -> BodySystem:
     """The four-link arm (alpha) with exact tip frames at a random state (tip rotations up to ~0.6 rad)."""
     scene = scenes.four_link_arm(1e-3, 0.01)

@@ -46,7 +46,7 @@ class CountingIntegrator(Integrator):
     latest: CountingIntegrator | None = None
 
     def __init__(self, system):
-        self.seen = {"newton_iterations": 0, "snes_solves": 0, "residuals": 0, "jacobians": 0}
+        self.seen = {"newton_iterations": 0, "snes_solves": 0, "residuals": 0, "jacobians": 0, "passed_updates": 0}
         self.step_seconds = 0.0
         super().__init__(system)
         self.ts.getSNES().setMonitor(self._monitor)
@@ -58,6 +58,10 @@ class CountingIntegrator(Integrator):
     def _ifunction(self, ts, t, Y, Ydot, F):
         self.seen["residuals"] += 1
         super()._ifunction(ts, t, Y, Ydot, F)
+
+    def _update_precheck(self, X, Y):
+        super()._update_precheck(X, Y)
+        self.seen["passed_updates"] += self._converged_by_update
 
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
         self.seen["jacobians"] += 1
@@ -119,7 +123,8 @@ def test_cost_of_a_run_matches_independent_counts_and_clocks(counted, tmp_path):
     # generalized-alpha starts with extra SNES solves in its first step: the count must include them
     assert integrator.seen["snes_solves"] > steps
     # each SNES solve evaluates the residual once before its first iteration and once after each
-    assert residuals >= newton + integrator.seen["snes_solves"]
+    # update, but not after one that passed the scaled update test (Integrator._update_precheck)
+    assert residuals == newton + integrator.seen["snes_solves"] - integrator.seen["passed_updates"]
     assert 1 <= int(r["cost_jacobian_refreshes"]) <= newton
 
     build, loop, solve = (float(r[k]) for k in ("cost_build_s", "cost_steps_s", "cost_solve_s"))

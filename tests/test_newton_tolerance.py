@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 import scenes
 from dolfmb.bodysystem import BodySystem
-from dolfmb.integrate import reference_length, update_scales
+from dolfmb.integrate import Integrator, reference_length, update_scales
 from dolfmb.scene import Model, SceneError, Solver
 from dolfmb.simulate import simulate
+from dolfmb.system import System
 
 
 def test_update_scales_are_the_length_for_displacements_and_one_for_rotations():
@@ -96,3 +97,55 @@ def test_rate_errors_do_not_add_up_on_the_stiff_chain():
 def test_newton_tol_is_checked():
     with pytest.raises(SceneError, match=r"newton_tol = -1e-08: must be a number >= 0"):
         Solver(newton_tol=-1e-8)
+
+
+class _PassCounting(Integrator):
+    """The Integrator, counting the updates that passed the scaled test before their residual."""
+
+    def __init__(self, system):
+        self.passed = 0
+        super().__init__(system)
+
+    def _update_precheck(self, X, Y):
+        super()._update_precheck(X, Y)
+        self.passed += self._converged_by_update
+
+
+class _EveryResidual(Integrator):
+    """The Integrator as it was before the pre-check: the residual after every update is evaluated."""
+
+    def _update_precheck(self, X, Y):
+        self._converged_by_update = False
+
+
+@pytest.mark.parametrize("system_kind,method", [("body-local", "alpha"), ("body-local", "midpoint"),
+                                                ("whole-chain", "alpha")])
+def test_no_residual_is_evaluated_after_an_update_that_passes_the_test(system_kind, method):
+    """Two flexible links under hinge torques and a distributed load, 60 steps of 1 ms: when an update
+    passes the scaled test Newton stops after it whatever the residual there, so that residual is
+    not evaluated (Integrator._update_precheck). Against the same run evaluating every residual: the
+    same iterates (states bit for bit, the same Newton iterations), the stage the step hook sees
+    (state and rates, where the joint loads are evaluated) bit for bit, and exactly one residual
+    evaluation fewer per step the test ended (measured: 43 to 48 of the 60 steps)."""
+    scene = scenes.loaded_arm(1e-3, 0.06, method)
+    if system_kind == "whole-chain":  # its forms have the paper's tip frames only
+        scene = dataclasses.replace(scene, model=dataclasses.replace(scene.model, tip_frames="paper"))
+    runs = []
+    for integrator_class in (_PassCounting, _EveryResidual):
+        system_class = BodySystem if system_kind == "body-local" else System
+        system = system_class(scene, conservative=method == "midpoint")
+        integrator = integrator_class(system)
+        stages = []
+        functions = system.u.state + system.u.rates
+        integrator.stage_hook = lambda t: stages.append(np.concatenate([f.x.array for f in functions]))
+        for _ in range(60):
+            integrator.step()
+        runs.append((integrator.x.getArray().copy(), integrator.newton_iterations_total,
+                     integrator.residual_evaluations, np.array(stages), getattr(integrator, "passed", None)))
+        integrator.destroy()
+    (state, newton, residuals, stages, passed), (state_ref, newton_ref, residuals_ref, stages_ref, _) = runs
+    print(f"{system_kind} {method}: {passed} of 60 steps ended by the update test; residuals {residuals} vs "
+          f"{residuals_ref}, Newton iterations {newton}")
+    assert np.array_equal(state, state_ref) and newton == newton_ref
+    assert np.array_equal(stages, stages_ref)
+    assert residuals == residuals_ref - passed and passed >= 30
