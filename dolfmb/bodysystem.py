@@ -840,11 +840,19 @@ class BodySystem:
             self._field_column_cache[block] = (nodes[:, None] * bs + np.arange(bs)).ravel()
         return self._field_column_cache[block]
 
-    def _matrix(self, key) -> object:
-        """A Jacobian form assembled through PETSc (blocks of unequal block size), as scipy CSR: this
-        rank's owned rows, global columns."""
-        import scipy.sparse
+    def _cell_blocks_by_body(self, key, rows: int, columns: int) -> np.ndarray:
+        """(N, rows, columns): a DG0 x DG0 Jacobian form's cell blocks (each cell couples with itself
+        only: a row holds its cell's ``columns`` entries, in order) summed per body over this rank's
+        owned cells, the body-diagonal blocks of ``to_bodies @ A @ body_sum(columns).T``."""
+        A = self._assembled(key)
+        indptr, _, values = A.getValuesCSR()
+        n_cells = A.getLocalSize()[0] // rows
+        assert indptr[-1] == n_cells * rows * columns, key  # the whole cell block in every row
+        by_cell = values.reshape(n_cells, rows * columns)
+        return np.asarray(self._cells_to_bodies @ by_cell).reshape(-1, rows, columns)
 
+    def _assembled(self, key) -> PETSc.Mat:
+        """A Jacobian form assembled through PETSc (blocks of unequal block size), its matrix kept."""
         if not hasattr(self, "_matrices"):
             self._matrices = {}
         A = self._matrices.get(key)
@@ -853,6 +861,14 @@ class BodySystem:
         A.zeroEntries()
         fem_petsc.assemble_matrix(A, self.jacobian_forms[key])
         A.assemble()
+        return A
+
+    def _matrix(self, key) -> object:
+        """A Jacobian form assembled through PETSc (blocks of unequal block size), as scipy CSR: this
+        rank's owned rows, global columns."""
+        import scipy.sparse
+
+        A = self._assembled(key)
         indptr, indices, values = A.getValuesCSR()  # the owned rows, global columns
         return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()),
                                        shape=(A.getLocalSize()[0], A.getSize()[1]))
@@ -977,8 +993,8 @@ class BodySystem:
                 blocks[3][col] = np.asarray((by_field.T @ by_resultants.T).T)[:, self._field_columns(col)]
         through_ports = 0.0
         if ("resultants", "ports") in self.jacobian_forms:
-            by_ports = (to_bodies @ self._matrix(("resultants", "ports"))
-                        @ self._body_sum(kp * P, columns=True).T) @ stacked
+            blocks_by_body = self._cell_blocks_by_body(("resultants", "ports"), len(names) * P, kp * P)
+            by_ports = np.matmul(blocks_by_body, stacked.reshape(N, kp * P, nq + nw)).reshape(-1, nq + nw)
             through_ports = by_resultants @ by_ports
         total = dynamic + through_ports
         blocks[3][2], blocks[3][3] = total[:, :nq], total[:, nq:]
