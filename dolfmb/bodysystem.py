@@ -636,11 +636,13 @@ class BodySystem:
                                   self.rates[2].x.array[:lay.nq], self.rates[3].x.array[:lay.nw])
         return tuple(v.copy() for v in self._global_views)
 
-    def kinematics(self, q, w, q_rate, w_rate, at: dict | None = None) -> dict:
+    def kinematics(self, q, w, q_rate, w_rate, at: dict | None = None, ends_batched: bool = False) -> dict:
         """The sweeps of a state (or of a batch of states, leading axes): ``"y"`` (for alpha with its
         rates); for the midpoint rule also ``"plus"`` and ``"minus"`` at ``y +- dt/2 ydot``. Values:
         (frames, q, w). ``at``: the kinematics of the same coordinates and coordinate rate (one
-        state), of which only the speeds change (:func:`dolfmb.chain.respeed`)."""
+        state), of which only the speeds change (:func:`dolfmb.chain.respeed`). ``ends_batched`` (one
+        state): the two ends in one batched sweep, their frames without the records that
+        :func:`dolfmb.chain.respeed` needs (the residual's kinematics)."""
         top = self.topology
 
         def sweep(key, qs, ws, data, **rates):
@@ -654,6 +656,13 @@ class BodySystem:
             return {"y": (frames, q, w)}
         kin = {"y": (sweep("y", q, w, self.prescribed), q, w)}
         h = 0.5 * float(self.dt.value)
+        if ends_batched and at is None and q.ndim == 1 and w.ndim == 1:
+            qs, ws = np.stack([q + h * q_rate, q - h * q_rate]), np.stack([w + h * w_rate, w - h * w_rate])
+            data = None if self.prescribed_plus is None else np.stack([self.prescribed_plus, self.prescribed_minus])
+            ends = chain.sweep(top, qs, ws, data)
+            for k, key in enumerate(("plus", "minus")):
+                kin[key] = (chain.batch_item(ends, k), qs[k], ws[k])
+            return kin
         for key, sign, data in (("plus", 1, self.prescribed_plus), ("minus", -1, self.prescribed_minus)):
             qs, ws = q + sign * h * q_rate, w + sign * h * w_rate
             kin[key] = (sweep(key, qs, ws, data), qs, ws)
@@ -757,7 +766,7 @@ class BodySystem:
 
     def _residual_blocks(self) -> list[np.ndarray]:
         q, w, q_rate, w_rate = self._globals()
-        kin = self.kinematics(q, w, q_rate, w_rate)
+        kin = self.kinematics(q, w, q_rate, w_rate, ends_batched=True)
         self.set_ports(kin, q_rate, w_rate)
         blocks = []
         for name, vec in zip(("field_kinematics", "field_dynamics"), self._field_rows):

@@ -778,6 +778,12 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     return frames
 
 
+def batch_item(frames: Frames, k: int) -> Frames:
+    """State ``k`` of a sweep over one batch axis (``A``, ``R``, ``s``, ``T``; without the records, so
+    not for :func:`pullback` or :func:`respeed`)."""
+    return Frames(A=frames.A[:, k], R=frames.R[:, k], s=frames.s[:, k], T=frames.T[:, k])
+
+
 def respeed(top: Topology, frames: Frames, w: np.ndarray, w_rate: np.ndarray | None = None) -> Frames:
     """:func:`sweep` at the coordinates (coordinate rate, driven base motion) of ``frames`` and the
     speeds ``w`` (and ``w_rate``, with a coordinate rate), which may carry batch axes: the coordinates'
@@ -830,10 +836,10 @@ def _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T, T_rate, extra, e
     if jm.kind == "clamped":
         A[0] = top.ground
         return None
-    if jm.kind == "prescribed":
-        extra[0] = prescribed[:6]
-        A[0] = prescribed[6:15].reshape(3, 3)
-        R[0] = prescribed[15:18]
+    if jm.kind == "prescribed":  # the motion of one state, or one per state of the batch (..., 18)
+        extra[0] = prescribed[..., :6]
+        A[0] = prescribed[..., 6:15].reshape(prescribed.shape[:-1] + (3, 3))
+        R[0] = prescribed[..., 15:18]
         if prescribed_rate is not None:
             extra_rate[0] = prescribed_rate[:6]
         return None
