@@ -640,9 +640,9 @@ class BodySystem:
         """The sweeps of a state (or of a batch of states, leading axes): ``"y"`` (for alpha with its
         rates); for the midpoint rule also ``"plus"`` and ``"minus"`` at ``y +- dt/2 ydot``. Values:
         (frames, q, w). ``at``: the kinematics of the same coordinates and coordinate rate (one
-        state), of which only the speeds change (:func:`dolfmb.chain.respeed`). ``ends_batched`` (one
-        state): the two ends in one batched sweep, their frames without the records that
-        :func:`dolfmb.chain.respeed` needs (the residual's kinematics)."""
+        state), of which only the speeds change (:func:`dolfmb.chain.respeed`). ``ends_batched``: the
+        two ends in one batched sweep, their frames without the records that
+        :func:`dolfmb.chain.respeed` needs (the residual's kinematics, the Jacobian's coordinate columns)."""
         top = self.topology
 
         def sweep(key, qs, ws, data, **rates):
@@ -656,9 +656,11 @@ class BodySystem:
             return {"y": (frames, q, w)}
         kin = {"y": (sweep("y", q, w, self.prescribed), q, w)}
         h = 0.5 * float(self.dt.value)
-        if ends_batched and at is None and q.ndim == 1 and w.ndim == 1:
-            qs, ws = np.stack([q + h * q_rate, q - h * q_rate]), np.stack([w + h * w_rate, w - h * w_rate])
-            data = None if self.prescribed_plus is None else np.stack([self.prescribed_plus, self.prescribed_minus])
+        if ends_batched and at is None:  # one more leading axis: the two ends (before a batch of states)
+            batch = np.broadcast_shapes(q.shape[:-1], w.shape[:-1], q_rate.shape[:-1], w_rate.shape[:-1])
+            qs = np.stack([np.broadcast_to(q + sign * h * q_rate, batch + q.shape[-1:]) for sign in (1, -1)])
+            ws = np.stack([np.broadcast_to(w + sign * h * w_rate, batch + w.shape[-1:]) for sign in (1, -1)])
+            data = np.stack([self.prescribed_plus, self.prescribed_minus]).reshape((2,) + (1,) * len(batch) + (18,))
             ends = chain.sweep(top, qs, ws, data)
             for k, key in enumerate(("plus", "minus")):
                 kin[key] = (chain.batch_item(ends, k), qs[k], ws[k])
@@ -909,7 +911,8 @@ class BodySystem:
             qc, wc = q + e[:, :nq], w + e[:, nq:]
             qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
             speeds = chunk.start >= nq
-            batch = self.kinematics(q, wc, q_rate, wrc, at=kin) if speeds else self.kinematics(qc, wc, qrc, wrc)
+            batch = (self.kinematics(q, wc, q_rate, wrc, at=kin) if speeds
+                     else self.kinematics(qc, wc, qrc, wrc, ends_batched=True))
             frames = batch["y"][0]
             rows = {"port": self._port_rows(frames, qc, wc)}
             if self.conservative:
@@ -1093,8 +1096,9 @@ class BodySystem:
         return self._border_patterns[i, j]
 
     def create_matrix(self) -> PETSc.Mat:
-        """The Jacobian's matrix: FE x FE blocks with the pattern of the body forms, dense borders to and
-        from the globals (every FE dof couples with every global through the ports)."""
+        """The Jacobian's matrix: FE x FE blocks with the pattern of the body forms, borders to and from
+        the globals preallocated dense; :meth:`assemble_jacobian` inserts only each body's dofs by its
+        :meth:`coupled_globals`, and PETSc squeezes out the rest at the first assembly."""
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
         test = [ufl.TestFunction(V) for V in self.spaces]

@@ -119,8 +119,9 @@ def test_residual_equals_the_whole_chain_lagrangian(name):
 @pytest.mark.parametrize("name", ["spin", "loaded_arm", "free_tree"])
 def test_midpoint_ends_in_one_batched_sweep_equal_two_sweeps(name):
     """The residual of the midpoint rule sweeps its two ends y +- dt/2 ydot as one batch of two states
-    (BodySystem.kinematics(ends_batched=True)): their frames (A, R, s, T) equal those of two sweeps to
-    round-off, with a driven base (its motion at t -+ dt/2 a batch of its own), a chain and a tree.
+    (BodySystem.kinematics(ends_batched=True)), and so do the Jacobian's coordinate columns for their
+    batch of states: the frames (A, R, s, T) equal those of two sweeps to round-off, for one state and
+    for a batch, with a driven base (its motion at t -+ dt/2 a batch of its own), a chain and a tree.
     Measured <= 2e-16 of each array's largest entry; tolerance 1e-14."""
     make = {"spin": lambda: golden_scenes()["spin"], "loaded_arm": CASES["loaded_arm"][0],
             "free_tree": CASES["free_tree"][0]}[name]
@@ -129,13 +130,15 @@ def test_midpoint_ends_in_one_batched_sweep_equal_two_sweeps(name):
     q, w, q_rate, w_rate = (rng.normal(size=n) * 0.3 for n in (system.layout.nq, system.layout.nw) * 2)
     system.dt.value = 7e-3
     system.prescribed_plus, system.prescribed_minus = rng.normal(size=18), rng.normal(size=18)
-    batched = system.kinematics(q, w, q_rate, w_rate, ends_batched=True)
-    apart = system.kinematics(q, w, q_rate, w_rate)
-    for key in ("plus", "minus"):
-        for field in ("A", "R", "s", "T"):
-            a, b = getattr(apart[key][0], field), getattr(batched[key][0], field)
-            assert a.shape == b.shape and np.max(np.abs(a - b)) <= 1e-14 * np.max(np.abs(a)), (key, field)
-        assert np.array_equal(apart[key][1], batched[key][1]) and np.array_equal(apart[key][2], batched[key][2])
+    many = [x + 0.1 * rng.normal(size=(4, x.size)) for x in (q, w, q_rate, w_rate)]  # a batch of 4 states
+    for state in ((q, w, q_rate, w_rate), many):
+        batched = system.kinematics(*state, ends_batched=True)
+        apart = system.kinematics(*state)
+        for key in ("plus", "minus"):
+            for field in ("A", "R", "s", "T"):
+                a, b = getattr(apart[key][0], field), getattr(batched[key][0], field)
+                assert a.shape == b.shape and np.max(np.abs(a - b)) <= 1e-14 * np.max(np.abs(a)), (key, field)
+            assert np.array_equal(apart[key][1], batched[key][1]) and np.array_equal(apart[key][2], batched[key][2])
 
 
 def _dense(form) -> np.ndarray:
