@@ -306,8 +306,10 @@ def set_initial_state(system: System) -> None:
 class Integrator:
     """PETSc TS over the monolithic system of a scene (options prefix ``dolfmb_``).
 
-    Work done so far, for the cost of a run: ``residual_evaluations`` (calls
-    of the residual callback), ``jacobian_refreshes`` (Jacobian assemblies;
+    Work done so far, for the cost of a run: ``residual_evaluations``
+    (residuals evaluated: the residual callback's calls but those after an
+    update that passed Newton's scaled test, which only load the state),
+    ``jacobian_refreshes`` (Jacobian assemblies;
     the lagged Newton reuses the factorised Jacobian in between) and
     :attr:`newton_iterations_total`.
 
