@@ -68,7 +68,7 @@ from . import chain, forms
 from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions, vector_pieces
+from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
 
 #: Complex-step columns of the Jacobian evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
@@ -1060,8 +1060,8 @@ class BodySystem:
         w = np.unique(np.concatenate([np.arange(slot.w.start, slot.w.stop) for slot in slots] + [np.zeros(0, int)]))
         return q.astype(PETSc.IntType), w.astype(PETSc.IntType)
 
-    def _borders(self) -> list[tuple[int, list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray]]:
-        """Per flexible body: ``(b, rows, columns, q, w)`` with its dofs in each FE block as this rank's
+    def _borders(self) -> list[tuple[list[np.ndarray], list[np.ndarray], np.ndarray, np.ndarray]]:
+        """Per flexible body: ``(rows, columns, q, w)`` with its dofs in each FE block as this rank's
         owned rows and as local columns (owned, then ghosts), and :meth:`coupled_globals` (made once)."""
         if not hasattr(self, "_border_data"):
             self._border_data = []
@@ -1074,7 +1074,7 @@ class BodySystem:
                     dofs = (nodes[:, None] * bs + np.arange(bs)).ravel().astype(PETSc.IntType)
                     rows.append(dofs[dofs < n_owned])
                     columns.append(dofs)
-                self._border_data.append((b, rows, columns, *self.coupled_globals(b)))
+                self._border_data.append((rows, columns, *self.coupled_globals(b)))
         return self._border_data
 
     def _border_pattern(self, i: int, j: int, shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
@@ -1085,7 +1085,7 @@ class BodySystem:
             self._border_patterns = {}
         if (i, j) not in self._border_patterns:
             keep = np.zeros(shape, dtype=bool)
-            for _, rows, columns, q, w in self._borders():
+            for rows, columns, q, w in self._borders():
                 if i < 2:
                     keep[np.ix_(rows[i], (q, w)[j - 2])] = True
                 else:
@@ -1109,13 +1109,13 @@ class BodySystem:
                    for i in range(4)]
         return fem_petsc.create_matrix(pattern, kind="mpi")
 
-    load = System.load  # the state and its rate from the integrator's vectors into the block functions
+    vector_pieces, load, load_state = System.vector_pieces, System.load, System.load_state  # the same copies
 
     def assemble_residual(self, Y: PETSc.Vec, F: PETSc.Vec) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""
         blocks = self.residual_blocks()
         if not hasattr(self, "_residual_slices"):  # (owned, ghosts) of each block in F's local form
-            pieces = [where for _, where in vector_pieces(self.u.state)]
+            pieces = [where for _, where in self.vector_pieces()[0]]
             self._residual_slices = list(zip(pieces[:4], pieces[4:]))
         with F.localForm() as local:
             out = local.array_w

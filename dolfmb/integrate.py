@@ -36,7 +36,7 @@ from .bodies import FIELD_NAMES, N_FIELDS
 from .coupling import active_fields
 from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector
 from .scene import FlexibleBody, Scene
-from .system import System, load_vector, vector_pieces
+from .system import System
 
 
 JACOBIAN_LAG = 20
@@ -412,7 +412,6 @@ class Integrator:
         ts.setSolution(self.x)
         ts.setUp()
         self._saved = self.x.duplicate()
-        self._state_pieces = vector_pieces(system.u.state)  # where the state functions sit in a vector
         self._mid = self.x.duplicate()  # work vector of at_midpoint
         self._jacobian_state = self.x.duplicate()  # where the Jacobian was last assembled: Y, dY/dt, t, shift
         self._jacobian_rate = self.x.duplicate()
@@ -635,8 +634,7 @@ class Integrator:
             self.stage_hook(float(self.system.time.value))
         u = self.system.u
         X = ts.getSolution()
-        X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-        load_vector(X, self._state_pieces)
+        self.system.load_state(X)
         finite = all(np.all(np.isfinite(f.x.array)) for f in u.state)
         if not self.system.comm.allreduce(finite, op=MPI.LAND):  # every rank raises, or none
             raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")

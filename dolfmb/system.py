@@ -466,13 +466,22 @@ class System:
     def create_matrix(self):
         return fem_petsc.create_matrix(self.J_form, kind="mpi")
 
-    def load(self, Y, Ydot) -> None:
-        """The state and its rate from the integrator's vectors into the block functions."""
+    def vector_pieces(self) -> tuple[list, list]:
+        """:func:`vector_pieces` of the state functions and of their rates (made once)."""
         if not hasattr(self, "_pieces"):
             self._pieces = (vector_pieces(self.u.state), vector_pieces(self.u.rates))
-        for v, pieces in zip((Y, Ydot), self._pieces):
+        return self._pieces
+
+    def load(self, Y, Ydot) -> None:
+        """The state and its rate from the integrator's vectors into the block functions."""
+        for v, pieces in zip((Y, Ydot), self.vector_pieces()):
             v.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
             load_vector(v, pieces)
+
+    def load_state(self, X) -> None:
+        """The state alone from a vector into the block functions (its rates are left as they are)."""
+        X.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        load_vector(X, self.vector_pieces()[0])
 
     def assemble_residual(self, Y, F) -> None:
         """F(dY/dt, Y) at the loaded state and the current time data (Dirichlet rows: Y)."""

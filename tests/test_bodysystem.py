@@ -187,20 +187,18 @@ def test_jacobian_borders_vanish_outside_the_coupled_globals(name):
     system = exact_arm() if name == "exact_arm" else loaded_pair(name)[1]
     blocks = system.jacobian_blocks(2.0 / float(system.dt.value))
     nq, nw = system.layout.nq, system.layout.nw
-    kept = {(i, j): np.zeros(np.shape(blocks[i][j]), dtype=bool) for i in range(4) for j in range(4)
-            if blocks[i][j] is not None and (i < 2) != (j < 2)}
-    for _, rows, columns, q, w in system._borders():
-        for (i, j), mask in kept.items():
-            if i < 2:
-                mask[np.ix_(rows[i], (q, w)[j - 2])] = True
-            else:
-                mask[np.ix_((q, w)[i - 2], columns[j])] = True
     left_out = 0
-    for (i, j), mask in kept.items():
-        block = np.asarray(blocks[i][j])
-        assert np.all(block[~mask] == 0.0), f"block {i}{j}: {np.count_nonzero(block[~mask])} entries outside"
-        left_out += np.count_nonzero(~mask)
-    sparse = any(q.size < nq or w.size < nw for _, _, _, q, w in system._borders())
+    for i in range(4):
+        for j in range(4):
+            if blocks[i][j] is None or (i < 2) == (j < 2):
+                continue
+            block = np.asarray(blocks[i][j])
+            kept = np.zeros(block.size, dtype=bool)
+            kept[system._border_pattern(i, j, block.shape)[2]] = True  # what assemble_jacobian inserts
+            outside = block.ravel()[~kept]
+            assert np.all(outside == 0.0), f"block {i}{j}: {np.count_nonzero(outside)} entries outside"
+            left_out += outside.size
+    sparse = any(q.size < nq or w.size < nw for _, _, q, w in system._borders())
     assert (left_out > 0) == sparse
 
 

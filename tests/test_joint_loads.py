@@ -44,7 +44,7 @@ from tests import scenes
 from tests.reference import rigid_chain as rc
 from tests.test_internal_loads import GRAVITY, SECTION, SPIN, spinning_blade
 from tests.test_restart import InterruptedIntegrator, hub_toml
-from tests.test_statics import _cli
+from tests.test_statics import _serial_and_mpirun
 
 JOINT_CHANNELS = ("joint_force", "joint_moment", "joint_torque")
 
@@ -174,12 +174,7 @@ def test_joint_loads_must_be_true_or_false():
 def test_joint_loads_under_mpirun_equal_serial(tmp_path):
     path = tmp_path / "arm.toml"
     path.write_text(hub_toml(0.05).replace("output_every = 2", "output_every = 2\njoint_loads = true"))
-    runs = {}
-    for ranks in (0, 2):
-        out = tmp_path / f"run{ranks}.npz"
-        done = _cli("run", str(path), "-o", str(out), "--no-progress", mpi=ranks)
-        assert done.returncode == 0, done.stderr
-        runs[ranks] = np.load(out)
+    runs = _serial_and_mpirun("run", path, tmp_path, "--no-progress")
     for key in JOINT_CHANNELS:
         serial, parallel = runs[0][key][1:], runs[2][key][1:]
         assert np.isfinite(serial).all() and np.abs(serial).max() > 1e-3, key

@@ -235,6 +235,18 @@ def _cli(*args: str, mpi: int = 0) -> subprocess.CompletedProcess:
     return subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
+def _serial_and_mpirun(command: str, scene: Path, tmp_path: Path, *args: str) -> dict:
+    """``dolfmb COMMAND SCENE -o OUT ARGS`` serially and under ``mpirun -n 2`` (each must succeed): the two
+    results files, by number of ranks (0: serial)."""
+    runs = {}
+    for ranks in (0, 2):
+        out = tmp_path / f"{command}{ranks}.npz"
+        done = _cli(command, str(scene), "-o", str(out), *args, mpi=ranks)
+        assert done.returncode == 0, done.stderr
+        runs[ranks] = np.load(out)
+    return runs
+
+
 @pytest.mark.mpi
 def test_dolfmb_static_command_serial_and_under_mpirun(tmp_path):
     """``dolfmb static`` writes the equilibrium as a results file of one time and prints its summary;

@@ -62,7 +62,7 @@ from tests import scenes
 from tests.reference.hub_appendage import hub_appendage_frequencies
 from tests.reference.rotating_beam import flapwise_frequencies
 from tests.test_statespace import L, R, RTOL_HUB, beam_inertia, boom, hub_scene
-from tests.test_statics import _cli
+from tests.test_statics import _cli, _serial_and_mpirun
 from tests.test_stiffening import GAMMA, TABLE, unit_beam
 
 TIGHT = 1e-9  # two discretisations of the same FE model (measured <= 7e-13)
@@ -497,12 +497,7 @@ def test_tree_run_under_mpirun_equals_serial(tmp_path):
                         'torques = [0.2] }\n\n[[bodies]]\nname = "boom"')
     path.write_text(text)
     assert load_scene(path).hinges[1].torques[0].value == 0.2
-    runs = {}
-    for ranks in (0, 2):
-        out = tmp_path / f"run{ranks}.npz"
-        done = _cli("run", str(path), "-o", str(out), "--no-progress", mpi=ranks)
-        assert done.returncode == 0, done.stderr
-        runs[ranks] = np.load(out)
+    runs = _serial_and_mpirun("run", path, tmp_path, "--no-progress")
     assert np.abs(runs[0]["joint_angles"][-1]).max() > 1e-4
     for key in ("tip_u", "tip_psi", "tip_position", "joint_angles", "joint_rates", "kinetic", "strain",
                 "angular_momentum", "centreline", "section_moments"):
