@@ -71,15 +71,15 @@ def skew(a: np.ndarray) -> np.ndarray:
 
 
 def hat(a: np.ndarray) -> np.ndarray:
-    """``skew`` of vectors (..., 3) -> (..., 3, 3)."""
+    """``skew`` of vectors (..., 3) -> (..., 3, 3): one product with the map of (x, y, z) to the
+    row-major places of +-x, +-y, +-z (each entry is one component times +-1 plus zeros: exact)."""
     if a.ndim == 1:
         return skew(a)
-    out = np.zeros(a.shape[:-1] + (9,), dtype=np.result_type(a, float))
-    out[..., _HAT_PLUS], out[..., _HAT_MINUS] = a, -a  # (x, y, z) at the row-major places of +-x, +-y, +-z
-    return out.reshape(a.shape + (3,))
+    return (a @ _HAT_MAP).reshape(a.shape + (3,))
 
 
-_HAT_PLUS, _HAT_MINUS = np.array([7, 2, 3]), np.array([5, 6, 1])
+_HAT_MAP = np.zeros((3, 9))
+_HAT_MAP[[0, 1, 2], [7, 2, 3]], _HAT_MAP[[0, 1, 2], [5, 6, 1]] = 1.0, -1.0
 
 
 def batch_shape(*shapes: tuple) -> tuple:
@@ -191,7 +191,7 @@ def rotation_coefficients(s: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(alpha, beta, gamma, dbeta/ds, dgamma/ds)`` at ``s = |psi|^2`` (any shape; real or complex)."""
     s = np.asarray(s, dtype=np.result_type(s, float))
     small = s.real < 1.0
-    if np.all(small):
+    if small.all():
         return _series(s)
     series = _series(np.where(small, s, 0.0))  # no overflow in the branch that is not taken
     big = np.where(small, 4.0, s)  # no 0/0 in the branch that is not taken
@@ -222,7 +222,7 @@ class TipRotation:
 
     @classmethod
     def of(cls, psi: np.ndarray) -> "TipRotation":
-        s = np.asarray(np.sum(psi * psi, axis=-1))
+        s = np.asarray((psi * psi).sum(axis=-1))
         c = rotation_coefficients(s)
         K = hat(psi)
         K2 = K @ K
@@ -233,7 +233,7 @@ class TipRotation:
         """``dE/dt = -E skew(J dpsi/dt)`` and ``dJ/dt`` along the rate ``psi_rate`` (..., 3)."""
         _, beta, gamma, dbeta, dgamma = self.coefficients
         K, H = self.K, hat(psi_rate)
-        sdot = 2.0 * np.sum(self.psi * psi_rate, axis=-1)
+        sdot = 2.0 * (self.psi * psi_rate).sum(axis=-1)
         J_rate = (_scale(sdot) * (_scale(dbeta) * K + _scale(dgamma) * (K @ K)) + _scale(beta) * H
                   + _scale(gamma) * (H @ K + K @ H))
         return -self.E @ hat(mv(self.J, psi_rate)), J_rate
@@ -246,11 +246,32 @@ class TipRotation:
             nb = v.ndim - 2
             psi = _lift(psi, nb, 1)
             s, beta, gamma, dbeta, dgamma = (_lift(np.asarray(x), nb, 0) for x in (s, beta, gamma, dbeta, dgamma))
-        pv = np.sum(psi * v, axis=-1)
+        pv = (psi * v).sum(axis=-1)
         tail = (np.asarray(dbeta)[..., None] * cross(psi, v)
                 + np.asarray(dgamma)[..., None] * (psi * pv[..., None] - v * s[..., None]))
         return (-_scale(beta) * hat(v) + _scale(gamma) * (_scale(pv) * I3 + outer(psi, v) - 2.0 * outer(v, psi))
                 + 2.0 * outer(tail, psi))
+
+    def tangent_gradient(self, v: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``(d(J(psi) v)/dpsi)^T b``, the gradient in ``psi`` of ``b . J(psi) v`` at fixed ``v`` and
+        ``b`` (..., 3), without forming :meth:`tangent_derivative`: with ``J v = v + beta psi x v +
+        gamma (psi (psi . v) - s v)``,
+
+            beta v x b + gamma ((psi . b) v + (psi . v) b - 2 (v . b) psi)
+            + 2 (beta' psi . (v x b) + gamma' ((psi . v)(psi . b) - s (v . b))) psi
+
+        (primes: d/ds). Per-tip arrays with a leading axis over the tips, as in :func:`pullback`:
+        ``v`` (f, ..., 3) like ``psi``, ``b`` (f, ..., 3) may carry more batch axes."""
+        _, beta, gamma, dbeta, dgamma = self.coefficients
+        nb = b.ndim - 2
+        psi, v = _lift(self.psi, nb, 1), _lift(v, nb, 1)
+        s, beta, gamma, dbeta, dgamma = (_lift(np.asarray(x), nb, 0)[..., None]
+                                         for x in (self.s, beta, gamma, dbeta, dgamma))
+        vb = cross(v, b)
+        pv, pb = (psi * v).sum(axis=-1, keepdims=True), (psi * b).sum(axis=-1, keepdims=True)
+        vdotb, pvb = (v * b).sum(axis=-1, keepdims=True), (psi * vb).sum(axis=-1, keepdims=True)
+        return (beta * vb + gamma * (pb * v + pv * b - 2.0 * vdotb * psi)
+                + 2.0 * (dbeta * pvb + dgamma * (pv * pb - s * vdotb)) * psi)
 
 
 @dataclass
@@ -978,9 +999,9 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
         C_bar = Cs_bar @ tr(_lift(links.E, nb, 2))  # C* = C E
         jp = joints.plan
         if jp.z.size:
-            z_bar[..., jp.z] += _last(np.sum(C_bar[jp.joint] * _lift(joints.dC, nb, 2), axis=(-2, -1)))
+            z_bar[..., jp.z] += _last((C_bar[jp.joint] * _lift(joints.dC, nb, 2)).sum(axis=(-2, -1)))
         if jp.Tz.size:
-            z_bar[..., jp.Tz] += _last(np.sum(Wi[jp.Tjoint] * mv(_lift(joints.dTw, nb, 2), w), axis=-1))
+            z_bar[..., jp.Tz] += _last((Wi[jp.Tjoint] * mv(_lift(joints.dTw, nb, 2), w)).sum(axis=-1))
         f = plan.flexible
         if f.size:  # the flexible parents' tips: offset (r + u)(l), rotation psi(l) and their rates
             offset_bar = cross(a_bar[f], _lift(s[parent[f]][..., 3:], nb, 1))
@@ -992,8 +1013,7 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
             else:  # dE = -E skew(J dpsi), and b holds J(psi) dpsi/dt
                 tip = links.tip
                 J = tr(_lift(tip.J, nb, 2))
-                psi_bar = (-mv(J, _axial(tr(_lift(tip.E, nb, 2)) @ E_bar))
-                           + mv(tr(_lift(tip.tangent_derivative(forward.psi_rate), nb, 2)), b_bar[f]))
+                psi_bar = -mv(J, _axial(tr(_lift(tip.E, nb, 2)) @ E_bar)) + tip.tangent_gradient(forward.psi_rate, b_bar[f])
                 rate_bar = mv(J, b_bar[f])
             z_bar[..., :nq] += np.einsum("f...k,fkq->...q", np.concatenate([offset_bar, psi_bar], axis=-1), plan.Sq)
             w_bar += np.einsum("f...k,fkw->...w", np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
@@ -1030,6 +1050,6 @@ def _base_pullback(top, w, record, Vb, Wb, Ab, Rb, w_bar, z_bar, nb):
     jp = joint.plan
     if jp.z.size and Ab is not None:
         C_bar = Ab @ top.ground.T
-        z_bar[..., jp.z] += _last(np.sum(C_bar * _lift(joint.dC, nb, 2), axis=(-2, -1)))
+        z_bar[..., jp.z] += _last((C_bar * _lift(joint.dC, nb, 2)).sum(axis=(-2, -1)))
     if jp.Tz.size:
-        z_bar[..., jp.Tz] += _last(np.sum(Wb * mv(_lift(joint.dTw, nb, 2), w), axis=-1))
+        z_bar[..., jp.Tz] += _last((Wb * mv(_lift(joint.dTw, nb, 2), w)).sum(axis=-1))

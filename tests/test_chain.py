@@ -170,7 +170,8 @@ def test_pullback_equals_the_contracted_derivatives(name, frames):
 def test_tip_rotation_is_the_exponential_and_its_tangent_map(size):
     """E = expm(-skew(psi)) and J dpsi = the angular velocity of expm(skew(psi)) in parent axes, on
     both sides of the series/closed-form switch at |psi| = 1; dE/dt, dJ/dt and d(J v)/dpsi against
-    central differences (h = 1e-6; measured <= 5e-10 of the scale, tolerance 1e-8)."""
+    central differences (h = 1e-6; measured <= 5e-10 of the scale, tolerance 1e-8); the gradient
+    (d(J v)/dpsi)^T b equals the matrix's product to round-off (tolerance 1e-14 of the scale)."""
     import scipy.linalg as sla
 
     rng = np.random.default_rng(11)
@@ -194,6 +195,10 @@ def test_tip_rotation_is_the_exponential_and_its_tangent_map(size):
         assert np.max(np.abs(rot.tangent_derivative(v) - fd)) <= 1e-8 * np.max(np.abs(v))
         batch = TipRotation.of(np.stack([psi, -psi]))
         assert np.array_equal(batch.E[0], rot.E) and np.array_equal(batch.J[0], rot.J)
+        # the pullback's (d(J v)/dpsi)^T b without the matrix, for tips (2) x cotangents (4)
+        vs, bs = np.stack([v, -2 * v]), rng.normal(size=(2, 4, 3))
+        expected = np.einsum("fij,fki->fkj", batch.tangent_derivative(vs), bs)
+        assert np.max(np.abs(batch.tangent_gradient(vs, bs) - expected)) <= 1e-14 * np.max(np.abs(expected))
 
 
 @pytest.mark.parametrize("name", ["free_chain", "mixed", "stiff_chain"])
