@@ -71,26 +71,29 @@ def test_free_chain_midpoint_order_two_down_to_a_millisecond():
     midpoint_study((4e-3, 2e-3, 1e-3))
 
 
-def alpha_free_chain(dt: float, rho_inf: float):
-    scene = free_chain(dt, 1.0, "alpha", E=1e9)
+def alpha_free_chain(dt: float, rho_inf: float, t_end: float = 1.0):
+    scene = free_chain(dt, t_end, "alpha", E=1e9)
     scene.solver.rho_inf = rho_inf
     return scene
 
 
 def test_free_chain_alpha_invariants_converge_and_leak_only_through_the_numerical_damping():
-    """Generalized-alpha on the free chain (1 s): without numerical damping (rho_inf = 1) P, H and E
+    """Generalized-alpha on the free chain: without numerical damping (rho_inf = 1, 1 s) P, H and E
     converge at second order; the damping of the unresolved elastic modes (rho_inf = 0.8, the scene's)
     leaks at first order on top. Measured (exact tip frames), relative errors of (P, H, E):
     rho_inf = 1: 4e-3 s (1.4e-6, 1.4e-6, 2.5e-6) -> 2e-3 s (3.1e-7, 3.2e-7, 5.9e-7), ratios 4.15-4.39
-    (over 0.3 s the same as with the paper's frames to 5 %); rho_inf = 0.8: 4e-3 s (7.1e-5, 8.4e-5, 1.3e-4), 2e-3 s
+    (over 0.3 s the same as with the paper's frames to 5 %; over 0.5 s the ratios are 3.64-4.34, not
+    yet asymptotic: hence 1 s); rho_inf = 0.8 over 1 s: 4e-3 s (7.1e-5, 8.4e-5, 1.3e-4), 2e-3 s
     (3.9e-5, 4.6e-5, 7.0e-5), 1e-3 s (2.0e-5, 2.3e-5, 3.5e-5), 5e-4 s (9.0e-6, 1.1e-5, 1.6e-5)
-    (the paper's frames leak 5-7 times less: 1.3e-5 at 4e-3 s). Asserted: undamped errors below 5e-6
-    and falling by 4 +- 0.6 per halving; damped ones below 2e-4 and falling by at least 1.6."""
+    (the paper's frames leak 5-7 times less: 1.3e-5 at 4e-3 s). The leak is reached within the first
+    0.5 s, which the damped runs cover: 4e-3 s (7.13e-5, 8.37e-5, 1.34e-4), 2e-3 s (3.94e-5, 4.61e-5,
+    7.04e-5), the 1 s values to two digits, ratios 1.81-1.91. Asserted: undamped errors below 5e-6 and
+    falling by 4 +- 0.6 per halving; damped ones below 2e-4 and falling by at least 1.6."""
     undamped = np.array([invariant_errors(simulate(alpha_free_chain(dt, 1.0), None, progress=False))
                          for dt in (4e-3, 2e-3)])
     assert np.all(undamped < 5e-6), undamped
     assert np.all(np.abs(undamped[0] / undamped[1] - 4.0) < 0.6), undamped
-    damped = np.array([invariant_errors(simulate(alpha_free_chain(dt, 0.8), None, progress=False))
+    damped = np.array([invariant_errors(simulate(alpha_free_chain(dt, 0.8, t_end=0.5), None, progress=False))
                        for dt in (4e-3, 2e-3)])
     assert np.all(damped < 2e-4), damped
     assert np.all(damped[0] / damped[1] > 1.6), damped
