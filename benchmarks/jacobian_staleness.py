@@ -21,12 +21,13 @@ the tips' torsion rates (gw entries of psi_x(l)), the radius when parts of
 the stale Jacobian are fresh (the rows and columns of every torsion
 unknown; the global rows; the global columns), and the lagged run's cost
 (Newton iterations, Jacobians and wall time per step, default lag).
-Dense eigenvalues: keep the system below a few thousand unknowns.
+Dense eigenvalues of the whole Jacobian: serial only, and a few thousand
+unknowns at most.
 
 Prints a table and writes results/jacobian_staleness.json.
 
-Run from the repository root (~2 min):  python benchmarks/jacobian_staleness.py [--bodies 10] [--cells 4]
-[--steps 10]
+Run from the repository root (~15 s; --bodies 20: ~1.5 min):
+  python benchmarks/jacobian_staleness.py [--bodies 10] [--cells 4] [--steps 10]
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ def staleness(bodies: int, cells: int, tip_frames: str, torsion: bool) -> dict:
     Ja, Jb = first[0][0], first[1][0]
     one_step, mode = radius(Ja, Jb)
     top = system.topology
-    where = dict(zip((f.name for f in system.u.state), (where for _, where in system.vector_pieces()[0])))
+    where = dict(zip((f.name for f in system.u.state), (piece for _, piece in system.vector_pieces()[0])))
     fq, fw, gq, gw = (where[name] for name in ("fq", "fw", "gq", "gw"))
     width = system.spaces[0].dofmap.index_map_bs  # field components per node: (u_y, u_z, psi_x, ...)
     torsion = []  # psi_x and its rate: field dofs (component 2 of the node blocks) and tip globals
@@ -149,7 +150,11 @@ def main() -> None:
     parser.add_argument("--cells", type=int, default=4, help="P2 cells per body")
     parser.add_argument("--steps", type=int, default=10, help="timed steps of the lagged run")
     args = parser.parse_args()
-    import dolfmb  # noqa: F401  (PETSc set-up before numpy-heavy work)
+    import dolfmb  # noqa: F401  (the wheel's PETSc before dolfinx)
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.size > 1:
+        raise SystemExit("jacobian_staleness.py runs serially: it takes dense eigenvalues of the whole Jacobian")
 
     rows = {}
     for name, model in VARIANTS.items():
