@@ -386,6 +386,7 @@ class Integrator:
         self._update_weights = system.create_vector()  # 1 / update_scales: Newton's scaled update test
         self._scaled_update = system.create_vector()
         self._converged_by_update = False  # the update passed the scaled test: its residual is not needed
+        self._precheck_norm: float | None = None  # the pre-check's scaled norm of this iteration's update
         direct_solver(snes.getKSP(), scene, comm)
         ts.setFromOptions()
         if snes.getType() == PETSc.SNES.Type.NEWTONLS and snes.getLineSearch().getType() == "basic":
@@ -524,8 +525,10 @@ class Integrator:
         """SNES's line-search pre-check, after each linear solve (the basic line search: the update ``Y``
         is taken whole, X - Y): if ``Y`` passes the scaled update test, Newton stops after it whatever the
         residual there (:meth:`_converged`), so the residual at X - Y is not evaluated
-        (:meth:`_residual_callback`): one residual evaluation less per step, the same iterates."""
-        self._converged_by_update = self._update_test_applies() and self._scaled_update_norm(Y) <= self.solver.newton_tol
+        (:meth:`_residual_callback`): one residual evaluation less per step, the same iterates. The norm is
+        kept for :meth:`_converged` of the same iteration (the basic line search's update is ``Y``)."""
+        self._precheck_norm = self._scaled_update_norm(Y) if self._update_test_applies() else None
+        self._converged_by_update = self._precheck_norm is not None and self._precheck_norm <= self.solver.newton_tol
 
     def _converged(self, snes, iteration: int, norms) -> int:
         """Newton's stopping test: PETSc's tests (the residual below ``solver.snes_atol`` or below
@@ -539,6 +542,7 @@ class Integrator:
         already before its residual was asked for (:meth:`_update_precheck`) ends Newton at once, without
         that residual. Also the test of a static solve (:mod:`dolfmb.statics`)."""
         reason = PETSc.SNES.ConvergedReason
+        update_norm, self._precheck_norm = self._precheck_norm, None  # this iteration's, if the pre-check ran
         if self._converged_by_update:  # the update test passed before the residual (_update_precheck)
             self._converged_by_update = False
             return reason.CONVERGED_SNORM_RELATIVE
@@ -558,7 +562,9 @@ class Integrator:
         divergence = snes.getDivergenceTolerance()
         if divergence > 0 and fnorm > divergence * self._fnorm0:
             return reason.DIVERGED_DTOL
-        if self._update_test_applies() and self._scaled_update_norm(snes.getSolutionUpdate()) <= self.solver.newton_tol:
+        if update_norm is None and self._update_test_applies():
+            update_norm = self._scaled_update_norm(snes.getSolutionUpdate())
+        if update_norm is not None and update_norm <= self.solver.newton_tol:
             return reason.CONVERGED_SNORM_RELATIVE
         if iteration >= self.solver.max_newton:
             return reason.DIVERGED_MAX_IT
@@ -605,7 +611,7 @@ class Integrator:
         ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
         self._failure, self._nonfinite_time = None, None
-        self._converged_by_update = False
+        self._converged_by_update, self._precheck_norm = False, None
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -616,7 +622,7 @@ class Integrator:
             ts.setTime(t0)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
             self.lag = 1
-            self._converged_by_update = False
+            self._converged_by_update, self._precheck_norm = False, None
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
