@@ -4,8 +4,10 @@
 Chains of N flexible aluminium tubes (revolute base about z, hinges about
 y, z, y, ...; small initial hinge rates and elastic velocities so the chain
 moves and bends) x cells per body x element degree.  For every configuration
-a fresh subprocess builds the System (timed: UFL construction vs fem.form =
-FFCx + C compiler when the JIT cache is cold), takes warm-up steps and then
+a fresh subprocess builds the system a run uses (``dolfmb.simulate.build_system``:
+the body-local one for these chains of 2 or more bodies, whose exact tip
+frames matter; timed: UFL construction vs fem.form = FFCx + C compiler when
+the JIT cache is cold), takes warm-up steps and then
 times steps with:
 
 * the residual and Jacobian callbacks (time.perf_counter around the
@@ -20,8 +22,9 @@ step: fresh LU + solve, numeric refactorisation, solve with a reused factor),
 and bare assembly calls outside TS.  Prints a table and writes
 results/step_cost.json.
 
-10 bodies are opt-in (--ten): their first System() build compiles ~160 MB of
-C (~13 min at -O0 on a 2-core Xeon) and a step of 10 x 20 P2 costs ~0.25 s.
+10 bodies are opt-in (--ten): a step of 10 x 20 P2 costs ~0.1 s (the
+whole-chain forms of 10 bodies compiled for ~13 min; the body-local ones
+build in seconds at any N).
 
 Run from the repo root:  python benchmarks/step_cost.py [--quick] [--ten] [--cold]
 """
@@ -107,9 +110,11 @@ def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "alpha"
 
 
 def timed_build(scene):
-    """Build System with its JIT phases timed; returns (system, info).
+    """Build the system a run of ``scene`` uses (:func:`dolfmb.simulate.build_system`: the body-local
+    system for exact tip frames that matter or 4+ bodies, else the whole-chain one) with its JIT phases
+    timed; returns (system, info).
 
-    ufl_s: UFL construction in System (derivatives, replace, expand); fem_form_s:
+    ufl_s: UFL construction (derivatives, replace, expand); fem_form_s:
     dolfinx.fem.form in total, of which codegen_s (FFCx code generation) and cc_s
     (the C compiler, through cffi) when a module is not in the cache yet;
     compiled_modules: how many modules this build compiled (0 = warm cache).
@@ -118,7 +123,9 @@ def timed_build(scene):
     import ffcx.codegeneration.jit as fjit
     import ffcx.compiler
 
-    from dolfmb.system import System
+    from mpi4py import MPI
+
+    from dolfmb.simulate import build_system
 
     spent = {"form": 0.0, "compile_objects": 0.0, "codegen": 0.0, "modules": 0}
     originals = (dfem.form, fjit._compile_objects, ffcx.compiler.compile_ufl_objects)
@@ -139,7 +146,7 @@ def timed_build(scene):
     ffcx.compiler.compile_ufl_objects = timed(originals[2], "codegen")
     t0 = time.perf_counter()
     try:
-        system = System(scene, conservative=scene.solver.method == "midpoint")
+        system = build_system(scene, MPI.COMM_WORLD, scene.solver.method == "midpoint")
     finally:
         dfem.form, fjit._compile_objects, ffcx.compiler.compile_ufl_objects = originals
     total = time.perf_counter() - t0
@@ -307,7 +314,6 @@ def worker(cfg: dict) -> dict:
 
     PETSc.Log.begin()
     import numpy as np
-    from dolfinx.fem import petsc as fem_petsc
 
     scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"], method=cfg["method"], dt=cfg["dt"])
     if cfg.get("snes_rtol") is not None:
@@ -325,6 +331,7 @@ def worker(cfg: dict) -> dict:
     best = min(blocks, key=lambda blk: blk["step_ms"]["mean"])
     res = {
         "config": cfg,
+        "system": "body-local" if type(system).__name__ == "BodySystem" else "whole-chain",
         "unknowns": integ.x.getSize(),
         "globals": system.layout.nq + system.layout.nw,
         "build": build,
@@ -348,16 +355,13 @@ def worker(cfg: dict) -> dict:
         integ._load_state(x, xdot)
         integ.set_time(t_now)
 
-    def vec():
-        with F.localForm() as local:
-            local.set(0.0)
-        fem_petsc.assemble_vector(F, system.F_form)
-        F.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+    shift = integ._jacobian_shift  # that of the last Jacobian refresh
+
+    def vec():  # the residual at the loaded state, as the Integrator's callback assembles it
+        system.assemble_residual(x, F)
 
     def mat():
-        J.zeroEntries()
-        fem_petsc.assemble_matrix(J, system.J_form, system.bcs, diag=1.0)
-        J.assemble()
+        system.assemble_jacobian(shift, J)
 
     load()
     res["bare_ms"] = {"load_state_set_time": 1e3 * min(_repeat(load, budget / 4, min_n=5, max_n=200)),
@@ -373,7 +377,7 @@ def worker(cfg: dict) -> dict:
 
 
 def cold_worker(cfg: dict) -> dict:
-    """Only build the System (run with XDG_CACHE_HOME set to an empty directory)."""
+    """Only build the system (run with XDG_CACHE_HOME set to an empty directory)."""
     scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"], method=cfg["method"], dt=cfg["dt"])
     _, build = timed_build(scene)
     return {"config": cfg, "build": build}
@@ -458,12 +462,13 @@ _LABEL_HDR = f"{'method':>8} {'N':>3} {'cells':>5} {'P':>2}"
 def print_table(results: list[dict]) -> None:
     hdr = (f"{_LABEL_HDR} {'unkn':>6} | {'step':>7} {'med':>7} {'cpu':>7} | {'resid':>7} {'jac':>7} "
            f"{'linear':>7} {'rest':>7} | {'newt':>5} {'jac/st':>6} | {'LUfresh':>7} {'refac':>7} {'solve':>7} "
-           f"| {'build':>6} {'form':>6}")
+           f"| {'build':>6} {'form':>6} {'sys':>3}")
     print("\nper-step time (ms): step = mean wall, med = median step, cpu = process CPU time. Breakdown:")
     print("resid/jac = residual/Jacobian callbacks (assembly), linear = KSPSolve + PCSetUp (LU),")
     print("rest = TS/SNES + Python of Integrator.step; newt = Newton iterations/step, jac/st = Jacobian")
     print("evaluations/step (lagged). LU: bare PETSc LU (nd) on the same Jacobian (ms): fresh = symbolic +")
-    print("numeric + solve, refac = numeric only, solve = reused factor. build/form = System() / fem.form (s)")
+    print("numeric + solve, refac = numeric only, solve = reused factor. build/form = the system's build /")
+    print("fem.form (s); sys = the system the run uses (bl = body-local, wc = whole-chain)")
     print(hdr)
     print("-" * len(hdr))
     for r in results:
@@ -477,7 +482,8 @@ def print_table(results: list[dict]) -> None:
               f"{_fmt(p['linear_solve'])} {_fmt(p['rest'])} | {k['newton_iterations']:5.2f} "
               f"{k['jacobian_evaluations']:6.2f} | {_fmt(nd['fresh_lu_solve_ms'], prec=3)} "
               f"{_fmt(nd['numeric_refactor_ms'], prec=3)} {_fmt(nd['solve_ms'], prec=3)} | "
-              f"{r['build']['build_s']:6.1f} {r['build']['fem_form_s']:6.1f}")
+              f"{r['build']['build_s']:6.1f} {r['build']['fem_form_s']:6.1f} "
+              f"{'bl' if r['system'] == 'body-local' else 'wc':>3}")
 
 
 def print_breakdown(results: list[dict]) -> None:
@@ -550,7 +556,7 @@ def print_scaling(rows: list[dict]) -> None:
 def print_cold(cold: dict, flags: dict) -> None:
     if not cold:
         return
-    print(f"\nJIT build of System() with an empty cache (s), flags: residual {flags['residual']}, Jacobian "
+    print(f"\nJIT build of the system with an empty cache (s), flags: residual {flags['residual']}, Jacobian "
           f"{flags['jacobian']}; ufl = UFL construction, fem.form = FFCx code generation + C compiler")
     for key, r in cold.items():
         if "error" in r:
