@@ -10,7 +10,9 @@ N and each system, a fresh subprocess with an empty JIT cache
 Jacobian forms, and times the build, a residual and a Jacobian evaluation
 (median of repeats, warm) at a random state. The chain is the one of
 ``step_cost.py`` (aluminium tubes, revolute hinges about z, y, z, ...,
-20 P2 cells per body, generalized-alpha).
+20 P2 cells per body, generalized-alpha); its exact tip frames (the
+default) on the body-local system, the paper's on the whole-chain one,
+which has no others.
 
     python benchmarks/build_scaling.py                 # body-local N = 1, 3, 10, 30; old N = 1, 2
     python benchmarks/build_scaling.py --old 1 2 3     # the old system for more N (3: minutes)
@@ -51,6 +53,8 @@ def worker(cfg: dict) -> dict:
 
     import_s = time.perf_counter() - t0
     scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"])
+    if cfg["system"] == "old":  # the whole-chain forms have the paper's tip frames only
+        scene.model.tip_frames = "paper"
     rng = np.random.default_rng(1)
     out = {"import_s": import_s}
     if cfg["system"] == "old":
