@@ -315,6 +315,8 @@ def worker(cfg: dict) -> dict:
     PETSc.Log.begin()
     import numpy as np
 
+    from dolfmb.simulate import body_local
+
     scene = chain_scene(cfg["bodies"], cfg["cells"], cfg["degree"], method=cfg["method"], dt=cfg["dt"])
     if cfg.get("snes_rtol") is not None:
         scene.solver.snes_rtol = cfg["snes_rtol"]
@@ -331,7 +333,7 @@ def worker(cfg: dict) -> dict:
     best = min(blocks, key=lambda blk: blk["step_ms"]["mean"])
     res = {
         "config": cfg,
-        "system": "body-local" if type(system).__name__ == "BodySystem" else "whole-chain",
+        "system": "body-local" if body_local(scene) else "whole-chain",
         "unknowns": integ.x.getSize(),
         "globals": system.layout.nq + system.layout.nw,
         "build": build,

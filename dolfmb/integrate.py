@@ -385,7 +385,6 @@ class Integrator:
         self._static = False  # a static solve (dolfmb.statics) runs Newton: the scaled update test applies
         self._update_weights = system.create_vector()  # 1 / update_scales: Newton's scaled update test
         self._scaled_update = system.create_vector()
-        self._converged_by_update = False  # the update passed the scaled test: its residual is not needed
         self._precheck_norm: float | None = None  # the pre-check's scaled norm of this iteration's update
         direct_solver(snes.getKSP(), scene, comm)
         ts.setFromOptions()
@@ -528,7 +527,11 @@ class Integrator:
         (:meth:`_residual_callback`): one residual evaluation less per step, the same iterates. The norm is
         kept for :meth:`_converged` of the same iteration (the basic line search's update is ``Y``)."""
         self._precheck_norm = self._scaled_update_norm(Y) if self._update_test_applies() else None
-        self._converged_by_update = self._precheck_norm is not None and self._precheck_norm <= self.solver.newton_tol
+
+    @property
+    def _converged_by_update(self) -> bool:
+        """This iteration's update passed the scaled test in the pre-check: its residual is not needed."""
+        return self._precheck_norm is not None and self._precheck_norm <= self.solver.newton_tol
 
     def _converged(self, snes, iteration: int, norms) -> int:
         """Newton's stopping test: PETSc's tests (the residual below ``solver.snes_atol`` or below
@@ -542,9 +545,9 @@ class Integrator:
         already before its residual was asked for (:meth:`_update_precheck`) ends Newton at once, without
         that residual. Also the test of a static solve (:mod:`dolfmb.statics`)."""
         reason = PETSc.SNES.ConvergedReason
-        update_norm, self._precheck_norm = self._precheck_norm, None  # this iteration's, if the pre-check ran
-        if self._converged_by_update:  # the update test passed before the residual (_update_precheck)
-            self._converged_by_update = False
+        update_norm, passed = self._precheck_norm, self._converged_by_update  # this iteration's pre-check
+        self._precheck_norm = None
+        if passed:  # the update test passed before the residual (_update_precheck)
             return reason.CONVERGED_SNORM_RELATIVE
         fnorm = norms[2]
         if not math.isfinite(fnorm):
@@ -611,7 +614,7 @@ class Integrator:
         ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
         self._failure, self._nonfinite_time = None, None
-        self._converged_by_update, self._precheck_norm = False, None
+        self._precheck_norm = None
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -622,7 +625,7 @@ class Integrator:
             ts.setTime(t0)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
             self.lag = 1
-            self._converged_by_update, self._precheck_norm = False, None
+            self._precheck_norm = None
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
@@ -694,7 +697,7 @@ class Integrator:
         self.ts.setSolution(self.x)
         self.ts.setTime(time)
         self.ts.setStepNumber(step)
-        fem_petsc.assign(self.x, self.system.u.state)
+        self.system.load_state(self.x)
         if self.alpha is not None:
             self._rate = vectors["alpha_rate"].copy()
         self._jacobian_calls = jacobian_calls
@@ -704,7 +707,7 @@ class Integrator:
         self._ijacobian(self.ts, jacobian_time, self._jacobian_state, self._jacobian_rate, jacobian_shift, self.J,
                         self.J)
         self._raise_load_failure(time)
-        fem_petsc.assign(self.x, self.system.u.state)  # the Jacobian's state was loaded: the state again
+        self.system.load_state(self.x)  # the Jacobian's state was loaded: the state again
 
     def _raise_load_failure(self, t0: float, what: str | None = None) -> None:
         """Raise the failure a callback kept, prefixed with ``what`` (default: the step at ``t0`` failed)."""
@@ -736,8 +739,7 @@ class Integrator:
         ends = [f.x.array.copy() for f in u.state]
         self.ts.getSolution().copy(mid)
         mid.axpby(0.5, 0.5, self._saved)  # mid = (X + saved) / 2
-        mid.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-        fem_petsc.assign(mid, u.state)
+        self.system.load_state(mid)
         try:
             return evaluate()
         finally:

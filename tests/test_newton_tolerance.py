@@ -115,7 +115,7 @@ class _EveryResidual(Integrator):
     """The Integrator as it was before the pre-check: the residual after every update is evaluated."""
 
     def _update_precheck(self, X, Y):
-        self._converged_by_update = False
+        self._precheck_norm = None  # no pre-check: the convergence test computes the norm itself
 
 
 @pytest.mark.parametrize("system_kind,method", [("body-local", "alpha"), ("body-local", "midpoint"),
