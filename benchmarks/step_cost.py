@@ -79,6 +79,14 @@ def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "alpha"
 
     Default: no torques, small initial hinge rates (base_rate, +-hinge_rate,
     rad/s) and elastic velocities (tip_velocity (x/l)^2, m/s, in u_y and u_z).
+    The hinge rates alternate in sign about each axis (+, -, -, +, +, -, ...:
+    hinge k turns at hinge_rate (-1)^(k + k // 2)), so that the rigid angular
+    velocities stay below |(hinge_rate, base_rate)| (0.58 rad/s) at any N.
+    (Until commit 85f2894 they alternated from hinge to hinge, hence were the
+    same about each axis and added up along the chain: at 50 bodies ~10 rad/s
+    at the tip, at the start a torsional moment of 3.3e4 N m to balance at
+    the second tip, 20 GPa of shear in the tube, and the first step failed.)
+    Up to 3 bodies the two agree.
     ``torques``: base 10 N m at 20 rad/s and hinge 2 1 N m at 25 rad/s, with the
     profile "1-cos" (T (1 - cos w t), a TimeLaw: zero value and rate at t = 0)
     or "smooth" (:class:`SmoothTorque`, a callable: zero up to the 3rd derivative).
@@ -104,7 +112,8 @@ def chain_scene(n_bodies: int, cells: int, degree: int, *, method: str = "alpha"
     hinges = []
     for k in range(n_bodies - 1):
         tq = (profile(1.0, 25.0),) if torques and k == 0 else None
-        hinges.append(Joint(kind="revolute", axes=(axes[k % 2],), rates=(hinge_rate * (-1) ** k,), torques=tq))
+        hinges.append(Joint(kind="revolute", axes=(axes[k % 2],), rates=(hinge_rate * (-1) ** (k + k // 2),),
+                            torques=tq))
     return Scene(name=f"chain{n_bodies}-c{cells}-p{degree}", base=base, bodies=bodies, hinges=hinges,
                  solver=Solver(t_end=t_end, dt=dt, method=method))
 
