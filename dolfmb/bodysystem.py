@@ -1040,6 +1040,20 @@ class BodySystem:
                                                         for V in self.spaces])
         return self._is
 
+    def tip_rotation_dofs(self) -> np.ndarray:
+        """Positions in a monolithic vector's local form of the tips' rotations psi(l) and their rates
+        (the gq and gw entries of every flexible body that carries another), on the rank that owns the
+        globals, empty elsewhere: the unknowns of the Newton iteration's tip correction
+        (:data:`dolfmb.integrate.TIP_CORRECTION_RATIO`)."""
+        if not self._owns_globals:
+            return np.zeros(0, dtype=PETSc.IntType)
+        pieces = dict(zip((f.name for f in self.state), (where for _, where in self.vector_pieces()[0])))
+        rotations = slice(3, 6)  # (u_x, u_y, u_z, psi_x, psi_y, psi_z): chain.Topology.tip_q, tip_w
+        out = [pieces[name].start + index[rotations][index[rotations] >= 0]
+               for name, tips in (("gq", self.topology.tip_q), ("gw", self.topology.tip_w))
+               for index in tips if index is not None]
+        return np.concatenate(out + [np.zeros(0, dtype=int)]).astype(PETSc.IntType)
+
     def coupled_globals(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """Indices in gq and gw of the globals body ``b``'s port depends on (62)-(65): the joints on its
         path to the ground (a free base's slot among them), the tips of its flexible ancestors and its

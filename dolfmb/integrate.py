@@ -26,6 +26,7 @@ import math
 import numbers
 
 import numpy as np
+import scipy.linalg
 from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
@@ -40,6 +41,18 @@ from .system import System
 
 
 JACOBIAN_LAG = 20
+#: The tip correction of the lagged Newton iteration (body-local system, ``solver.tip_correction``):
+#: once an update of a step shrinks by less than this factor from the one before, every further
+#: update of that step is followed by one residual evaluation and a block solve for the tips'
+#: rotations psi(l) and their rates with the lagged Jacobian's block of those rows and columns
+#: (nonlinear block Gauss-Seidel). The tips' torsion is light (the outboard chain's polar inertia)
+#: and coupled to the bending rates of the tips and hinges, so the lagged Jacobian goes stale there
+#: first (README, "Why the lagged Jacobian goes stale"). Measured on the chain of
+#: benchmarks/step_cost.py (generalized-alpha, dt = 1 ms): 20 bodies x 20 P2 cells 19.5 -> 10.1
+#: Newton iterations and 1.9 -> 0.5 Jacobians per step (412 -> 127 ms), 10 bodies x 20 cells
+#: 10.0 -> 8.3 iterations (27 -> 22 ms), 3 bodies unchanged (5.1 iterations, +0.1 residual
+#: evaluations per step); with 0.25 instead: 3 bodies +0.6 residual evaluations per step.
+TIP_CORRECTION_RATIO = 0.5
 
 
 class SolverError(RuntimeError):
@@ -386,6 +399,18 @@ class Integrator:
         self._update_weights = system.create_vector()  # 1 / update_scales: Newton's scaled update test
         self._scaled_update = system.create_vector()
         self._precheck_norm: float | None = None  # the pre-check's scaled norm of this iteration's update
+        # the tip correction (TIP_CORRECTION_RATIO): the tips' rotations and rates, global indices
+        tips = system.tip_rotation_dofs() if self.solver.tip_correction else np.zeros(0, dtype=PETSc.IntType)
+        self._tip_dofs = (tips + self.x.getOwnershipRange()[0]).astype(PETSc.IntType)
+        self._tips_on = comm.allreduce(self._tip_dofs.size > 0, op=MPI.LOR)  # a decision of all ranks
+        self._tip_lu = None  # LU factors of the lagged Jacobian's tip block (owner of the globals)
+        self._tip_block_ok = False  # every rank: the block of the last Jacobian is regular
+        self._tip_point = self.x.duplicate() if self._tips_on else None  # X - Y
+        self._tip_residual = self.x.duplicate() if self._tips_on else None  # F(X - Y)
+        self._last_update_norm: float | None = None  # this step's previous scaled update norm
+        self._correcting_tips = False  # this step's updates are followed by the tip correction
+        #: tip corrections so far (each one residual evaluation, counted in residual_evaluations too)
+        self.tip_corrections: int = 0
         direct_solver(snes.getKSP(), scene, comm)
         ts.setFromOptions()
         if snes.getType() == PETSc.SNES.Type.NEWTONLS and snes.getLineSearch().getType() == "basic":
@@ -525,8 +550,34 @@ class Integrator:
         is taken whole, X - Y): if ``Y`` passes the scaled update test, Newton stops after it whatever the
         residual there (:meth:`_converged`), so the residual at X - Y is not evaluated
         (:meth:`_residual_callback`): one residual evaluation less per step, the same iterates. The norm is
-        kept for :meth:`_converged` of the same iteration (the basic line search's update is ``Y``)."""
-        self._precheck_norm = self._scaled_update_norm(Y) if self._update_test_applies() else None
+        kept for :meth:`_converged` of the same iteration (the basic line search's update is ``Y``).
+        Otherwise the tip correction (:data:`TIP_CORRECTION_RATIO`) may change ``Y``."""
+        applies = self._update_test_applies()
+        self._precheck_norm = self._scaled_update_norm(Y) if applies else None
+        if not self._tips_on or self._converged_by_update:
+            return
+        norm = self._precheck_norm if applies else self._scaled_update_norm(Y)
+        previous, self._last_update_norm = self._last_update_norm, norm
+        if previous is not None and norm > TIP_CORRECTION_RATIO * previous:
+            self._correcting_tips = True
+        if self._correcting_tips and self._tip_block_ok:
+            self._correct_tips(X, Y)
+            if applies:
+                self._precheck_norm = self._scaled_update_norm(Y)
+
+    def _correct_tips(self, X, Y) -> None:
+        """The tip correction of Newton's update ``Y`` (:data:`TIP_CORRECTION_RATIO`): at W = X - Y the
+        tips' rotations and rates move by ``-B^-1 F_tips(W)``, B the lagged Jacobian's block of their rows
+        and columns; ``Y`` takes that move (X - Y becomes the corrected W). One residual evaluation."""
+        X.copy(self._tip_point)
+        self._tip_point.axpy(-1.0, Y)
+        self.ts.getSNES().computeFunction(self._tip_point, self._tip_residual)
+        self.tip_corrections += 1
+        if self._tip_dofs.size:
+            move = scipy.linalg.lu_solve(self._tip_lu, self._tip_residual.getValues(self._tip_dofs),
+                                         check_finite=False)
+            Y.setValues(self._tip_dofs, move, addv=PETSc.InsertMode.ADD_VALUES)
+        Y.assemble()
 
     @property
     def _converged_by_update(self) -> bool:
@@ -596,6 +647,15 @@ class Integrator:
         self._load_state(Y, Ydot)
         self._set_time_in_callback(t)  # on failure the Jacobian is still assembled; the residual stops Newton
         self.assemble_jacobian(shift, J)
+        if self._tips_on:  # the tip correction's block of this Jacobian
+            regular = True
+            if self._tip_dofs.size:
+                block = J.getValues(self._tip_dofs, self._tip_dofs)
+                regular = bool(np.all(np.isfinite(block)))
+                if regular:
+                    self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
+                    regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
+            self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
 
     def assemble_jacobian(self, shift: float, J) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""
@@ -614,7 +674,8 @@ class Integrator:
         ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
         self._failure, self._nonfinite_time = None, None
-        self._precheck_norm = None
+        self._precheck_norm = self._last_update_norm = None
+        self._correcting_tips = False
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -625,7 +686,8 @@ class Integrator:
             ts.setTime(t0)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
             self.lag = 1
-            self._precheck_norm = None
+            self._precheck_norm = self._last_update_norm = None
+            self._correcting_tips = False
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
@@ -782,7 +844,7 @@ class Integrator:
     def destroy(self) -> None:
         for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
                     self._jacobian_rate, self._rate, self._last_rate, self._stage_rate, self._update_weights,
-                    self._scaled_update):
+                    self._scaled_update, self._tip_point, self._tip_residual):
             if obj is not None:
                 obj.destroy()
 

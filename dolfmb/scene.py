@@ -220,6 +220,9 @@ class Solver:
     update below newton_tol (m per m of the reference length, rad). joint_loads: record the
     reaction force, moment and torque of every joint (results ``joint_force``, ``joint_moment``,
     ``joint_torque``; the run then uses the body-local system, :func:`dolfmb.simulate.body_local`).
+    tip_correction: on the body-local system, follow Newton's updates by a correction of the tips'
+    rotations once the lagged Newton iteration slows down (:data:`dolfmb.integrate.TIP_CORRECTION_RATIO`;
+    the same solution, fewer iterations on long chains).
     """
 
     t_end: float = 1.0
@@ -236,10 +239,12 @@ class Solver:
     initial_state: str = "given"
     load_steps: int = 1
     joint_loads: bool = False
+    tip_correction: bool = True
 
     def __post_init__(self) -> None:
         _precheck(self)
         self.joint_loads = check_bool(self.joint_loads, "joint_loads")
+        self.tip_correction = check_bool(self.tip_correction, "tip_correction")
         self.kind = check_choice(self.kind, "kind", SOLVER_KINDS)
         self.initial_state = check_choice(self.initial_state, "initial_state", INITIAL_STATES)
         self.load_steps = check_int(self.load_steps, "load_steps", ge=1, unit="increments")

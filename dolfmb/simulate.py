@@ -83,7 +83,8 @@ class RunCost:
     completed steps; ``newton_iterations`` over all SNES solves (failed
     attempts and generalized-alpha's start-up solves included);
     ``jacobian_refreshes``, Jacobian assemblies (each with a new LU
-    factorisation); ``residual_evaluations``.
+    factorisation); ``residual_evaluations`` (the tip corrections' among them,
+    :data:`dolfmb.integrate.TIP_CORRECTION_RATIO`).
     """
 
     build_s: float

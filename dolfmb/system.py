@@ -466,6 +466,12 @@ class System:
     def create_matrix(self):
         return fem_petsc.create_matrix(self.J_form, kind="mpi")
 
+    def tip_rotation_dofs(self) -> np.ndarray:
+        """None: the whole-chain forms have the paper's tip frames, whose lagged Newton matrix stays
+        current, so the Newton iteration's tip correction (:data:`dolfmb.integrate.TIP_CORRECTION_RATIO`)
+        does not run on them."""
+        return np.zeros(0, dtype=PETSc.IntType)
+
     def vector_pieces(self) -> tuple[list, list]:
         """:func:`vector_pieces` of the state functions and of their rates (made once)."""
         if not hasattr(self, "_pieces"):

@@ -302,10 +302,16 @@ def test_runs_equal_the_whole_chain_system(name, monkeypatch):
     agree to that tolerance, not to round-off. Measured, largest difference over the channels
     relative to each channel's largest value: free_chain 1.8e-10 (hinge rates), hub 1.1e-12,
     all_terms 4.9e-13, stiff_chain 2.4e-15, spin 9.7e-16; tolerance 1e-9, as for the golden file
-    (tests/test_switches.py)."""
+    (tests/test_switches.py). Without the body-local system's tip correction
+    (solver.tip_correction, tested in test_tip_correction_*), which the whole-chain one has not."""
     from dolfmb.simulate import simulate
 
-    runs = on_both_systems(monkeypatch, lambda: simulate(RUN_CASES[name]()))
+    def run():
+        scene = RUN_CASES[name]()
+        scene.solver.tip_correction = False
+        return simulate(scene)
+
+    runs = on_both_systems(monkeypatch, run)
     old, new = runs[System], runs[BodySystem]
     assert int(old["cost_newton_iterations"]) == int(new["cost_newton_iterations"])
     assert_channels_equal(old, new, 1e-9)
@@ -528,3 +534,39 @@ def test_body_local_run_under_mpirun_equals_serial(tmp_path):
     assert bool(serial["complete"]) and bool(parallel["complete"])
     assert int(serial["cost_newton_iterations"]) == int(parallel["cost_newton_iterations"])
     assert_channels_equal(serial, parallel, 1e-10)
+
+
+def _tube_chain_run(tip_correction: bool, steps: int = 12):
+    """``steps`` steps of the ten-tube chain of tests/scenes.py (4 P2 cells per tube): the final state
+    (monolithic vector) in units of Newton's update scales (dolfmb.integrate.update_scales), Newton
+    iterations and tip corrections."""
+    from dolfmb.integrate import Integrator
+
+    scene = scenes.tube_chain(10, 4, 1e-3, steps * 1e-3)
+    scene.solver.tip_correction = tip_correction
+    integrator = Integrator(BodySystem(scene, conservative=False))
+    try:
+        for _ in range(steps):
+            integrator.step()
+        scaled = integrator.x.getArray() * integrator._update_weights.getArray()
+        return scaled, integrator.newton_iterations_total, integrator.tip_corrections
+    finally:
+        integrator.destroy()
+
+
+def test_tip_correction_same_solution_fewer_newton_iterations():
+    """The ten-tube chain, whose lagged Newton iteration slows down through the tips' torsion: with
+    the tip correction (dolfmb.integrate.TIP_CORRECTION_RATIO) Newton takes fewer iterations to the
+    same solution. Both runs solve the same discrete equations to Newton's tolerance (newton_tol 1e-9:
+    each step's last update moved no unknown by more than 1e-9 of its update scale), so their states
+    agree to that, in those scales, over 12 steps, not to round-off. Measured: 128 -> 87 Newton
+    iterations (0.68), 0 -> 34 corrections; largest state difference 5.1e-10 update scales; tolerance
+    1.2e-8 (12 steps x the Newton tolerance)."""
+    state_off, newton_off, corrections_off = _tube_chain_run(False)
+    state_on, newton_on, corrections_on = _tube_chain_run(True)
+    difference = np.abs(state_on - state_off).max()
+    print(f"Newton iterations {newton_off} -> {newton_on}, corrections {corrections_off} -> {corrections_on}, "
+          f"state difference {difference:.2g} update scales")
+    assert corrections_off == 0 and corrections_on > 0
+    assert newton_on <= 0.85 * newton_off
+    assert difference <= 12 * 1e-9

@@ -123,8 +123,10 @@ def test_cost_of_a_run_matches_independent_counts_and_clocks(counted, tmp_path):
     # generalized-alpha starts with extra SNES solves in its first step: the count must include them
     assert integrator.seen["snes_solves"] > steps
     # each SNES solve evaluates the residual once before its first iteration and once after each
-    # update, but not after one that passed the scaled update test (Integrator._update_precheck)
-    assert residuals == newton + integrator.seen["snes_solves"] - integrator.seen["passed_updates"]
+    # update, but not after one that passed the scaled update test (Integrator._update_precheck), and
+    # once more per tip correction (dolfmb.integrate.TIP_CORRECTION_RATIO)
+    assert residuals == (newton + integrator.seen["snes_solves"] - integrator.seen["passed_updates"]
+                         + integrator.tip_corrections)
     assert 1 <= int(r["cost_jacobian_refreshes"]) <= newton
 
     build, loop, solve = (float(r[k]) for k in ("cost_build_s", "cost_steps_s", "cost_solve_s"))

@@ -112,10 +112,12 @@ class _PassCounting(Integrator):
 
 
 class _EveryResidual(Integrator):
-    """The Integrator as it was before the pre-check: the residual after every update is evaluated."""
+    """The Integrator without the pre-check's skip: the residual after every update is evaluated (the
+    pre-check's tip correction, dolfmb.integrate.TIP_CORRECTION_RATIO, still runs)."""
 
     def _update_precheck(self, X, Y):
-        self._precheck_norm = None  # no pre-check: the convergence test computes the norm itself
+        super()._update_precheck(X, Y)
+        self._precheck_norm = None  # no skip: the convergence test computes the norm itself
 
 
 @pytest.mark.parametrize("system_kind,method", [("body-local", "alpha"), ("body-local", "midpoint"),
