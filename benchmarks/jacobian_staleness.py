@@ -20,7 +20,9 @@ the share of the dominant mode of ``J_a^-1 J_b - I`` (one step apart) on
 the tips' torsion rates (gw entries of psi_x(l)), the radius when parts of
 the stale Jacobian are fresh (the rows and columns of every torsion
 unknown; the global rows; the global columns), and the lagged run's cost
-(Newton iterations, Jacobians and wall time per step, default lag).
+(Newton iterations, Jacobians and wall time per step, default lag) with
+and without the tip correction (``solver.tip_correction``,
+:data:`dolfmb.integrate.TIP_CORRECTION_RATIO`).
 Dense eigenvalues of the whole Jacobian: serial only, and a few thousand
 unknowns at most.
 
@@ -123,12 +125,15 @@ def staleness(bodies: int, cells: int, tip_frames: str, torsion: bool) -> dict:
             "fresh_global_rows": fresh(globals_, none), "fresh_global_columns": fresh(none, globals_)}
 
 
-def lagged_cost(bodies: int, cells: int, tip_frames: str, torsion: bool, steps: int) -> dict:
+def lagged_cost(bodies: int, cells: int, tip_frames: str, torsion: bool, steps: int,
+                tip_correction: bool = True) -> dict:
     """Newton iterations, Jacobians and wall time per step of the default modified Newton."""
     from dolfmb.bodysystem import BodySystem
     from dolfmb.integrate import Integrator
 
-    system = BodySystem(chain(bodies, cells, tip_frames, torsion), conservative=False)
+    scene = chain(bodies, cells, tip_frames, torsion)
+    scene.solver.tip_correction = tip_correction
+    system = BodySystem(scene, conservative=False)
     integrator = Integrator(system)
     for _ in range(WARM_STEPS):
         integrator.step()
@@ -158,17 +163,21 @@ def main() -> None:
 
     rows = {}
     for name, model in VARIANTS.items():
-        rows[name] = staleness(args.bodies, args.cells, **model) | lagged_cost(args.bodies, args.cells, **model,
-                                                                                steps=args.steps)
+        plain = lagged_cost(args.bodies, args.cells, **model, steps=args.steps, tip_correction=False)
+        rows[name] = (staleness(args.bodies, args.cells, **model)
+                      | lagged_cost(args.bodies, args.cells, **model, steps=args.steps)
+                      | {f"{key}_no_tip_correction": value for key, value in plain.items()})
     print(f"chain of {args.bodies} bodies x {args.cells} P2 cells, generalized-alpha, dt = 1 ms; radius of "
           f"J_a^-1 J_b - I (a stale J_a at J_b)")
     print(f"{'model':18s} {'unknowns':>8s} {'1 step':>9s} {'2 steps':>9s} {'in step':>9s} {'torsion':>8s} "
-          f"{'its/step':>8s} {'J/step':>7s} {'ms/step':>8s}")
+          f"{'its/step':>13s} {'J/step':>11s} {'ms/step':>15s}")
     for name, r in rows.items():
         print(f"{name:18s} {r['unknowns']:8d} {r['one_step']:9.2e} {r['two_steps']:9.2e} {r['in_step']:9.2e} "
-              f"{r['torsion_share']:8.2f} {r['iterations_per_step']:8.2f} {r['jacobians_per_step']:7.2f} "
-              f"{r['ms_per_step']:8.1f}")
-    print("torsion: share of the dominant mode (1 step apart) on the tips' torsion rates")
+              f"{r['torsion_share']:8.2f} {r['iterations_per_step_no_tip_correction']:5.2f} -> "
+              f"{r['iterations_per_step']:5.2f} {r['jacobians_per_step_no_tip_correction']:4.2f} -> "
+              f"{r['jacobians_per_step']:4.2f} {r['ms_per_step_no_tip_correction']:6.1f} -> {r['ms_per_step']:6.1f}")
+    print("torsion: share of the dominant mode (1 step apart) on the tips' torsion rates; its, J and ms per step:"
+          " without -> with the tip correction")
     print("radius (1 step apart) with parts of the stale Jacobian fresh:")
     print(f"{'model':18s} {'torsion rows + columns':>22s} {'global rows':>12s} {'global columns':>15s}")
     for name, r in rows.items():

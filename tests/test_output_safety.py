@@ -181,41 +181,47 @@ def test_mpi_errors_end_every_rank_with_one_error_line(tmp_path, previous):
 # ------------------------------------------------------------------ kill -9
 
 
+def start(scene: Path, out: Path, previous: Path) -> tuple[subprocess.Popen, float]:
+    """``dolfmb run scene -o out`` over a copy of ``previous``: the process and the time it replaced it."""
+    shutil.copyfile(previous, out)
+    before = os.stat(out).st_ino
+    proc = subprocess.Popen([sys.executable, "-m", "dolfmb", "run", str(scene), "-o", str(out), "--no-progress"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while os.stat(out).st_ino == before:  # os.replace: a new inode
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "no marker within 60 s"
+        time.sleep(0.01)
+    return proc, time.monotonic()
+
+
 def test_kill_9_leaves_the_marker_or_a_prefix_of_this_run(tmp_path, previous):
     """The reference run rewrites its file while it goes (watched: the marker, then growing prefixes,
     then the complete file); runs killed at random times after they replaced the previous run's file
     leave either the marker or a prefix of the complete results, bit for bit, never the previous file.
-    (Before that point, while Python loads DOLFINx and the scene, the previous file is untouched.)"""
-    scene = write_scene(tmp_path, "long", t_end=6.0, output_every=4)  # 1200 steps, 301 records
-    digest = sha256(scene)
+    (Before that point, while Python loads DOLFINx and the scene, the previous file is untouched.)
+    The run is made 4x longer until it rewrites its file on the way (after each FLUSH_SECONDS = 1 s
+    of stepping: its 1200 steps took 0.46 s on a fast machine, and no rewrite was seen)."""
     out = tmp_path / "long.npz"
-
-    def start() -> tuple[subprocess.Popen, float]:
-        shutil.copyfile(previous, out)
-        before = os.stat(out).st_ino
-        proc = subprocess.Popen([sys.executable, "-m", "dolfmb", "run", str(scene), "-o", str(out), "--no-progress"],
-                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 60
-        while os.stat(out).st_ino == before:  # os.replace: a new inode
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "no marker within 60 s"
-            time.sleep(0.01)
-        return proc, time.monotonic()
-
-    proc, replaced = start()
-    seen = []
-    while proc.poll() is None:
-        try:
-            seen.append(load(out))
-        except FileNotFoundError:  # pragma: no cover - os.replace never leaves the path missing
-            pytest.fail("the results file was missing during the run")
-        time.sleep(0.1)
-    window = time.monotonic() - replaced
-    assert proc.returncode == 0, proc.stderr.read()
+    for stretch in (1, 4, 16):  # 1200, 4800, 19200 steps; 301 records each
+        scene = write_scene(tmp_path, "long", t_end=6.0 * stretch, output_every=4 * stretch)
+        digest = sha256(scene)
+        proc, replaced = start(scene, out, previous)
+        seen = []
+        while proc.poll() is None:
+            try:
+                seen.append(load(out))
+            except FileNotFoundError:  # pragma: no cover - os.replace never leaves the path missing
+                pytest.fail("the results file was missing during the run")
+            time.sleep(0.1)
+        window = time.monotonic() - replaced
+        assert proc.returncode == 0, proc.stderr.read()
+        partial = [s for s in seen if "t" in s and not bool(s["complete"])]
+        if partial:
+            break
     full = load(out)
     assert bool(full["complete"]) and str(full["scene_sha256"]) == digest and len(full["t"]) == 301
     assert seen[0].keys() == MARKER_KEYS and not bool(seen[0]["complete"])
-    partial = [s for s in seen if "t" in s and not bool(s["complete"])]
     assert partial, "no rewrite seen during the run"
     for s in seen:
         assert str(s["scene_sha256"]) == digest
@@ -226,7 +232,7 @@ def test_kill_9_leaves_the_marker_or_a_prefix_of_this_run(tmp_path, previous):
     seed = rng.randrange(2**32)
     rng.seed(seed)
     for k in range(3):  # one kill in each third of the time from the marker to the end
-        proc, replaced = start()
+        proc, replaced = start(scene, out, previous)
         delay = (k + rng.random()) / 3 * window
         time.sleep(max(0.0, replaced + delay - time.monotonic()))
         proc.kill()
