@@ -12,7 +12,8 @@ needs to go on exactly as if it had not stopped:
   ``""`` for a run started from Python);
 * the integrator (:meth:`dolfmb.integrate.Integrator.continuation`):
   ``time`` (s), ``step``, ``jacobian_calls``, ``jacobian_time`` (s),
-  ``jacobian_shift`` (1/s) and the monolithic vectors ``state``,
+  ``jacobian_shift`` (1/s), ``tip_backoff`` and ``tip_wait`` (steps; 0 when
+  absent, as in checkpoints written before them) and the monolithic vectors ``state``,
   ``jacobian_state``, ``jacobian_rate`` and (generalized-alpha)
   ``alpha_rate`` as ``<vector>_<block>`` for the blocks ``fq``, ``fw``,
   ``gq``, ``gw``, in an order that does not depend on the number of MPI

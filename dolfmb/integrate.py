@@ -53,6 +53,14 @@ JACOBIAN_LAG = 20
 #: 10.0 -> 8.3 iterations (27 -> 22 ms), 3 bodies unchanged (5.1 iterations, +0.1 residual
 #: evaluations per step); with 0.25 instead: 3 bodies +0.6 residual evaluations per step.
 TIP_CORRECTION_RATIO = 0.5
+#: A step's first tip correction pays for its residual evaluation if it shrinks the residual norm by
+#: this factor at least (the residual after it against the one it corrected); else there is none for
+#: the rest of the step nor in the next 1, 2, 4, ... TIP_CORRECTION_BACKOFF steps (doubling while the
+#: first ones do not pay, reset when one does). Where the stale part of the Jacobian is not
+#: on the tips (the planar two-link arm of benchmarks/peer_exudyn.py: the residual after a correction
+#: is 0.99-1.0 of the one before, on the chains of step_cost.py ~0.03) it then costs ~nothing.
+TIP_CORRECTION_GAIN = 0.9
+TIP_CORRECTION_BACKOFF = 64
 
 
 class SolverError(RuntimeError):
@@ -409,6 +417,10 @@ class Integrator:
         self._tip_residual = self.x.duplicate() if self._tips_on else None  # F(X - Y)
         self._last_update_norm: float | None = None  # this step's previous scaled update norm
         self._correcting_tips = False  # this step's updates are followed by the tip correction
+        self._tips_off = False  # a correction of this step did not pay (or a backoff): none in this step
+        self._tip_fnorm: float | None = None  # the residual norm before the step's first correction
+        self._tip_corrected_in_step = False
+        self._tip_backoff = self._tip_wait = 0  # steps: TIP_CORRECTION_BACKOFF (continuation() keeps them)
         #: tip corrections so far (each one residual evaluation, counted in residual_evaluations too)
         self.tip_corrections: int = 0
         direct_solver(snes.getKSP(), scene, comm)
@@ -558,7 +570,14 @@ class Integrator:
             return
         norm = self._precheck_norm if applies else self._scaled_update_norm(Y)
         previous, self._last_update_norm = self._last_update_norm, norm
-        if previous is not None and norm > TIP_CORRECTION_RATIO * previous:
+        if self._tip_fnorm is not None:  # the step's first correction: did it shrink the residual enough?
+            paid = self.ts.getSNES().getFunctionNorm() <= TIP_CORRECTION_GAIN * self._tip_fnorm
+            if not paid:
+                self._correcting_tips, self._tips_off = False, True
+            self._tip_backoff = 0 if paid else min(max(2 * self._tip_backoff, 1), TIP_CORRECTION_BACKOFF)
+            self._tip_wait = self._tip_backoff
+            self._tip_fnorm = None
+        elif previous is not None and norm > TIP_CORRECTION_RATIO * previous and not self._tips_off:
             self._correcting_tips = True
         if self._correcting_tips and self._tip_block_ok:
             self._correct_tips(X, Y)
@@ -572,6 +591,9 @@ class Integrator:
         X.copy(self._tip_point)
         self._tip_point.axpy(-1.0, Y)
         self.ts.getSNES().computeFunction(self._tip_point, self._tip_residual)
+        if not self._tip_corrected_in_step:  # the step's first: judged at the next iteration
+            self._tip_fnorm = self._tip_residual.norm()
+        self._tip_corrected_in_step = True
         self.tip_corrections += 1
         if self._tip_dofs.size:
             move = scipy.linalg.lu_solve(self._tip_lu, self._tip_residual.getValues(self._tip_dofs),
@@ -675,7 +697,10 @@ class Integrator:
         ts.setTimeStep(self.solver.dt)
         self._failure, self._nonfinite_time = None, None
         self._precheck_norm = self._last_update_norm = None
-        self._correcting_tips = False
+        self._correcting_tips = self._tip_corrected_in_step = False
+        self._tips_off = self._tip_wait > 0  # backing off
+        self._tip_wait = max(self._tip_wait - 1, 0)
+        self._tip_fnorm = None
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -687,7 +712,8 @@ class Integrator:
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
             self.lag = 1
             self._precheck_norm = self._last_update_norm = None
-            self._correcting_tips = False
+            self._correcting_tips = self._tip_corrected_in_step = self._tips_off = False
+            self._tip_fnorm = None
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
@@ -739,7 +765,8 @@ class Integrator:
         phase), ``jacobian_time`` and ``jacobian_shift`` (1/s) of the last Jacobian assembly, and the
         monolithic vectors ``state``, ``jacobian_state``, ``jacobian_rate`` (where the Jacobian was
         assembled) and, for generalized-alpha, ``alpha_rate`` (V; PETSc vectors of this Integrator,
-        to be copied before the next step)."""
+        to be copied before the next step); ``tip_backoff`` and ``tip_wait`` (steps) of the tip
+        correction (:data:`TIP_CORRECTION_BACKOFF`)."""
         vectors = {"state": self.ts.getSolution(), "jacobian_state": self._jacobian_state,
                    "jacobian_rate": self._jacobian_rate}
         if self.alpha is not None:
@@ -747,13 +774,15 @@ class Integrator:
                 raise ValueError("generalized-alpha is continued only after its first step")
             vectors["alpha_rate"] = self._rate
         return {"time": self.ts.getTime(), "step": self.ts.getStepNumber(), "jacobian_calls": self._jacobian_calls,
-                "jacobian_time": self._jacobian_time, "jacobian_shift": self._jacobian_shift, "vectors": vectors}
+                "jacobian_time": self._jacobian_time, "jacobian_shift": self._jacobian_shift,
+                "tip_backoff": self._tip_backoff, "tip_wait": self._tip_wait, "vectors": vectors}
 
     def resume(self, time: float, step: int, jacobian_calls: int, jacobian_time: float, jacobian_shift: float,
-               vectors: dict) -> None:
+               vectors: dict, tip_backoff: int = 0, tip_wait: int = 0) -> None:
         """Continue from a :meth:`continuation` of another Integrator of the same scene (``vectors``:
         PETSc vectors of this Integrator's layout): the state, time and step, the lag's phase, the
-        Jacobian assembled again where that run assembled it (so the same LU factors), V."""
+        Jacobian assembled again where that run assembled it (so the same LU factors), V, the tip
+        correction's backoff."""
         vectors["state"].copy(self.x)
         self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         self.ts.setSolution(self.x)
@@ -763,6 +792,7 @@ class Integrator:
         if self.alpha is not None:
             self._rate = vectors["alpha_rate"].copy()
         self._jacobian_calls = jacobian_calls
+        self._tip_backoff, self._tip_wait = tip_backoff, tip_wait
         vectors["jacobian_state"].copy(self._jacobian_state)
         vectors["jacobian_rate"].copy(self._jacobian_rate)
         self._jacobian_time, self._jacobian_shift = jacobian_time, jacobian_shift

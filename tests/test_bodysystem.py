@@ -570,3 +570,42 @@ def test_tip_correction_same_solution_fewer_newton_iterations():
     assert corrections_off == 0 and corrections_on > 0
     assert newton_on <= 0.85 * newton_off
     assert difference <= 12 * 1e-9
+
+
+def test_tip_correction_backs_off_where_it_does_not_pay():
+    """The planar two-link arm of demos/two_link_arm.toml with generalized-alpha: its lagged Newton
+    goes stale in the fields' in-plane section rotation rates, not at the tip, so the tip correction
+    does not shrink the residual (measured: 1.00 of the residual before it, against ~0.03 on the tube
+    chains) and backs off (TIP_CORRECTION_BACKOFF): over 40 steps one correction (measured), the same
+    Newton iterations as without it, the same states to the Newton tolerance (in update scales, as in
+    test_tip_correction_same_solution_fewer_newton_iterations). The backoff is part of the
+    Integrator's continuation, so a resumed run backs off alike."""
+    import dataclasses
+
+    from dolfmb.integrate import Integrator
+    from dolfmb.scene import load_scene
+
+    runs = {}
+    for tip_correction in (False, True):
+        scene = load_scene(ROOT / "demos" / "two_link_arm.toml")
+        scene.solver = dataclasses.replace(scene.solver, method="alpha", t_end=0.08, tip_correction=tip_correction)
+        integrator = Integrator(BodySystem(scene, conservative=False))
+        for _ in range(40):
+            integrator.step()
+        runs[tip_correction] = (integrator.x.getArray() * integrator._update_weights.getArray(),
+                                integrator.newton_iterations_total, integrator.tip_corrections,
+                                integrator.continuation())
+        if tip_correction:
+            state = runs[True][3]
+            resumed = Integrator(BodySystem(scene, conservative=False))
+            resumed.resume(state["time"], state["step"], state["jacobian_calls"], state["jacobian_time"],
+                           state["jacobian_shift"], state["vectors"], state["tip_backoff"], state["tip_wait"])
+            assert (resumed._tip_backoff, resumed._tip_wait) == (state["tip_backoff"], state["tip_wait"])
+            resumed.destroy()
+        integrator.destroy()
+    (state_off, newton_off, corrections_off, _), (state_on, newton_on, corrections_on, kept) = runs[False], runs[True]
+    print(f"corrections {corrections_on}, backoff {kept['tip_backoff']}, Newton iterations {newton_off} -> "
+          f"{newton_on}, state difference {np.abs(state_on - state_off).max():.2g} update scales")
+    assert corrections_off == 0 and 1 <= corrections_on <= 2 and kept["tip_backoff"] >= 1
+    assert newton_on <= newton_off + 1
+    assert np.abs(state_on - state_off).max() <= 40 * 1e-9
