@@ -49,8 +49,8 @@ JACOBIAN_LAG = 20
 #: and coupled to the bending rates of the tips and hinges, so the lagged Jacobian goes stale there
 #: first (README, "Why the lagged Jacobian goes stale"). Measured on the chain of
 #: benchmarks/step_cost.py (generalized-alpha, dt = 1 ms): 20 bodies x 20 P2 cells 19.5 -> 10.1
-#: Newton iterations and 1.9 -> 0.5 Jacobians per step (412 -> 127 ms), 10 bodies x 20 cells
-#: 10.0 -> 8.3 iterations (27 -> 22 ms), 3 bodies unchanged (5.1 iterations, +0.1 residual
+#: Newton iterations and 1.9 -> 0.5 Jacobians per step (436 -> 132 ms), 10 bodies x 20 cells
+#: 10.0 -> 7.9 iterations (27 -> 19 ms), 3 bodies unchanged (5.1 iterations, +0.1 residual
 #: evaluations per step); with 0.25 instead: 3 bodies +0.6 residual evaluations per step.
 TIP_CORRECTION_RATIO = 0.5
 #: A step's first tip correction pays for its residual evaluation if it shrinks the residual norm by
