@@ -416,10 +416,11 @@ class Integrator:
         self._tip_point = self.x.duplicate() if self._tips_on else None  # X - Y
         self._tip_residual = self.x.duplicate() if self._tips_on else None  # F(X - Y)
         self._last_update_norm: float | None = None  # this step's previous scaled update norm
-        self._correcting_tips = False  # this step's updates are followed by the tip correction
-        self._tips_off = False  # a correction of this step did not pay (or a backoff): none in this step
-        self._tip_fnorm: float | None = None  # the residual norm before the step's first correction
-        self._tip_corrected_in_step = False
+        # this step's tip correction: "watch" (none yet; it starts when an update shrinks slowly),
+        # "first" (started, its first correction to come), "judge" (the first one is judged at the next
+        # iteration), "on" (it paid: every update), "off" (it did not pay, or the steps back off)
+        self._tip_mode = "watch"
+        self._tip_fnorm = math.nan  # the residual norm before the step's first correction ("judge")
         self._tip_backoff = self._tip_wait = 0  # steps: TIP_CORRECTION_BACKOFF (continuation() keeps them)
         #: tip corrections so far (each one residual evaluation, counted in residual_evaluations too)
         self.tip_corrections: int = 0
@@ -570,16 +571,14 @@ class Integrator:
             return
         norm = self._precheck_norm if applies else self._scaled_update_norm(Y)
         previous, self._last_update_norm = self._last_update_norm, norm
-        if self._tip_fnorm is not None:  # the step's first correction: did it shrink the residual enough?
+        if self._tip_mode == "judge":  # did the step's first correction shrink the residual enough?
             paid = self.ts.getSNES().getFunctionNorm() <= TIP_CORRECTION_GAIN * self._tip_fnorm
-            if not paid:
-                self._correcting_tips, self._tips_off = False, True
+            self._tip_mode = "on" if paid else "off"
             self._tip_backoff = 0 if paid else min(max(2 * self._tip_backoff, 1), TIP_CORRECTION_BACKOFF)
             self._tip_wait = self._tip_backoff
-            self._tip_fnorm = None
-        elif previous is not None and norm > TIP_CORRECTION_RATIO * previous and not self._tips_off:
-            self._correcting_tips = True
-        if self._correcting_tips and self._tip_block_ok:
+        elif self._tip_mode == "watch" and previous is not None and norm > TIP_CORRECTION_RATIO * previous:
+            self._tip_mode = "first"
+        if self._tip_mode in ("first", "on") and self._tip_block_ok:
             self._correct_tips(X, Y)
             if applies:
                 self._precheck_norm = self._scaled_update_norm(Y)
@@ -591,9 +590,8 @@ class Integrator:
         X.copy(self._tip_point)
         self._tip_point.axpy(-1.0, Y)
         self.ts.getSNES().computeFunction(self._tip_point, self._tip_residual)
-        if not self._tip_corrected_in_step:  # the step's first: judged at the next iteration
-            self._tip_fnorm = self._tip_residual.norm()
-        self._tip_corrected_in_step = True
+        if self._tip_mode == "first":  # judged at the next iteration
+            self._tip_mode, self._tip_fnorm = "judge", self._tip_residual.norm()
         self.tip_corrections += 1
         if self._tip_dofs.size:
             move = scipy.linalg.lu_solve(self._tip_lu, self._tip_residual.getValues(self._tip_dofs),
@@ -696,11 +694,8 @@ class Integrator:
         ts.getSolution().copy(saved)
         ts.setTimeStep(self.solver.dt)
         self._failure, self._nonfinite_time = None, None
-        self._precheck_norm = self._last_update_norm = None
-        self._correcting_tips = self._tip_corrected_in_step = False
-        self._tips_off = self._tip_wait > 0  # backing off
+        self._start_attempt(backing_off=self._tip_wait > 0)
         self._tip_wait = max(self._tip_wait - 1, 0)
-        self._tip_fnorm = None
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -711,9 +706,7 @@ class Integrator:
             ts.setTime(t0)
             ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
             self.lag = 1
-            self._precheck_norm = self._last_update_norm = None
-            self._correcting_tips = self._tip_corrected_in_step = self._tips_off = False
-            self._tip_fnorm = None
+            self._start_attempt(backing_off=False)
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
@@ -738,6 +731,12 @@ class Integrator:
         if self.alpha is not None:
             self._advance_rate(X)
         return t
+
+    def _start_attempt(self, backing_off: bool) -> None:
+        """Reset the per-step state of Newton's pre-check before an attempt at a step: no kept update
+        norm, the tip correction watching (or off while it backs off)."""
+        self._precheck_norm = self._last_update_norm = None
+        self._tip_mode = "off" if backing_off else "watch"
 
     def _advance_rate(self, X) -> None:
         """V1 = (X1 - X0)/(gamma dt) + (1 - 1/gamma) V0 after a step of generalized-alpha (TSALPHA's

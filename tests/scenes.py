@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 from dolfmb.laws import TimeLaw
 from dolfmb.expressions import parse_expression
 from dolfmb.scene import Base, DistributedLoad, FlexibleBody, Joint, Model, RigidBody, Scene, Solver
@@ -122,23 +120,6 @@ def four_link_arm(dt: float, t_end: float, method: str = "alpha") -> Scene:
     scene.hinges = scene.hinges + [Joint(kind="universal", axes=((0, 0, 1), (0, 1, 0)), angles=(0.2, -0.1)),
                                    Joint(kind="revolute", axes=((0, 1, 0),), angles=(0.2,))]
     return scene
-
-
-def tube_chain(n: int, cells: int, dt: float, t_end: float) -> Scene:
-    """A chain of ``n`` aluminium tubes (25 mm x 2 mm, 1 m; the chain of benchmarks/step_cost.py) on a
-    revolute base about z and revolute hinges about y, z, y, ...: rigid rates 0.5 rad/s at the base
-    and +-0.3 rad/s at the hinges (alternating about each axis), elastic velocities in u_y and u_z;
-    generalized-alpha, exact tip frames. Its light tip torsion makes the lagged Newton matrix go stale."""
-    outer, inner = 0.025, 0.021
-    section = dict(A=math.pi / 4 * (outer**2 - inner**2), Iy=math.pi / 64 * (outer**4 - inner**4),
-                   Iz=math.pi / 64 * (outer**4 - inner**4), J=math.pi / 32 * (outer**4 - inner**4), ky=0.5, kz=0.5)
-    bodies = [FlexibleBody(name=f"tube{k + 1}", length=1.0, cells=cells, degree=2, rho=2700.0, E=70e9, G=26e9,
-                           initial_velocity=(0.02, 0.02, 0.0, 0.0, 0.0), **section) for k in range(n)]
-    axes = ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-    hinges = [Joint(kind="revolute", axes=(axes[k % 2],), rates=(0.3 * (-1) ** (k + k // 2),)) for k in range(n - 1)]
-    base = Base(kind="revolute", joint=Joint(kind="revolute", axes=((0.0, 0.0, 1.0),), rates=(0.5,)))
-    return Scene(name=f"tube chain of {n}", base=base, bodies=bodies, hinges=hinges,
-                 solver=Solver(t_end=t_end, dt=dt))
 
 
 def free_tree(dt: float, t_end: float, method: str = "midpoint", E: float = 1e9, cells: int = 2,

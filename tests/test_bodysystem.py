@@ -537,12 +537,13 @@ def test_body_local_run_under_mpirun_equals_serial(tmp_path):
 
 
 def _tube_chain_run(tip_correction: bool, steps: int = 12):
-    """``steps`` steps of the ten-tube chain of tests/scenes.py (4 P2 cells per tube): the final state
-    (monolithic vector) in units of Newton's update scales (dolfmb.integrate.update_scales), Newton
-    iterations and tip corrections."""
+    """``steps`` steps of the chain of ten tubes of benchmarks/step_cost.py (4 P2 cells per tube, exact
+    tip frames, generalized-alpha, dt = 1 ms): the final state (monolithic vector) in units of Newton's
+    update scales (dolfmb.integrate.update_scales), Newton iterations and tip corrections."""
+    from benchmarks.step_cost import chain_scene
     from dolfmb.integrate import Integrator
 
-    scene = scenes.tube_chain(10, 4, 1e-3, steps * 1e-3)
+    scene = chain_scene(10, 4, 2, t_end=steps * 1e-3)
     scene.solver.tip_correction = tip_correction
     integrator = Integrator(BodySystem(scene, conservative=False))
     try:
@@ -576,9 +577,12 @@ def test_tip_correction_backs_off_where_it_does_not_pay():
     """The planar two-link arm of demos/two_link_arm.toml with generalized-alpha: its lagged Newton
     goes stale in the fields' in-plane section rotation rates, not at the tip, so the tip correction
     does not shrink the residual (measured: 1.00 of the residual before it, against ~0.03 on the tube
-    chains) and backs off (TIP_CORRECTION_BACKOFF): over 40 steps one correction (measured), the same
-    Newton iterations as without it, the same states to the Newton tolerance (in update scales, as in
-    test_tip_correction_same_solution_fewer_newton_iterations). The backoff is part of the
+    chains) and backs off (TIP_CORRECTION_BACKOFF): a step's first correction at most in steps 1, 3,
+    6, 11, 20, 37 (waits of 1, 2, 4, 8, 16 steps), so at most 6 corrections over 40 steps (measured:
+    1; without the backoff 6 per step); the Newton iterations of the run without it, up to one (a
+    correction that did not pay still moved its iterate, which can end that step's Newton one
+    iteration later; measured: the same); the same states to the Newton tolerance (in update scales,
+    as in test_tip_correction_same_solution_fewer_newton_iterations). The backoff is part of the
     Integrator's continuation, so a resumed run backs off alike."""
     import dataclasses
 
@@ -606,6 +610,6 @@ def test_tip_correction_backs_off_where_it_does_not_pay():
     (state_off, newton_off, corrections_off, _), (state_on, newton_on, corrections_on, kept) = runs[False], runs[True]
     print(f"corrections {corrections_on}, backoff {kept['tip_backoff']}, Newton iterations {newton_off} -> "
           f"{newton_on}, state difference {np.abs(state_on - state_off).max():.2g} update scales")
-    assert corrections_off == 0 and 1 <= corrections_on <= 2 and kept["tip_backoff"] >= 1
+    assert corrections_off == 0 and 1 <= corrections_on <= 6 and kept["tip_backoff"] >= 1
     assert newton_on <= newton_off + 1
     assert np.abs(state_on - state_off).max() <= 40 * 1e-9
