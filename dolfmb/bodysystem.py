@@ -814,14 +814,17 @@ class BodySystem:
             if not block.empty():
                 self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
         # the FE x FE blocks DOLFINx assembles into the monolithic Jacobian; a zero diagonal block still
-        # carries the Dirichlet diagonal (and names the spaces)
+        # carries the Dirichlet diagonal (and names the spaces). The globals' zero blocks integrate over no
+        # cell: over every cell, each would add a dense nq x nq (nw x nw) block per cell for nothing (at 30
+        # bodies x 20 cells, 2 x 30 ms of a 0.57 s Jacobian); their values come from :meth:`jacobian_blocks`
         fe = {(i, j): self.jacobian_forms.get((row, col)) for i, row in enumerate(("field_kinematics", "field_dynamics"))
               for j, col in enumerate(("fq", "fw"))}
         self._fe_forms = [[fe.get((i, j)) for j in range(4)] for i in range(4)]
         zero = fem.Constant(self.bm.mesh, 0.0)  # a literal zero would drop the form
-        dx = ufl.dx(domain=self.bm.mesh)
+        no_cells = ufl.Measure("dx", domain=self.bm.mesh, subdomain_data=[(1, np.zeros(0, dtype=np.int32))])(1)
         for i, V in enumerate(self.spaces):
             if self._fe_forms[i][i] is None:
+                dx = ufl.dx(domain=self.bm.mesh) if i < 2 else no_cells
                 self._fe_forms[i][i] = fem.form(zero * ufl.TestFunction(V)[0] * ufl.TrialFunction(V)[0] * dx,
                                                 jit_options=JACOBIAN_JIT_OPTIONS)
 
