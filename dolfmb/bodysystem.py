@@ -70,8 +70,11 @@ from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
 from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
 
-#: Complex-step columns of the Jacobian evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
+#: Complex-step columns of the Jacobian's speeds evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
+#: Complex-step columns of the coordinates in one batch: their sweeps carry the speeds alone (no ``T``),
+#: memory ~N x COORDINATE_CHUNK x 12 x 12.
+COORDINATE_CHUNK = 256
 #: The body-local Jacobian forms are few and the same for any number of bodies: compiled with the
 #: residual forms' flags (``DOLFMB_RESIDUAL_CFLAGS``, default ``-O2``), not the whole-chain system's
 #: ``-O0`` (README, "Body-local system (issue 8)": their assembly ~1.6x faster, the cold build ~1 s longer).
@@ -619,12 +622,13 @@ class BodySystem:
 
     def direct_force(self, frames: chain.Frames, w: np.ndarray) -> np.ndarray:
         """Generalized forces that need no resultant: hinge torques and dampers, base loads (27)."""
-        f = np.zeros(frames.s.shape[1:-1] + (self.layout.nw,), dtype=np.result_type(w, frames.T))
+        base_T = frames.records.base_T if frames.T is None else frames.T[0]
+        f = np.zeros(frames.s.shape[1:-1] + (self.layout.nw,), dtype=np.result_type(w, base_T))
         f[..., self._torque_rows] += self._torques
         index, damping = self._dampers
         f[..., index] -= damping * w[..., index]
         if self.base_load is not None:
-            f += chain.mv(chain.tr(frames.T[0]), self.base_load)
+            f += chain.mv(chain.tr(base_T), self.base_load)
         return f
 
     # --- kinematics, ports and resultants of a state ----------------------------------
@@ -636,18 +640,20 @@ class BodySystem:
                                   self.rates[2].x.array[:lay.nq], self.rates[3].x.array[:lay.nw])
         return tuple(v.copy() for v in self._global_views)
 
-    def kinematics(self, q, w, q_rate, w_rate, at: dict | None = None, ends_batched: bool = False) -> dict:
+    def kinematics(self, q, w, q_rate, w_rate, at: dict | None = None, ends_batched: bool = False,
+                   speeds_only: bool = False) -> dict:
         """The sweeps of a state (or of a batch of states, leading axes): ``"y"`` (for alpha with its
         rates); for the midpoint rule also ``"plus"`` and ``"minus"`` at ``y +- dt/2 ydot``. Values:
         (frames, q, w). ``at``: the kinematics of the same coordinates and coordinate rate (one
         state), of which only the speeds change (:func:`dolfmb.chain.respeed`). ``ends_batched``: the
         two ends in one batched sweep, their frames without the records that
-        :func:`dolfmb.chain.respeed` needs (the residual's kinematics, the Jacobian's coordinate columns)."""
+        :func:`dolfmb.chain.respeed` needs (the residual's kinematics). ``speeds_only``: sweeps without
+        ``T`` (:func:`dolfmb.chain.sweep`; many states: the Jacobian's coordinate columns), each end apart."""
         top = self.topology
 
         def sweep(key, qs, ws, data, **rates):
             if at is None:
-                return chain.sweep(top, qs, ws, data, **rates)
+                return chain.sweep(top, qs, ws, data, speeds_only=speeds_only, **rates)
             return chain.respeed(top, at[key][0], ws, rates.get("w_rate"))
 
         if not self.conservative:
@@ -656,7 +662,7 @@ class BodySystem:
             return {"y": (frames, q, w)}
         kin = {"y": (sweep("y", q, w, self.prescribed), q, w)}
         h = 0.5 * float(self.dt.value)
-        if ends_batched and at is None:  # one more leading axis: the two ends (before a batch of states)
+        if ends_batched and at is None and not speeds_only:  # one more leading axis: the two ends (before a batch of states)
             batch = np.broadcast_shapes(q.shape[:-1], w.shape[:-1], q_rate.shape[:-1], w_rate.shape[:-1])
             qs = np.stack([np.broadcast_to(q + sign * h * q_rate, batch + q.shape[-1:]) for sign in (1, -1)])
             ws = np.stack([np.broadcast_to(w + sign * h * w_rate, batch + w.shape[-1:]) for sign in (1, -1)])
@@ -720,6 +726,8 @@ class BodySystem:
         ``m_rate`` (alpha) or its values ``m_plus``, ``m_minus`` at ``y +- dt/2 ydot`` (midpoint), all
         (..., nw); ``ell`` = dL/dz (..., nz); ``f`` the generalized forces (..., nw) or None."""
         frames, q, w = kin["y"]
+        if frames.T is None:
+            return self._conjugates_by_pullback(kin, res, direct)
         out = {"m": self.speeds_conjugate(frames.T, res["momentum"])}
         if direct:
             out["m"] = out["m"] + self._rigid_momentum(frames.T, frames.s)
@@ -738,6 +746,46 @@ class BodySystem:
             out["m_rate"] = m_rate
         out["ell"] = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
         f = self.speeds_conjugate(frames.T, res["forcing"]) if "forcing" in res else None
+        if direct:
+            f = self.direct_force(frames, w) if f is None else f + self.direct_force(frames, w)
+        out["f"] = f
+        return out
+
+    def _conjugates_by_pullback(self, kin: dict, res: dict, direct: bool) -> dict:
+        """:meth:`_conjugates` of sweeps of the speeds alone (no ``T``: many states, the Jacobian's
+        coordinate columns): the same sums ``sum_b T_b^T r_b`` (and ``T_rate_b^T``) by the transposed
+        recursion :func:`dolfmb.chain.speeds_pullback`, O(N) per state."""
+        frames, q, w = kin["y"]
+        top, F, R = self.topology, self._flex, self._rig
+        rigid = direct and R.size
+
+        def cotangent(fr, resultant, rigid_speeds=None):  # (N, ..., 6): the flexible bodies' and M s
+            batch = chain.batch_shape(fr.s.shape[1:-1], resultant.shape[1:-1])
+            cot = np.zeros((len(self.scene.bodies),) + batch + (6,), dtype=np.result_type(fr.s, resultant))
+            cot[F] = chain._lift(resultant[F, ..., :6], len(batch), 1)
+            if rigid_speeds is not None:
+                cot[R] = np.einsum("nij,n...j->n...i", self._rigid_masses, rigid_speeds[R])
+            return cot
+
+        def tips(x, resultant):
+            return self._add_tips(x, resultant, self._tip["port_w"], self._tip["w"])
+
+        out = {"m": tips(chain.speeds_pullback(top, frames, w, cotangent(frames, res["momentum"], frames.s if rigid else None)),
+                         res["momentum"])}
+        if self.conservative:
+            for key in ("plus", "minus"):
+                fr, _, ws = kin[key]
+                r = res[f"momentum_{key}"]
+                out[f"m_{key}"] = tips(chain.speeds_pullback(top, fr, ws, cotangent(fr, r, fr.s if rigid else None)), r)
+        else:
+            r, r_rate = res["momentum"], res["momentum_rate"]
+            m_rate = chain.speeds_pullback(top, frames, w, cotangent(frames, r_rate, frames.s_rate if rigid else None),
+                                           cotangent(frames, r, frames.s if rigid else None))
+            out["m_rate"] = tips(m_rate, r_rate)
+        out["ell"] = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
+        f = None
+        if "forcing" in res:
+            f = tips(chain.speeds_pullback(top, frames, w, cotangent(frames, res["forcing"])), res["forcing"])
         if direct:
             f = self.direct_force(frames, w) if f is None else f + self.direct_force(frames, w)
         out["f"] = f
@@ -890,10 +938,13 @@ class BodySystem:
     def port_derivatives(self, kin: dict, q_rate, w_rate, shift: float):
         """d(port data)/d(gq, gw) + shift d/d(dgq/dt, dgw/dt), (N, P, nq + nw) per port function,
         and the columns of the global rows at fixed resultants: by complex step (exact to round-off: no
-        subtraction), the columns in batched evaluations of :data:`COLUMN_CHUNK` at a time (a batched
-        sweep holds N x chunk x 6 x nw numbers), at the state's kinematics ``kin``. The speed columns
-        leave the coordinates as they are: in batches of their own (when that adds no batch) their
-        sweeps reuse the coordinates' part of ``kin`` (joints, tips, ``T``) and evaluate only the speeds."""
+        subtraction), the columns in batched evaluations, at the state's kinematics ``kin``. The
+        coordinate columns (:data:`COORDINATE_CHUNK` at a time) sweep the speeds alone, without ``T``, and
+        contract with :func:`dolfmb.chain.speeds_pullback` (O(N) per column, where carrying ``T`` and
+        ``T_rate`` through the complex step cost O(N^2) per column: 0.31 of a 0.46 s Jacobian at 30
+        bodies). The speed columns (:data:`COLUMN_CHUNK` at a time: a batch holds N x chunk x 6 x nw
+        numbers) leave the coordinates as they are: their sweeps reuse the coordinates' part of ``kin``
+        (joints, tips, ``T``) and evaluate only the speeds."""
         _, q, w = kin["y"]
         nq, nw = self.layout.nq, self.layout.nw
         n_columns = nq + nw
@@ -903,19 +954,16 @@ class BodySystem:
         N, P = len(self.scene.bodies), self.port.size
         columns = {name: np.zeros((N, P, n_columns)) for name in names}
         kinematic, dynamic = np.zeros((nq, n_columns)), np.zeros((nw, n_columns))
-        # the coordinate columns, then the speed columns, unless that takes more batches than all at once
-        parts = ((0, nq), (nq, n_columns))
-        if sum(-(-(stop - begin) // COLUMN_CHUNK) for begin, stop in parts) > -(-n_columns // COLUMN_CHUNK):
-            parts = ((0, n_columns),)
-        chunks = [slice(start, min(start + COLUMN_CHUNK, stop)) for begin, stop in parts
-                  for start in range(begin, stop, COLUMN_CHUNK)]
+        # the coordinate columns (sweeps of the speeds alone), then the speed columns (at the state's T)
+        chunks = ([slice(start, min(start + COORDINATE_CHUNK, nq)) for start in range(0, nq, COORDINATE_CHUNK)]
+                  + [slice(start, min(start + COLUMN_CHUNK, n_columns)) for start in range(nq, n_columns, COLUMN_CHUNK)])
         for chunk in chunks:
             e = _unit_rows(chunk, n_columns, 1j * h)  # one row per column of the Jacobian
             qc, wc = q + e[:, :nq], w + e[:, nq:]
             qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
             speeds = chunk.start >= nq
             batch = (self.kinematics(q, wc, q_rate, wrc, at=kin) if speeds
-                     else self.kinematics(qc, wc, qrc, wrc, ends_batched=True))
+                     else self.kinematics(qc, wc, qrc, wrc, speeds_only=True))
             frames = batch["y"][0]
             rows = {"port": self._port_rows(frames, qc, wc)}
             if self.conservative:

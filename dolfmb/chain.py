@@ -593,6 +593,7 @@ class _LinkPlan:
     Sq: np.ndarray  # (f, 6, nq) its tip selection (u, psi) in q
     Sw: np.ndarray  # (f, 6, nw) in w
     tip_index: np.ndarray  # (f, 6): q index of each tip component (0 where absent)
+    tip_w_index: np.ndarray  # (f, 6): w index of each tip component (0 where absent)
     tip_present: np.ndarray  # (f, 6): 1.0 where the component is present
     tip_length: np.ndarray  # (f, 3): (l, 0, 0)
     rigid: np.ndarray  # link indices whose parent is rigid
@@ -618,13 +619,14 @@ def _link_plan(top: "Topology") -> _LinkPlan | None:
         Sq = np.array([top.tip_select[parent[k]][0] for k in flexible]).reshape(-1, 6, top.nq)
         Sw = np.array([top.tip_select[parent[k]][1] for k in flexible]).reshape(-1, 6, top.nw)
         index = np.array([top.tip_q[parent[k]] for k in flexible], dtype=int).reshape(-1, 6)
+        w_index = np.array([top.tip_w[parent[k]] for k in flexible], dtype=int).reshape(-1, 6)
         Sw_all = np.zeros((body.size, 6, top.nw))
         Sw_all[flexible] = Sw
         length = np.zeros((flexible.size, 3))
         length[:, 0] = top.length[parent[flexible]]
         plan = top.__dict__["_link_plan"] = _LinkPlan(
             body, parent, _joint_plan(top, [top.joints[i] for i in body]), flexible, Sq, Sw,
-            np.maximum(index, 0), (index >= 0).astype(float), length, rigid,
+            np.maximum(index, 0), np.maximum(w_index, 0), (index >= 0).astype(float), length, rigid,
             np.array([top.mount[body[k]] for k in rigid]).reshape(-1, 3), Sw_all,
             list(zip(body.tolist(), parent.tolist())))
     return plan
@@ -641,7 +643,9 @@ class _Links:
     and the driven base's speeds ``extra``, ``extra_rate`` at once, as the columns of one array per body
     ``S = [[T, extra], [T_rate, extra_rate]]`` (12, nw + 1), by one product per link ``S_i = B_i S_p + W_i``:
     ``B = [[X, 0], [X_rate, X]]``, ``W = [[Y, 0], [Y_rate, 0]]`` (without a rate the top rows alone);
-    ``X`` is a view of ``B``."""
+    ``X`` is a view of ``B``. Without ``W`` (a sweep of the speeds alone, :func:`sweep`'s
+    ``speeds_only``) the rates of the pieces of ``Y`` are kept instead: :func:`_link_speeds` gives
+    ``Y w`` and ``Y_rate w + Y w_rate`` from them, :func:`speeds_pullback` the transposes."""
 
     plan: _LinkPlan
     joints: _Joints
@@ -651,11 +655,15 @@ class _Links:
     tip: TipRotation | None  # exact frames: the flexible parents' tip rotations (f, ...)
     X: np.ndarray  # (m, ..., 6, 6), a view of B
     B: np.ndarray  # (m, ..., 12, 12) with a coordinate rate, else (m, ..., 6, 6)
-    W: np.ndarray  # (m, ..., 12 or 6, nw + 1)
+    W: np.ndarray | None  # (m, ..., 12 or 6, nw + 1); None without the matrices
+    Cs_rate: np.ndarray | None = None  # with a coordinate rate: dC*/dt (m, ..., 3, 3)
+    J_rate: np.ndarray | None = None  # exact frames with a rate: dJ/dt of the flexible parents' tips (f, ...)
+    Tw_rate: np.ndarray | float = 0.0  # d Tw/dt of the joints (universal), else 0
 
 
-def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> _Links | None:
-    """The links' joints, tip frames and transfers at ``q`` (and their rates along ``z_rate``)."""
+def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype, matrices: bool = True) -> _Links | None:
+    """The links' joints, tip frames and transfers at ``q`` (and their rates along ``z_rate``); without
+    ``matrices`` not ``W`` (``Y`` and ``Y_rate``: (m, ..., 6, nw) each), only the pieces of their products."""
     plan = _link_plan(top)
     if plan is None:
         return None
@@ -671,30 +679,38 @@ def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> 
         Spsi = plan.Sw[:, 3:].reshape((-1,) + ones + (3, top.nw))
         if top.exact:
             tip = TipRotation.of(psi)
-            tip_E, tip_JS = tip.E, tip.J @ Spsi  # Omega_e(l) = J dpsi/dt
+            tip_E = tip.E
+            tip_JS = tip.J @ Spsi if matrices else None  # Omega_e(l) = J dpsi/dt
         else:
             tip_E, tip_JS = I3 - hat(psi), Spsi
+    JS = None
     if plan.all_flexible:
         E, offset, JS = tip_E, tip_offset, tip_JS
     else:
         E = np.array(np.broadcast_to(I3, (m,) + batch + (3, 3)), dtype=dtype)
         offset = np.empty((m,) + batch + (3,), dtype=dtype)
         offset[plan.rigid] = plan.rigid_offset.reshape((-1,) + ones + (3,))
-        JS = np.zeros((m,) + batch + (3, top.nw), dtype=dtype)  # d Omega_e(l)/dw (the tip's rate)
+        if matrices:
+            JS = np.zeros((m,) + batch + (3, top.nw), dtype=dtype)  # d Omega_e(l)/dw (the tip's rate)
         if f.size:
-            E[f], offset[f], JS[f] = tip_E, tip_offset, tip_JS
+            E[f], offset[f] = tip_E, tip_offset
+            if matrices:
+                JS[f] = tip_JS
     Cs = joints.C @ E
     # the sweep's stacked transfer (:class:`_Links`): X, Y (and X_rate, Y_rate) are its blocks
     width = 6 if z_rate is None else 12
     B = np.zeros(Cs.shape[:-2] + (width, width), dtype=dtype)
-    W = np.zeros(Cs.shape[:-2] + (width, top.nw + 1), dtype=dtype)
-    X, Y = B[..., :6, :6], W[..., :6, :-1]
+    X = B[..., :6, :6]
     X[..., :3, :3] = X[..., 3:, 3:] = Cs
     K_offset = hat(offset)
     X[..., :3, 3:] = -Cs @ K_offset
-    Su = plan.Sw_all[:, :3].reshape((m,) + ones + (3, top.nw))
-    Y[..., :3, :] = Cs @ Su
-    Y[..., 3:, :] = Cs @ JS + joints.Tw
+    W = Su = None
+    if matrices:
+        W = np.zeros(Cs.shape[:-2] + (width, top.nw + 1), dtype=dtype)
+        Y = W[..., :6, :-1]
+        Su = plan.Sw_all[:, :3].reshape((m,) + ones + (3, top.nw))
+        Y[..., :3, :] = Cs @ Su
+        Y[..., 3:, :] = Cs @ JS + joints.Tw
     links = _Links(plan, joints, E, Cs, offset, tip, X, B, W)
     if z_rate is None:
         return links
@@ -708,17 +724,22 @@ def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> 
         if top.exact:
             E_rate, J_rate = tip.rate(rates[..., 3:])
             Cs_rate[f] += joints.C[f] @ E_rate
-            dJS = np.zeros_like(JS)
-            dJS[f] = J_rate @ Spsi
-            dJS = Cs @ dJS
+            links.J_rate = J_rate
+            if matrices:
+                dJS = np.zeros_like(JS)
+                dJS[f] = J_rate @ Spsi
+                dJS = Cs @ dJS
         else:
             Cs_rate[f] -= joints.C[f] @ hat(rates[..., 3:])
+    links.Cs_rate, links.Tw_rate = Cs_rate, Tw_rate
     B[..., 6:, 6:] = X
-    X_rate, Y_rate = B[..., 6:, :6], W[..., 6:, :-1]
+    X_rate = B[..., 6:, :6]
     X_rate[..., :3, :3] = X_rate[..., 3:, 3:] = Cs_rate
     X_rate[..., :3, 3:] = -Cs_rate @ K_offset - Cs @ hat(offset_rate)
-    Y_rate[..., :3, :] = Cs_rate @ Su
-    Y_rate[..., 3:, :] = Cs_rate @ JS + dJS + Tw_rate
+    if matrices:
+        Y_rate = W[..., 6:, :-1]
+        Y_rate[..., :3, :] = Cs_rate @ Su
+        Y_rate[..., 3:, :] = Cs_rate @ JS + dJS + Tw_rate
     return links
 
 
@@ -736,6 +757,135 @@ class _Forward:
     psi_rate: np.ndarray | None = None
     extra: np.ndarray | None = None
     extra_rate: np.ndarray | None = None
+    base_T: np.ndarray | None = None  # a sweep of the speeds alone: T_1 (..., 6, nw), the base's
+    base_T_rate: np.ndarray | None = None  # and its rate, or None
+
+
+def _link_speeds(links: _Links, w: np.ndarray, w_rate: np.ndarray | None = None):
+    """``Y_i w`` of every link (m, ..., 6) and, with ``w_rate``, also ``Y_rate_i w + Y_i w_rate``, without
+    ``Y`` (:class:`_Links`): the parent's tip velocity ``v(l)`` and angular velocity ``Omega_e(l) = J
+    dpsi/dt`` and the joint's ``Tw w``, turned by ``C*`` (10, 13). ``w`` and ``w_rate`` (..., nw) carry
+    the links' batch."""
+    plan, joints, Cs = links.plan, links.joints, links.Cs
+    f = plan.flexible
+    present = plan.tip_present.reshape((-1,) + (1,) * (w.ndim - 1) + (6,))
+
+    def tip(x):  # (v, dpsi/dt)(l) of the flexible parents' tips (f, ..., 6)
+        return _first(x[..., plan.tip_w_index], 1) * present
+
+    dtype = np.result_type(Cs, w, *(() if w_rate is None else (w_rate,)))
+    out = np.zeros(Cs.shape[:-2] + (6,), dtype=dtype)
+    out[..., 3:] = mv(joints.Tw, w)
+    if f.size:
+        tip_w = tip(w)
+        omega = tip_w[..., 3:] if links.tip is None else mv(links.tip.J, tip_w[..., 3:])
+        out[f, ..., :3] = mv(Cs[f], tip_w[..., :3])
+        out[f, ..., 3:] += mv(Cs[f], omega)
+    if w_rate is None:
+        return out
+    rate = np.zeros_like(out)
+    rate[..., 3:] = mv(joints.Tw, w_rate)
+    if not np.isscalar(links.Tw_rate):
+        rate[..., 3:] += mv(links.Tw_rate, w)
+    if f.size:
+        tip_rate, Cs_rate = tip(w_rate), links.Cs_rate[f]
+        omega_rate = tip_rate[..., 3:]
+        if links.tip is not None:
+            omega_rate = mv(links.tip.J, omega_rate) + mv(links.J_rate, tip_w[..., 3:])
+        rate[f, ..., :3] = mv(Cs_rate, tip_w[..., :3]) + mv(Cs[f], tip_rate[..., :3])
+        rate[f, ..., 3:] += mv(Cs_rate, omega) + mv(Cs[f], omega_rate)
+    return out, rate
+
+
+def _speeds_sweep(top: "Topology", q, w, prescribed, q_rate, w_rate, prescribed_rate) -> "Frames":
+    """:func:`sweep` with ``speeds_only``: the frame speeds ``s_i`` (and ``s_rate_i``) by the recursion
+    of the vectors ``[s; s_rate]_i = B_i [s; s_rate]_p + [Y_i w; Y_rate_i w + Y_i w_rate]``
+    (:func:`_link_speeds`), O(N) per state, instead of the matrices ``T_i`` (6, nw), O(N^2) per state:
+    for many states at once (the Jacobian's complex-step columns of the coordinates). ``T`` and
+    ``T_rate`` are None but for the base's (in the records); contract with :func:`speeds_pullback`."""
+    n, nw = len(top.parent), top.nw
+    rates = q_rate is not None
+    batch = batch_shape(q.shape[:-1], w.shape[:-1], *(x.shape[:-1] for x in (q_rate, w_rate) if x is not None))
+    dt = np.result_type(q, w, float, *(x for x in (prescribed, q_rate, w_rate, prescribed_rate) if x is not None))
+    q, w = spread(q, batch + q.shape[-1:]), spread(w, batch + (nw,))
+    z_rate = None
+    if rates:
+        q_rate, w_rate = spread(q_rate, batch + q_rate.shape[-1:]), spread(w_rate, batch + (nw,))
+        z_rate = np.concatenate([q_rate, np.zeros(batch + (top.npert,))], axis=-1)
+    A = np.empty((n,) + batch + (3, 3), dtype=dt)
+    R = np.empty((n,) + batch + (3,), dtype=dt)
+    S0 = np.zeros((1,) + batch + (12 if rates else 6, nw + 1), dtype=dt)  # the base's, as in sweep
+    T0, extra0 = S0[..., :6, :nw], S0[..., :6, nw]
+    T0_rate, extra0_rate = (S0[..., 6:, :nw], S0[..., 6:, nw]) if rates else (None, np.zeros((1,) + batch + (6,), dtype=dt))
+    base = _base(top, q, prescribed, prescribed_rate, z_rate, A, R, T0, T0_rate, extra0, extra0_rate, dt)
+    V = np.zeros((n,) + batch + (12 if rates else 6,), dtype=dt)
+    V[0, ..., :6] = mv(T0[0], w) + extra0[0]
+    if rates:
+        V[0, ..., 6:] = mv(T0[0], w_rate) + mv(T0_rate[0], w) + extra0_rate[0]
+    links = _links(top, q, z_rate, dt, matrices=False)
+    if links is not None:
+        own = _link_speeds(links, w, w_rate) if rates else _link_speeds(links, w)
+        own = np.concatenate(own, axis=-1) if rates else own
+        B, Cs, offset = links.B, links.Cs, links.offset
+        for k, (i, p) in enumerate(links.plan.pairs):  # parents before children
+            V[i] = mv(B[k], V[p]) + own[k]
+            A[i] = Cs[k] @ A[p]
+            R[i] = R[p] + mv(tr(A[p]), offset[k])
+    record = _Forward(links, base, base_T=T0[0], base_T_rate=None if T0_rate is None else T0_rate[0])
+    return _framed(top, record, A, R, V[..., :6], None, None, V[..., 6:] if rates else None, w, len(batch))
+
+
+def speeds_pullback(top: "Topology", frames: "Frames", w: np.ndarray, cot_s: np.ndarray,
+                    cot_rate: np.ndarray | None = None) -> np.ndarray:
+    """``sum_i T_i^T cot_s_i`` (with ``cot_rate`` also ``+ T_rate_i^T cot_rate_i``) (..., nw) in O(N), for
+    a sweep of the speeds alone (:func:`sweep`'s ``speeds_only``, of which ``T`` is not formed): the
+    gradient in ``w`` of ``sum_i cot_s_i . s_i + cot_rate_i . s_rate_i`` at fixed ``w_rate``, by the
+    transposed recursion of :func:`_speeds_sweep` (``B_i^T`` from the children to the parents), then
+    each link's ``Y_i^T``, ``Y_rate_i^T`` (:func:`_link_speeds`) and the base's ``T_1^T``, ``T_rate_1^T``.
+    The speeds' part of :func:`pullback` (which has no rates); cotangents (N, ..., 6)."""
+    n = len(top.parent)
+    forward = frames.records
+    links = forward.links
+    rates = cot_rate is not None
+    batch = batch_shape(frames.s.shape[1:-1], cot_s.shape[1:-1], w.shape[:-1],
+                        *((cot_rate.shape[1:-1],) if rates else ()))
+    nb = len(batch)
+    dtype = np.result_type(frames.s, w, cot_s, *((cot_rate,) if rates else ()))
+    Sb = np.zeros((n,) + batch + (12 if rates else 6,), dtype=dtype)
+    Sb[..., :6] = _lift(cot_s, nb, 1)
+    if rates:
+        Sb[..., 6:] = _lift(cot_rate, nb, 1)
+    w_bar = np.zeros(batch + (top.nw,), dtype=dtype)
+    if links is not None:
+        plan = links.plan
+        B = links.B if rates else links.X
+        for k in reversed(range(plan.body.size)):  # children before parents
+            i, p = plan.pairs[k]
+            Sb[p] += mv(B[k].mT, Sb[i])
+        body, f = plan.body, plan.flexible
+        Cs, joints = links.Cs, links.joints
+        Vi, Wi = Sb[body, ..., :3], Sb[body, ..., 3:6]
+        a_bar, b_bar = mv(Cs.mT, Vi), mv(Cs.mT, Wi)  # on C* v(l) and on C* Omega_e(l) (and the joint's)
+        w_bar += _link_sum(Wi, joints.Tw)
+        omega_rate_bar = None
+        if rates:
+            Ui, Uw = Sb[body, ..., 6:9], Sb[body, ..., 9:]
+            a_bar = a_bar + mv(links.Cs_rate.mT, Ui)
+            b_bar = b_bar + mv(links.Cs_rate.mT, Uw)
+            if not np.isscalar(links.Tw_rate):
+                w_bar += _link_sum(Uw, links.Tw_rate)
+            omega_rate_bar = mv(Cs[f].mT, Uw[f])  # on C* dOmega_e(l)/dt = C* (J_rate dpsi/dt + J d2psi/dt2)
+        if f.size:
+            rate_bar = b_bar[f]
+            if links.tip is not None:
+                rate_bar = mv(links.tip.J.mT, rate_bar)
+                if rates:
+                    rate_bar = rate_bar + mv(links.J_rate.mT, omega_rate_bar)
+            w_bar += _link_sum(np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
+    w_bar += np.einsum("...ij,...i->...j", forward.base_T, Sb[0, ..., :6])
+    if rates:
+        w_bar += np.einsum("...ij,...i->...j", forward.base_T_rate, Sb[0, ..., 6:])
+    return w_bar
 
 
 def _tip(top: Topology, p: int, q: np.ndarray) -> np.ndarray:
@@ -745,7 +895,7 @@ def _tip(top: Topology, p: int, q: np.ndarray) -> np.ndarray:
 
 def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | None = None,
           derivatives: bool = False, q_rate: np.ndarray | None = None, w_rate: np.ndarray | None = None,
-          prescribed_rate: np.ndarray | None = None) -> Frames:
+          prescribed_rate: np.ndarray | None = None, speeds_only: bool = False) -> Frames:
     """Forward recursion (3, 7, 10, 13, 62) at coordinates ``q`` and speeds ``w``.
 
     ``prescribed`` is the driven base motion ``(V_o1, omega_1, C_1 (9), R_o1)``
@@ -763,7 +913,14 @@ def sweep(top: Topology, q: np.ndarray, w: np.ndarray, prescribed: np.ndarray | 
     What does not depend on the parents' motion (joints, tip frames, the 6 x 6 transfers X_i and
     Y_i of :class:`_Links`) is computed for all links at once; the recursion itself is
     ``T_i = X_i T_p + Y_i``, ``A_i = C*_i A_p``, ``R_oi = R_op + A_p^T offset_i`` and their rates.
+
+    With ``speeds_only`` not ``T`` and ``T_rate`` (None), only the speeds and their rates, in O(N) per
+    state (:func:`_speeds_sweep`; not with ``derivatives``).
     """
+    if speeds_only:
+        if derivatives:
+            raise ValueError("sweep: speeds_only=True has no derivatives")
+        return _speeds_sweep(top, q, w, prescribed, q_rate, w_rate, prescribed_rate)
     n, nw = len(top.parent), top.nw
     rates = q_rate is not None
     # the coordinates' batch (joints, tips, A, R, T) and the whole batch (the speeds)
@@ -815,7 +972,6 @@ def respeed(top: Topology, frames: Frames, w: np.ndarray, w_rate: np.ndarray | N
 def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_rate: np.ndarray | None) -> Frames:
     """The speeds' part of a sweep: ``s``, ``s_rate`` and the pullback's records from the coordinates'
     part; the coordinates' arrays get singleton axes for a batch of the speeds alone."""
-    links, nw = record.links, top.nw
     batch = batch_shape(A.shape[1:-2], w.shape[:-1], *((w_rate.shape[:-1],) if w_rate is not None else ()))
     nb = len(batch)
     A, R, T = _lift(A, nb, 2), _lift(R, nb, 1), _lift(T, nb, 2)
@@ -825,6 +981,13 @@ def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_r
         T_rate = _lift(T_rate, nb, 2)
         s_rate = (mv(T, w_rate) + mv(T_rate, w)
                   + _lift(record.extra_rate, nb, 1))
+    return _framed(top, record, A, R, s, T, T_rate, s_rate, w, nb)
+
+
+def _framed(top: Topology, record: _Forward, A, R, s, T, T_rate, s_rate, w: np.ndarray, nb: int) -> Frames:
+    """The :class:`Frames` of a sweep from its speeds ``s``, with the pullback's records (the parents'
+    tip motion of every link, for ``nb`` batch axes)."""
+    links, nw = record.links, top.nw
     a = b = psi_rate = None
     if links is not None:  # the parents' tip motion of every link, for the pullback (10, 13)
         plan = links.plan
@@ -837,7 +1000,8 @@ def _speeds(top: Topology, record: _Forward, A, R, T, T_rate, w: np.ndarray, w_r
             psi_rate = tip_w[plan.flexible, ..., 3:]
             b[plan.flexible] = sp[plan.flexible, ..., 3:] + mv(_lift(links.tip.J, nb, 2), psi_rate)
     return Frames(A, R, s, T, T_rate=T_rate, s_rate=s_rate,
-                  records=_Forward(links, record.base, a, b, psi_rate, record.extra, record.extra_rate))
+                  records=_Forward(links, record.base, a, b, psi_rate, record.extra, record.extra_rate,
+                                   record.base_T, record.base_T_rate))
 
 
 def _lift(x: np.ndarray, batch: int, tail: int) -> np.ndarray:
@@ -992,7 +1156,7 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
         Vi, Wi = Sb[body, ..., :3], Sb[body, ..., 3:]
         joints = links.joints
         a_bar, b_bar = mv(Cs.mT, Vi), mv(Cs.mT, Wi)
-        w_bar += np.einsum("m...ki,m...k->...i", _lift(joints.Tw, nb, 2), Wi)
+        w_bar += _link_sum(Wi, joints.Tw)
         Cs_bar = outer(Wi, _lift(forward.b, nb, 1)) + outer(Vi, _lift(forward.a, nb, 1))
         if positions:
             Cs_bar = Cs_bar + Ab[body] @ tr(_lift(A[parent], nb, 2))
@@ -1015,13 +1179,23 @@ def pullback(top: Topology, frames: Frames, w: np.ndarray, cot_s: np.ndarray, co
                 J = tr(_lift(tip.J, nb, 2))
                 psi_bar = -mv(J, _axial(tr(_lift(tip.E, nb, 2)) @ E_bar)) + tip.tangent_gradient(forward.psi_rate, b_bar[f])
                 rate_bar = mv(J, b_bar[f])
-            z_bar[..., :nq] += np.einsum("f...k,fkq->...q", np.concatenate([offset_bar, psi_bar], axis=-1), plan.Sq)
-            w_bar += np.einsum("f...k,fkw->...w", np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
+            z_bar[..., :nq] += _link_sum(np.concatenate([offset_bar, psi_bar], axis=-1), plan.Sq)
+            w_bar += _link_sum(np.concatenate([a_bar[f], rate_bar], axis=-1), plan.Sw)
     Ab0, Rb0 = (Ab[0], Rb[0]) if positions else (None, None)
     _base_pullback(top, w, forward.base, Sb[0, ..., :3], Sb[0, ..., 3:], Ab0, Rb0, w_bar, z_bar, nb)
     if subtrees:
         return w_bar, z_bar, Sb
     return (w_bar, z_bar, Sb[0]) if base else (w_bar, z_bar)
+
+
+def _link_sum(x: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """``sum_k S_k^T x_k`` over the links' (or tips') leading axis: ``x`` (k, ..., c) and ``S`` (k, [1, ...,]
+    c, n) -> (..., n); one matrix product where ``S`` is the same for the whole batch (a selection or a
+    joint's constant axes; ``np.einsum`` does not use BLAS here and costs ~10x more at 30 bodies)."""
+    if any(d != 1 for d in S.shape[1:-2]):  # S varies over the batch (a universal joint's Tw)
+        return np.einsum("k...c,k...cn->...n", x, S)
+    k, c, n = S.shape[0], S.shape[-2], S.shape[-1]
+    return np.moveaxis(x, 0, -2).reshape(x.shape[1:-1] + (k * c,)) @ S.reshape(k * c, n)
 
 
 def _axial(M: np.ndarray) -> np.ndarray:

@@ -165,6 +165,40 @@ def test_pullback_equals_the_contracted_derivatives(name, frames):
     assert np.max(np.abs(z_bar - z_expected)) <= 1e-13 * np.max(np.abs(z_expected))
 
 
+@pytest.mark.parametrize("rates", [True, False])
+@pytest.mark.parametrize("frames", FRAMES)
+@pytest.mark.parametrize("name", list(SCENES))
+def test_sweep_of_the_speeds_alone_equals_the_sweep(name, frames, rates):
+    """``speeds_only`` (the Jacobian's coordinate columns): the recursion of the vectors [s; s_rate]
+    gives the sweep's A, R, s and s_rate for each state of a complex batch, and :func:`speeds_pullback`
+    the contraction ``sum T^T a + T_rate^T b`` of the sweep's T and T_rate. The same algebra in another
+    order: round-off (measured <= 5e-16 of the scale; tolerance 1e-13)."""
+    from dolfmb.chain import speeds_pullback
+
+    scene = scene_with_frames(name, frames)
+    lay = build_layout(scene)
+    top = topology(scene, lay)
+    rng = np.random.default_rng(11)
+    n, batch = len(scene.bodies), 3
+    q, w, prescribed = random_globals(lay, rng)
+    q_rate, w_rate, prescribed_rate = random_globals(lay, rng)
+    qs, ws, q_rates, w_rates = (x + 1e-3j * rng.normal(size=(batch, x.size)) for x in (q, w, q_rate, w_rate))
+    data = dict(q_rate=q_rates, w_rate=w_rates, prescribed_rate=prescribed_rate) if rates else {}
+    full = sweep(top, qs, ws, prescribed, **data)
+    alone = sweep(top, qs, ws, prescribed, speeds_only=True, **data)
+    assert alone.T is None
+    pairs = [(alone.A, full.A), (alone.R, full.R), (alone.s, full.s)] + ([(alone.s_rate, full.s_rate)] if rates else [])
+    for got, expected in pairs:
+        assert got.shape == expected.shape
+        assert np.max(np.abs(got - expected)) <= 1e-13 * max(np.max(np.abs(expected)), 1.0)
+    a, b = rng.normal(size=(n, batch, 6)), rng.normal(size=(n, batch, 6))
+    expected = np.einsum("n...ij,n...i->...j", full.T, a)
+    if rates:
+        expected = expected + np.einsum("n...ij,n...i->...j", full.T_rate, b)
+    got = speeds_pullback(top, alone, ws, a, b if rates else None)
+    assert np.max(np.abs(got - expected)) <= 1e-13 * np.max(np.abs(expected))
+
+
 # ============================================================================ exact tip frames
 @pytest.mark.parametrize("size", [1e-4, 0.3, 2.0, 9.0])
 def test_tip_rotation_is_the_exponential_and_its_tangent_map(size):
