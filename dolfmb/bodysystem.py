@@ -548,20 +548,41 @@ class BodySystem:
         return out
 
     # --- the global rows: resultants through the chain -------------------------------
-    def speeds_conjugate(self, T: np.ndarray, resultant: np.ndarray, tips: bool = True) -> np.ndarray:
-        """``sum_b Tp_b^T r_b[sigma]`` over the flexible bodies, ``Tp_b = dsigma_b/dw`` (the frame speeds
-        ``T_b``, then the tip rates; with ``tips=False`` the constant tip rows are left out: the map of a
-        rate ``dT/dt``): a speed-conjugate resultant (N, ..., P) mapped to the global speeds (..., nw)."""
-        F = self._flex
-        out = np.einsum("n...ij,n...i->...j", T[F], resultant[F, ..., :6])
-        if tips:
-            tip = self._tip
-            out = self._add_tips(out, resultant, tip["port_w"], tip["w"])
-        return out
+    def speeds_conjugate(self, frames: chain.Frames, w: np.ndarray, cot: np.ndarray,
+                         cot_rate: np.ndarray | None = None) -> np.ndarray:
+        """``sum_b T_b^T cot_b`` (and ``+ T_rate_b^T cot_rate_b``) (..., nw) of cotangents (N, ..., 6) on the
+        frame speeds (:meth:`speed_cotangent`): by the sweep's ``T`` (one state), or for a sweep of the
+        speeds alone (no ``T``: many states, the Jacobian's coordinate columns) by the transposed
+        recursion :func:`dolfmb.chain.speeds_pullback`, O(N) per state."""
+        if frames.T is None:
+            return chain.speeds_pullback(self.topology, frames, w, cot, cot_rate)
+        out = np.einsum("n...ij,n...i->...j", frames.T, cot)
+        return out if cot_rate is None else out + np.einsum("n...ij,n...i->...j", frames.T_rate, cot_rate)
+
+    def speed_cotangent(self, resultant: np.ndarray, rigid_speeds: np.ndarray | None = None) -> np.ndarray:
+        """Cotangents on the frame speeds (N, ..., 6): a speed-conjugate resultant's (N, ..., P) of the flexible
+        bodies and, with ``rigid_speeds`` (N, ..., 6), the rigid bodies' momenta ``M_b s_b``
+        (forms.rigid_kinetic_energy)."""
+        F, R = self._flex, self._rig
+        batch = resultant.shape[1:-1]
+        if rigid_speeds is not None:
+            batch = chain.batch_shape(batch, rigid_speeds.shape[1:-1])
+        cot = np.zeros((len(self.scene.bodies),) + batch + (6,),
+                       dtype=np.result_type(resultant, *(() if rigid_speeds is None else (rigid_speeds,))))
+        cot[F] = chain._lift(resultant[F, ..., :6], len(batch), 1)  # over the speeds' batch
+        if rigid_speeds is not None:
+            cot[R] = np.einsum("nij,n...j->n...i", self._rigid_masses, rigid_speeds[R])
+        return cot
+
+    def _tip_speeds(self, x: np.ndarray, resultant: np.ndarray) -> np.ndarray:
+        """``x`` plus the tip rates' components of a speed-conjugate resultant (N, ..., P) at their speeds:
+        with :meth:`speeds_conjugate`, ``sum_b Tp_b^T r_b`` (:meth:`speed_map`)."""
+        return self._add_tips(x, resultant, self._tip["port_w"], self._tip["w"])
 
     def speed_map(self, T: np.ndarray, tips: bool = True) -> np.ndarray:
         """``Tp_b = dsigma_b/dw`` (N, ..., P, nw) of every body's port (zero for rigid bodies and the
-        components that are not speeds): ``speeds_conjugate(T, r, tips)`` is ``sum_b Tp_b^T r_b``."""
+        components that are not speeds): ``sum_b Tp_b^T r_b`` is :meth:`speeds_conjugate` of
+        :meth:`speed_cotangent` plus :meth:`_tip_speeds` (``tips=False``: without the tips, as for a rate)."""
         out = np.zeros(T.shape[:-2] + (self.port.size, T.shape[-1]), dtype=T.dtype)
         out[self._flex, ..., :6, :] = T[self._flex]
         if tips:
@@ -575,13 +596,6 @@ class BodySystem:
         out = out.astype(np.result_type(out, per_body), copy=False)
         out[..., rows] += chain._last(per_body[self._tip["body"], ..., ports])
         return out
-
-    def _rigid_momentum(self, T: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """``sum_b T_b^T M_b s_b`` of the rigid bodies (forms.rigid_kinetic_energy)."""
-        R = self._rig
-        if not R.size:
-            return np.zeros(T.shape[1:-2] + T.shape[-1:], dtype=T.dtype)
-        return np.einsum("n...ji,njk,n...k->...i", T[R], self._rigid_masses, s[R])
 
     def coordinate_gradient(self, frames: chain.Frames, lagrangian: np.ndarray, q: np.ndarray, w: np.ndarray,
                             direct: bool = True) -> np.ndarray:
@@ -716,7 +730,7 @@ class BodySystem:
     def global_dynamics(self, kin: dict, q_rate: np.ndarray, res: dict, direct: bool = True) -> np.ndarray:
         """Rows (57) of the speeds: ``d/dt (D^T m) + D_h^T m - D_q^T l_q - D_pi^T l_pi - D^T f``.
 
-        Linear in the resultants ``res`` (arrays (N, P) or (N, P, k) -> rows (nw,) or (nw, k)); with
+        Linear in the resultants ``res`` (arrays (N, P)); with
         ``direct`` the terms that need no resultant are added (rigid bodies, springs, hinge loads).
         """
         return self._speed_rows(kin, q_rate, self._conjugates(kin, res, direct))
@@ -726,66 +740,27 @@ class BodySystem:
         ``m_rate`` (alpha) or its values ``m_plus``, ``m_minus`` at ``y +- dt/2 ydot`` (midpoint), all
         (..., nw); ``ell`` = dL/dz (..., nz); ``f`` the generalized forces (..., nw) or None."""
         frames, q, w = kin["y"]
-        if frames.T is None:
-            return self._conjugates_by_pullback(kin, res, direct)
-        out = {"m": self.speeds_conjugate(frames.T, res["momentum"])}
-        if direct:
-            out["m"] = out["m"] + self._rigid_momentum(frames.T, frames.s)
-        if self.conservative:
-            for key in ("plus", "minus"):
-                fr = kin[key][0]
-                ms = self.speeds_conjugate(fr.T, res[f"momentum_{key}"])
-                out[f"m_{key}"] = ms + self._rigid_momentum(fr.T, fr.s) if direct else ms
-        else:
-            m_rate = (self.speeds_conjugate(frames.T_rate, res["momentum"], tips=False)
-                      + self.speeds_conjugate(frames.T, res["momentum_rate"]))
-            if direct and self._rig.size:
-                R, M = self._rig, self._rigid_masses
-                m_rate = (m_rate + np.einsum("n...ji,njk,n...k->...i", frames.T_rate[R], M, frames.s[R])
-                          + np.einsum("n...ji,njk,n...k->...i", frames.T[R], M, frames.s_rate[R]))
-            out["m_rate"] = m_rate
-        out["ell"] = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
-        f = self.speeds_conjugate(frames.T, res["forcing"]) if "forcing" in res else None
-        if direct:
-            f = self.direct_force(frames, w) if f is None else f + self.direct_force(frames, w)
-        out["f"] = f
-        return out
+        rigid = bool(direct and self._rig.size)  # the rigid bodies' momenta M s: no resultant
 
-    def _conjugates_by_pullback(self, kin: dict, res: dict, direct: bool) -> dict:
-        """:meth:`_conjugates` of sweeps of the speeds alone (no ``T``: many states, the Jacobian's
-        coordinate columns): the same sums ``sum_b T_b^T r_b`` (and ``T_rate_b^T``) by the transposed
-        recursion :func:`dolfmb.chain.speeds_pullback`, O(N) per state."""
-        frames, q, w = kin["y"]
-        top, F, R = self.topology, self._flex, self._rig
-        rigid = direct and R.size
+        def momentum(fr, ws, r, r_rate=None):  # sum_b Tp_b^T r_b (+ T_rate_b^T r_b + T_b^T r_rate_b)
+            if r_rate is None:
+                return self._tip_speeds(self.speeds_conjugate(fr, ws, self.speed_cotangent(r, fr.s if rigid else None)), r)
+            pulled = self.speeds_conjugate(fr, ws, self.speed_cotangent(r_rate, fr.s_rate if rigid else None),
+                                           self.speed_cotangent(r, fr.s if rigid else None))
+            return self._tip_speeds(pulled, r_rate)
 
-        def cotangent(fr, resultant, rigid_speeds=None):  # (N, ..., 6): the flexible bodies' and M s
-            batch = chain.batch_shape(fr.s.shape[1:-1], resultant.shape[1:-1])
-            cot = np.zeros((len(self.scene.bodies),) + batch + (6,), dtype=np.result_type(fr.s, resultant))
-            cot[F] = chain._lift(resultant[F, ..., :6], len(batch), 1)
-            if rigid_speeds is not None:
-                cot[R] = np.einsum("nij,n...j->n...i", self._rigid_masses, rigid_speeds[R])
-            return cot
-
-        def tips(x, resultant):
-            return self._add_tips(x, resultant, self._tip["port_w"], self._tip["w"])
-
-        out = {"m": tips(chain.speeds_pullback(top, frames, w, cotangent(frames, res["momentum"], frames.s if rigid else None)),
-                         res["momentum"])}
+        out = {"m": momentum(frames, w, res["momentum"])}
         if self.conservative:
             for key in ("plus", "minus"):
                 fr, _, ws = kin[key]
-                r = res[f"momentum_{key}"]
-                out[f"m_{key}"] = tips(chain.speeds_pullback(top, fr, ws, cotangent(fr, r, fr.s if rigid else None)), r)
+                out[f"m_{key}"] = momentum(fr, ws, res[f"momentum_{key}"])
         else:
-            r, r_rate = res["momentum"], res["momentum_rate"]
-            m_rate = chain.speeds_pullback(top, frames, w, cotangent(frames, r_rate, frames.s_rate if rigid else None),
-                                           cotangent(frames, r, frames.s if rigid else None))
-            out["m_rate"] = tips(m_rate, r_rate)
+            out["m_rate"] = momentum(frames, w, res["momentum"], res["momentum_rate"])
         out["ell"] = self.coordinate_gradient(frames, res["lagrangian"], q, w, direct)
         f = None
         if "forcing" in res:
-            f = tips(chain.speeds_pullback(top, frames, w, cotangent(frames, res["forcing"])), res["forcing"])
+            r = res["forcing"]
+            f = self._tip_speeds(self.speeds_conjugate(frames, w, self.speed_cotangent(r)), r)
         if direct:
             f = self.direct_force(frames, w) if f is None else f + self.direct_force(frames, w)
         out["f"] = f
