@@ -5,6 +5,14 @@ Systems Using Quasicoordinates": rigid motion in quasi-coordinates, the
 elastic motion of each Timoshenko body as a PDE discretised with FEniCSx.
 """
 
+import os
+
+# One BLAS thread per process unless the environment says otherwise. A process holds three OpenBLAS
+# copies (numpy's, scipy's and PETSc's), each with a pool of one thread per core; a pool that has just
+# worked spins on the cores the next one needs (README, "Speed", "One BLAS thread"). The variable is
+# read when a library loads: it acts on those loaded after dolfmb (import dolfmb first, as for PETSc).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 try:  # the PyPI wheel `dolfinx-solver-real` must load its PETSc before dolfinx
     import dolfinx_solver  # noqa: F401
 except ImportError:  # conda, Spack or Docker DOLFINx: nothing to do

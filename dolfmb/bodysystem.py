@@ -57,6 +57,7 @@ from dataclasses import dataclass
 
 import basix.ufl
 import numpy as np
+import scipy.sparse
 import ufl
 from dolfinx import cpp as _cpp
 from dolfinx import fem, la
@@ -117,6 +118,29 @@ class PortLayout:
     @property
     def size(self) -> int:
         return 10 + 2 * self.n_fields
+
+
+@dataclass
+class JacobianParts:
+    """The body-local Jacobian ``[[A, B], [C, G]]`` by its factors (:meth:`BodySystem.jacobian_parts`).
+
+    ``A = fe`` (the 2 x 2 FE blocks, sparse; ``None`` where zero), the borders ``B = fe_by_ports @
+    ports_by_globals`` (FE rows by the globals gq, gw) and ``C = rows_by_resultants @ resultants_by_fe``
+    (the global rows (57) by the FE dofs; zero in the kinematic rows), ``G = global_block``. Each body's
+    FE rows depend on the globals through its own port only: ``fe_by_ports[k]`` (FE rows of block k by
+    the N x ``port_width`` stacked port data, sparse, nonzero in the body's own columns) and
+    ``ports_by_globals`` (N ``port_width`` x (nq + nw), dense); and the global rows on its FE dofs through
+    its own resultants only: ``resultants_by_fe[k]`` (N x ``resultant_width`` by the FE dofs of block k,
+    sparse) and ``rows_by_resultants`` (nw x N ``resultant_width``). The borders are low rank per body."""
+
+    fe: list[list[object]]
+    fe_by_ports: list[object]
+    ports_by_globals: np.ndarray
+    rows_by_resultants: np.ndarray
+    resultants_by_fe: list[object]
+    global_block: np.ndarray
+    port_width: int
+    resultant_width: int
 
 
 def _dg0(msh, n: int) -> fem.FunctionSpace:
@@ -358,8 +382,6 @@ class BodySystem:
     def _cell_sum(self, all_ranks: bool = False):
         """(N, owned cells) sparse matrix summing cellwise values per body; with ``all_ranks``
         (N, all cells) over the global numbering of the cells (a DG0 dof is its cell)."""
-        import scipy.sparse
-
         n_owned = self.port_space.dofmap.index_map.size_local
         owners = self.body_of_cell[:n_owned]
         if all_ranks:
@@ -855,8 +877,6 @@ class BodySystem:
         """(N width) x (cells width) sparse matrix: per-body sums of cellwise vectors of ``width`` over
         this rank's owned cells (the rows of a DG0 test space), or with ``columns`` over all cells in
         the global numbering (the columns of a DG0 trial space); made once per width."""
-        import scipy.sparse
-
         if not hasattr(self, "_body_sums"):
             self._body_sums = {}
         key = (width, columns)
@@ -903,8 +923,6 @@ class BodySystem:
     def _matrix(self, key) -> object:
         """A Jacobian form assembled through PETSc (blocks of unequal block size), as scipy CSR: this
         rank's owned rows, global columns."""
-        import scipy.sparse
-
         A = self._assembled(key)
         indptr, indices, values = A.getValuesCSR()  # the owned rows, global columns
         return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()),
@@ -993,10 +1011,32 @@ class BodySystem:
         rows' columns of its local FE dofs (owned, then ghosts) and its cells' part of the global block;
         what every rank computes alike (the chain at fixed resultants) only on the globals' owner.
         """
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverged state: the residual reports it
-            return self._jacobian_blocks(shift, fe_blocks)
+        return self._blocks(self.jacobian_parts(shift, fe_blocks))
 
-    def _jacobian_blocks(self, shift: float, fe_blocks: bool) -> list[list[object]]:
+    def jacobian_parts(self, shift: float, fe_blocks: bool = False) -> JacobianParts:
+        """The Jacobian's factors (:class:`JacobianParts`), of which :meth:`jacobian_blocks` are the
+        products; the FE x FE blocks only with ``fe_blocks`` (serial)."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged state: the residual reports it
+            return self._jacobian_parts(shift, fe_blocks)
+
+    def _blocks(self, parts: JacobianParts, borders: bool = True) -> list[list[object]]:
+        nq = self.layout.nq
+        blocks = [[None] * 4 for _ in range(4)]
+        for row in range(2):
+            for col in range(2):
+                blocks[row][col] = parts.fe[row][col]
+            if borders and parts.fe_by_ports[row] is not None:
+                border = parts.fe_by_ports[row] @ parts.ports_by_globals
+                blocks[row][2], blocks[row][3] = border[:, :nq], border[:, nq:]
+        for col in range(2):
+            if borders and parts.resultants_by_fe[col] is not None:
+                by_field = parts.resultants_by_fe[col]  # sparse (N k P, global dofs)
+                blocks[3][col] = np.asarray((by_field.T @ parts.rows_by_resultants.T).T)[:, self._field_columns(col)]
+        blocks[2][2], blocks[2][3] = parts.global_block[:nq, :nq], parts.global_block[:nq, nq:]
+        blocks[3][2], blocks[3][3] = parts.global_block[nq:, :nq], parts.global_block[nq:, nq:]
+        return blocks
+
+    def _jacobian_parts(self, shift: float, fe_blocks: bool) -> JacobianParts:
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
         self.shift.value = shift
@@ -1010,33 +1050,29 @@ class BodySystem:
         # d(port data)/d(globals) of all port functions, body by body: (N kp P, nq + nw)
         kp = len(dport)
         stacked = np.stack(list(dport.values()), axis=1).reshape(N * kp * P, nq + nw)
-        blocks = [[None] * 4 for _ in range(4)]
+        fe = [[None] * 2 for _ in range(2)]
+        fe_by_ports = [None, None]
         for row, name in ((0, "field_kinematics"), (1, "field_dynamics")):
             for col, field in ((0, "fq"), (1, "fw")):
                 if fe_blocks and (name, field) in self.jacobian_forms:
-                    blocks[row][col] = self._matrix((name, field))
+                    fe[row][col] = self._matrix((name, field))
             if (name, "ports") in self.jacobian_forms:
-                border = (self._matrix((name, "ports")) @ self._body_sum(kp * P, columns=True).T) @ stacked
-                blocks[row][2], blocks[row][3] = border[:, :nq], border[:, nq:]
+                fe_by_ports[row] = (self._matrix((name, "ports")) @ self._body_sum(kp * P, columns=True).T).tocsr()
         if not self._owns_globals:  # computed alike on every rank: counted once
             kinematic, dynamic = np.zeros_like(kinematic), np.zeros_like(dynamic)
-        blocks[2][2], blocks[2][3] = kinematic[:, :nq], kinematic[:, nq:]
 
         # global rows: linear in the resultants (through them), plus the chain itself at fixed resultants
         to_bodies = self._body_sum(len(names) * P)
         by_resultants = self.resultant_rows(kin, q_rate)  # (nw, N k P)
-        for col, field in ((0, "fq"), (1, "fw")):
-            if ("resultants", field) in self.jacobian_forms:
-                by_field = to_bodies @ self._matrix(("resultants", field))  # sparse (N k P, global dofs)
-                blocks[3][col] = np.asarray((by_field.T @ by_resultants.T).T)[:, self._field_columns(col)]
+        resultants_by_fe = [to_bodies @ self._matrix(("resultants", field))  # sparse (N k P, global dofs)
+                            if ("resultants", field) in self.jacobian_forms else None for field in ("fq", "fw")]
         through_ports = 0.0
         if ("resultants", "ports") in self.jacobian_forms:
             blocks_by_body = self._cell_blocks_by_body(("resultants", "ports"), len(names) * P, kp * P)
             by_ports = np.matmul(blocks_by_body, stacked.reshape(N, kp * P, nq + nw)).reshape(-1, nq + nw)
             through_ports = by_resultants @ by_ports
-        total = dynamic + through_ports
-        blocks[3][2], blocks[3][3] = total[:, :nq], total[:, nq:]
-        return blocks
+        return JacobianParts(fe, fe_by_ports, stacked, by_resultants, resultants_by_fe,
+                             np.vstack([kinematic, dynamic + through_ports]), kp * P, len(names) * P)
 
     # --- the integrator's PETSc objects ------------------------------------------------------
     def set_base_motion(self, value: np.ndarray, rate: np.ndarray, minus: np.ndarray | None = None,
@@ -1135,19 +1171,26 @@ class BodySystem:
             self._border_patterns[i, j] = (indptr, c.astype(PETSc.IntType), r * shape[1] + c)
         return self._border_patterns[i, j]
 
-    def create_matrix(self) -> PETSc.Mat:
+    def create_matrix(self, borders: bool = True) -> PETSc.Mat:
         """The Jacobian's matrix: FE x FE blocks with the pattern of the body forms, borders to and from
         the globals preallocated dense; :meth:`assemble_jacobian` inserts only each body's dofs by its
-        :meth:`coupled_globals`, and PETSc squeezes out the rest at the first assembly."""
+        :meth:`coupled_globals`, and PETSc squeezes out the rest at the first assembly. Without
+        ``borders`` their blocks have no entries: the matrix of ``assemble_jacobian(..., borders=False)``
+        (the Schur complement solve, :mod:`dolfmb.schur`)."""
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
         test = [ufl.TestFunction(V) for V in self.spaces]
         trial = [ufl.TrialFunction(V) for V in self.spaces]
         dx = ufl.dx(domain=self.bm.mesh)
-        pattern = [[self._fe_forms[i][j] if i < 2 and j < 2 and self._fe_forms[i][j] is not None
-                    else fem.form(test[i][0] * trial[j][0] * dx, jit_options=JACOBIAN_JIT_OPTIONS) for j in range(4)]
-                   for i in range(4)]
-        return fem_petsc.create_matrix(pattern, kind="mpi")
+
+        def pattern(i: int, j: int):
+            if i < 2 and j < 2 and self._fe_forms[i][j] is not None:
+                return self._fe_forms[i][j]
+            if not borders and (i < 2) != (j < 2):
+                return None
+            return fem.form(test[i][0] * trial[j][0] * dx, jit_options=JACOBIAN_JIT_OPTIONS)
+
+        return fem_petsc.create_matrix([[pattern(i, j) for j in range(4)] for i in range(4)], kind="mpi")
 
     vector_pieces, load, load_state = System.vector_pieces, System.load, System.load_state  # the same copies
 
@@ -1174,12 +1217,15 @@ class BodySystem:
             local.array[self._dirichlet_local] = y.array[self._dirichlet_local]  # Y - 0
         F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
 
-    def assemble_jacobian(self, shift: float, J: PETSc.Mat) -> None:
+    def assemble_jacobian(self, shift: float, J: PETSc.Mat, borders: bool = True) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal): the FE x FE
         blocks assembled into ``J`` by DOLFINx, the borders and the global block from
-        :meth:`jacobian_blocks` (each rank adds its share)."""
+        :meth:`jacobian_blocks` (each rank adds its share). Without ``borders`` the border blocks stay
+        zero: the Schur complement solve (:mod:`dolfmb.schur`) takes them from their factors."""
         self.shift.value = shift
-        blocks = self.jacobian_blocks(shift, fe_blocks=False)
+        #: the factors of the Jacobian last assembled (:class:`dolfmb.schur.SchurComplement` solves with them)
+        self.assembled_parts = self.jacobian_parts(shift)
+        blocks = self._blocks(self.assembled_parts, borders)
         J.zeroEntries()
         fem_petsc.assemble_matrix(J, self._fe_forms, self.bcs, diag=1.0)
         J.assemble(PETSc.Mat.AssemblyType.FLUSH)

@@ -36,7 +36,9 @@ from . import statics
 from .bodies import FIELD_NAMES, N_FIELDS
 from .coupling import active_fields
 from .rotations import quaternion_from_dcm, quaternion_from_rotation_vector
-from .scene import FlexibleBody, Scene
+from .bodysystem import BodySystem
+from .scene import FlexibleBody, Scene, SceneError
+from .schur import SchurComplement
 from .system import System
 
 
@@ -348,6 +350,7 @@ class Integrator:
     """
 
     def __init__(self, system: System, prefix: str = "dolfmb_"):
+        use_schur = linear_solver(system) == "schur"  # before any PETSc object: it may raise
         self.residual_evaluations: int = 0
         self.jacobian_refreshes: int = 0
         self.system = system
@@ -356,7 +359,17 @@ class Integrator:
         comm = system.comm
         self.x = system.create_vector()
         self.F = system.create_vector()
-        self.J = system.create_matrix()
+        #: the Schur complement solve (solver.linear_solver), else None: Newton's solve is an LU of J
+        self.schur: SchurComplement | None = None
+        # the matrix Newton's solve factors, and Newton's operator: J; with the Schur complement J without
+        # its borders, and that plus their products (the whole J is then made only if asked for: self.J)
+        self._J = None
+        if use_schur:
+            self.schur = SchurComplement(system, prefix + "schur_fe_", pivoting=not scene.model.rotatory_inertia)
+            self._newton_matrix = system.create_matrix(borders=False)
+            self._operator = self.schur.operator(self._newton_matrix)
+        else:
+            self._J = self._newton_matrix = self._operator = system.create_matrix()
         system.dt.value = self.solver.dt
         system.inv_dt.value = 1.0 / self.solver.dt
         # feedback torques f(t, state) see the state being solved for (the stage state)
@@ -379,7 +392,7 @@ class Integrator:
             ts.setAlphaRadius(self.solver.rho_inf)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
         ts.setIFunction(self._residual_callback, self.F)
-        ts.setIJacobian(self._jacobian_callback, self.J, self.J)
+        ts.setIJacobian(self._jacobian_callback, self._operator, self._newton_matrix)
         ts.setTime(0.0)
         ts.setTimeStep(self.solver.dt)
         ts.setMaxSteps(10**9)
@@ -425,6 +438,10 @@ class Integrator:
         #: tip corrections so far (each one residual evaluation, counted in residual_evaluations too)
         self.tip_corrections: int = 0
         direct_solver(snes.getKSP(), scene, comm)
+        if use_schur:
+            pc = snes.getKSP().getPC()
+            pc.setType(PETSc.PC.Type.PYTHON)
+            pc.setPythonContext(self.schur)
         ts.setFromOptions()
         if snes.getType() == PETSc.SNES.Type.NEWTONLS and snes.getLineSearch().getType() == "basic":
             snes.setLineSearchPreCheck(self._update_precheck)
@@ -467,6 +484,15 @@ class Integrator:
                 self._static = False
             fem_petsc.assign(system.u.state, self.x)
             self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+
+    @property
+    def J(self) -> PETSc.Mat:
+        """The Jacobian's matrix, whole (its borders included): what the static solve and the linear
+        models assemble into with :meth:`assemble_jacobian`. Without the Schur complement it is also
+        the matrix Newton's LU factors."""
+        if self._J is None:
+            self._J = self.system.create_matrix()
+        return self._J
 
     # -- callbacks -------------------------------------------------------------
     def _load_state(self, Y, Ydot):
@@ -666,11 +692,16 @@ class Integrator:
         self.jacobian_refreshes += 1
         self._load_state(Y, Ydot)
         self._set_time_in_callback(t)  # on failure the Jacobian is still assembled; the residual stops Newton
-        self.assemble_jacobian(shift, J)
-        if self._tips_on:  # the tip correction's block of this Jacobian
+        if self.schur is None:
+            self.assemble_jacobian(shift, P)
+        else:  # the borders stay in their factors (dolfmb.schur): P is J without them
+            self.system.assemble_jacobian(shift, P, borders=False)
+            self.schur.prepare(self.system.assembled_parts)
+            J.assemble()  # the operator's state: PETSc factors again
+        if self._tips_on:  # the tip correction's block of this Jacobian (in the global block: no border)
             regular = True
             if self._tip_dofs.size:
-                block = J.getValues(self._tip_dofs, self._tip_dofs)
+                block = P.getValues(self._tip_dofs, self._tip_dofs)
                 regular = bool(np.all(np.isfinite(block)))
                 if regular:
                     self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
@@ -795,8 +826,8 @@ class Integrator:
         vectors["jacobian_state"].copy(self._jacobian_state)
         vectors["jacobian_rate"].copy(self._jacobian_rate)
         self._jacobian_time, self._jacobian_shift = jacobian_time, jacobian_shift
-        self._ijacobian(self.ts, jacobian_time, self._jacobian_state, self._jacobian_rate, jacobian_shift, self.J,
-                        self.J)
+        self._ijacobian(self.ts, jacobian_time, self._jacobian_state, self._jacobian_rate, jacobian_shift,
+                        self._operator, self._newton_matrix)
         self._raise_load_failure(time)
         self.system.load_state(self.x)  # the Jacobian's state was loaded: the state again
 
@@ -871,11 +902,38 @@ class Integrator:
         return self.ts.getSNESIterations()
 
     def destroy(self) -> None:
-        for obj in (self.ts, self.J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
+        for obj in (self.ts, self._J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
                     self._jacobian_rate, self._rate, self._last_rate, self._stage_rate, self._update_weights,
                     self._scaled_update, self._tip_point, self._tip_residual):
             if obj is not None:
                 obj.destroy()
+        if self.schur is not None:
+            self._operator.destroy()
+            self._newton_matrix.destroy()
+            self.schur.destroy()
+
+
+#: ``solver.linear_solver = "auto"`` takes the Schur complement of the globals (:mod:`dolfmb.schur`) from this
+#: many bodies on (body-local system, serial). Measured on the chain of benchmarks/step_cost.py, 20 P2
+#: cells per body (README, "Speed", "The Schur complement of the globals"), LU -> Schur per step: 4 bodies
+#: 6.00 -> 6.71 ms, 6 bodies 8.77 -> 8.83 ms, 8 bodies 13.79 -> 13.35 ms, 30 bodies 2x faster.
+SCHUR_FROM = 8
+
+
+def linear_solver(system) -> str:
+    """Newton's linear solve for ``system``: ``"schur"`` or ``"lu"`` (``solver.linear_solver``; ``"auto"``:
+    the Schur complement on the body-local system in serial from :data:`SCHUR_FROM` bodies on). A
+    ``"schur"`` that the run cannot use is a :class:`SceneError`."""
+    choice = system.scene.solver.linear_solver
+    possible = isinstance(system, BodySystem) and system.comm.size == 1
+    if choice == "schur" and not possible:
+        why = (f"this run has {system.comm.size} MPI ranks" if isinstance(system, BodySystem) else
+               "this run uses the whole-chain system (dolfmb.simulate.body_local)")
+        raise SceneError("solver.linear_solver", f"the Schur complement of the globals needs the body-local system on one MPI rank, and "
+                         f"{why}; use 'auto' or 'lu'", choice)
+    if choice == "auto":
+        return "schur" if possible and len(system.scene.bodies) >= SCHUR_FROM else "lu"
+    return choice
 
 
 def direct_solver(ksp: PETSc.KSP, scene: Scene, comm, pivoting: bool = False) -> None:

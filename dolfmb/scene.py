@@ -54,7 +54,10 @@ BASE_KINDS = ("clamped", "revolute", "universal", "spherical", "prescribed", "fr
 BODY_KINDS = ("flexible", "rigid")
 TIP_FRAMES = ("exact", "paper")  # model.tip_frames: exp(-skew(psi)) (issue 10) or the paper's I - skew(psi)
 SOLVER_KINDS = ("dynamic", "static")  # solver.kind: a time integration, or the static equilibrium (dolfmb.statics)
-INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initial data, or the static equilibrium
+INITIAL_STATES = ("given", "static")
+#: solver.linear_solver: Newton's linear solve (dolfmb.integrate.linear_solver): chosen by size, the LU of the
+#: whole Jacobian, or the Schur complement of the globals (body-local system, serial: dolfmb.schur)
+LINEAR_SOLVERS = ("auto", "lu", "schur")  # solver.initial_state: the scene's initial data, or the static equilibrium
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
@@ -222,7 +225,10 @@ class Solver:
     ``joint_torque``; the run then uses the body-local system, :func:`dolfmb.simulate.body_local`).
     tip_correction: on the body-local system, follow Newton's updates by a correction of the tips'
     rotations once the lagged Newton iteration slows down (:data:`dolfmb.integrate.TIP_CORRECTION_RATIO`;
-    the same solution, fewer iterations on long chains).
+    the same solution, fewer iterations on long chains). linear_solver: Newton's linear solve, "lu"
+    (PETSc's LU of the whole Jacobian), "schur" (the Schur complement of the global unknowns,
+    :mod:`dolfmb.schur`: the body-local system on one MPI rank) or "auto" (the Schur complement where it
+    is the faster, :func:`dolfmb.integrate.linear_solver`).
     """
 
     t_end: float = 1.0
@@ -240,6 +246,7 @@ class Solver:
     load_steps: int = 1
     joint_loads: bool = False
     tip_correction: bool = True
+    linear_solver: str = "auto"
 
     def __post_init__(self) -> None:
         _precheck(self)
@@ -247,6 +254,7 @@ class Solver:
         self.tip_correction = check_bool(self.tip_correction, "tip_correction")
         self.kind = check_choice(self.kind, "kind", SOLVER_KINDS)
         self.initial_state = check_choice(self.initial_state, "initial_state", INITIAL_STATES)
+        self.linear_solver = check_choice(self.linear_solver, "linear_solver", LINEAR_SOLVERS)
         self.load_steps = check_int(self.load_steps, "load_steps", ge=1, unit="increments")
         self.t_end = check_real(self.t_end, "t_end", gt=0, unit="s")
         self.dt = check_real(self.dt, "dt", gt=0, unit="s")

@@ -206,10 +206,16 @@ def exact_arm() -> BodySystem:
     """The four-link arm (alpha) with exact tip frames at a random state (tip rotations up to ~0.6 rad)."""
     scene = scenes.four_link_arm(1e-3, 0.01)
     scene.model.tip_frames = "exact"
-    system = BodySystem(scene, conservative=False)
+    return random_body_local(scene, conservative=False, seed=13)
+
+
+def random_body_local(scene: Scene, conservative: bool, seed: int) -> BodySystem:
+    """The body-local system of ``scene`` at a random state and rates (normal, scale 0.2; the interior
+    fields' end dofs zero), dt = 7 ms, loads at t = 0.37 s."""
+    system = BodySystem(scene, conservative=conservative)
     system.dt.value, system.inv_dt.value = 7e-3, 1.0 / 7e-3
     system.update_loads(0.37)
-    rng = np.random.default_rng(13)
+    rng = np.random.default_rng(seed)
     for k, functions in enumerate(zip(system.state, system.rates)):
         for f in functions:
             values = rng.normal(size=f.x.array.size) * 0.2
@@ -536,21 +542,24 @@ def test_body_local_run_under_mpirun_equals_serial(tmp_path):
     assert_channels_equal(serial, parallel, 1e-10)
 
 
-def _tube_chain_run(tip_correction: bool, steps: int = 12):
+def tube_chain_run(steps: int = 12, **solver) -> dict:
     """``steps`` steps of the chain of ten tubes of benchmarks/step_cost.py (4 P2 cells per tube, exact
-    tip frames, generalized-alpha, dt = 1 ms): the final state (monolithic vector) in units of Newton's
-    update scales (dolfmb.integrate.update_scales), Newton iterations and tip corrections."""
+    tip frames, generalized-alpha, dt = 1 ms; ``solver``: fields of its Solver): the final state
+    (monolithic vector) in units of Newton's update scales (dolfmb.integrate.update_scales), Newton
+    iterations, tip corrections, Jacobians and the Schur complement's factorisations."""
     from benchmarks.step_cost import chain_scene
     from dolfmb.integrate import Integrator
 
     scene = chain_scene(10, 4, 2, t_end=steps * 1e-3)
-    scene.solver.tip_correction = tip_correction
+    scene.solver = dataclasses.replace(scene.solver, **solver)
     integrator = Integrator(BodySystem(scene, conservative=False))
     try:
         for _ in range(steps):
             integrator.step()
-        scaled = integrator.x.getArray() * integrator._update_weights.getArray()
-        return scaled, integrator.newton_iterations_total, integrator.tip_corrections
+        return {"state": integrator.x.getArray() * integrator._update_weights.getArray(),
+                "newton": integrator.newton_iterations_total, "corrections": integrator.tip_corrections,
+                "jacobians": integrator.jacobian_refreshes,
+                "factorisations": 0 if integrator.schur is None else integrator.schur.factorisations}
     finally:
         integrator.destroy()
 
@@ -563,8 +572,9 @@ def test_tip_correction_same_solution_fewer_newton_iterations():
     agree to that, in those scales, over 12 steps, not to round-off. Measured: 128 -> 87 Newton
     iterations (0.68), 0 -> 34 corrections; largest state difference 5.1e-10 update scales; tolerance
     1.2e-8 (12 steps x the Newton tolerance)."""
-    state_off, newton_off, corrections_off = _tube_chain_run(False)
-    state_on, newton_on, corrections_on = _tube_chain_run(True)
+    off, on = tube_chain_run(tip_correction=False), tube_chain_run(tip_correction=True)
+    state_off, newton_off, corrections_off = off["state"], off["newton"], off["corrections"]
+    state_on, newton_on, corrections_on = on["state"], on["newton"], on["corrections"]
     difference = np.abs(state_on - state_off).max()
     print(f"Newton iterations {newton_off} -> {newton_on}, corrections {corrections_off} -> {corrections_on}, "
           f"state difference {difference:.2g} update scales")

@@ -1,0 +1,183 @@
+"""Newton's linear solve through the Schur complement of the global unknowns (serial).
+
+The body-local Jacobian (:class:`dolfmb.bodysystem.JacobianParts`) is, over the FE dofs ``x`` of all
+bodies and the ``n_g = nq + nw`` globals ``y``,
+
+    J = [[A, B], [C, G]],   B = Fp St,   C = Rr Fr,
+
+with ``A`` the FE block, block diagonal (the bodies are disjoint intervals of one mesh, so one block per
+flexible body), ``G`` the dense block of the globals, and borders that are low rank per body: body b's
+FE rows see the globals only through its port data, ``B_b = Fp_b St_b`` (rank at most the port width
+W), and the global rows (57) see its FE dofs only through its resultants, ``C_b = Rr_b Fr_b`` (rank at
+most the resultant width R). So the Schur complement of ``A``,
+
+    S = G - C A^-1 B = G - sum_b Rr_b (Fr_b A_b^-1 Fp_b) St_b,
+
+takes ``A^-1`` on W columns only (every body's at once: their columns have disjoint rows), and a solve
+
+    a = A^-1 f,   S y = g - Rr Fr a,   x = a - A^-1 Fp St y
+
+two sparse solves with ``A`` and a dense one with ``S``. The monolithic LU of ``J`` instead fills the
+dense borders, each body's FE rows by all its inboard globals: at 30 bodies 2.5 M of its 2.9 M
+entries (README, "Speed", "The Schur complement of the globals").
+
+:class:`SchurComplement` is a PETSc python preconditioner (``PC.Type.PYTHON``): with ``KSPPREONLY`` it is
+the direct solve of Newton's linear system, the same solution as the LU to round-off. It factors when
+PETSc sets the preconditioner up, i.e. when the Jacobian was assembled again (the lagged Newton keeps
+the factors in between, as it keeps an LU's).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+from petsc4py import PETSc
+
+
+class SchurComplement:
+    """The direct solve of the body-local Jacobian by the Schur complement of the globals (module
+    docstring), serial; a PETSc python PC context (``pc.setPythonContext``). The integrator assembles
+    the Jacobian without its borders (``BodySystem.assemble_jacobian(..., borders=False)`` into a
+    ``create_matrix(borders=False)``) and hands over its factors with :meth:`prepare`; the set-up takes
+    the FE block ``A`` from that matrix and factors it with a PETSc LU (options prefix ``prefix``: PETSc's own LU, MUMPS with ``pivoting``
+    as :func:`dolfmb.integrate.direct_solver` chooses it). ``factorisations`` counts its set-ups. A
+    factorisation that fails (a zero pivot, a singular or non-finite Schur complement) makes every
+    solve NaN until the next, so that Newton fails the step as it does when an LU fails."""
+
+    def __init__(self, system, prefix: str = "dolfmb_schur_fe_", pivoting: bool = False):
+        if system.comm.size > 1:
+            raise ValueError("SchurComplement: serial only")
+        n_fq, n_fw = (V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in system.spaces[:2])
+        self.system = system
+        self.n_fq, self.n_fe, self.nq = n_fq, n_fq + n_fw, system.layout.nq
+        self.n_bodies = len(system.scene.bodies)
+        self._dirichlet = np.concatenate([system._dirichlet_block[0], n_fq + system._dirichlet_block[1]])
+        self._fe_is = PETSc.IS().createStride(self.n_fe, 0, 1, comm=PETSc.COMM_SELF)
+        self._fe_matrix = None  # the operator's FE block, kept for the next set-up (the same pattern)
+        ksp = self._fe_ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        ksp.setOptionsPrefix(prefix)
+        ksp.setType("preonly")
+        ksp.getPC().setType("lu")
+        ksp.getPC().setFactorSolverType("mumps" if pivoting else "petsc")
+        ksp.setFromOptions()
+        self._f, self._a = PETSc.Vec().createSeq(self.n_fe), PETSc.Vec().createSeq(self.n_fe)
+        self._ok = False
+        self._parts = None  # the JacobianParts whose border factors are kept
+        self._P = None
+        self.factorisations = 0
+
+    # -- PETSc's python PC interface -----------------------------------------------------
+    def setUp(self, pc: PETSc.PC) -> None:
+        _, P = pc.getOperators()  # the matrix assembled without its borders
+        self.factor(P, self._parts)
+
+    def apply(self, pc: PETSc.PC, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        y.setArray(self.solve(x.getArray(readonly=True)))
+
+    def destroy(self, pc: PETSc.PC | None = None) -> None:
+        for obj in (self._fe_is, self._fe_matrix, self._fe_ksp, self._f, self._a):
+            if obj is not None:
+                obj.destroy()
+        self._fe_is = self._fe_matrix = self._fe_ksp = self._f = self._a = self._P = None
+
+    # -- the factorisation and the solve ---------------------------------------------------
+    def prepare(self, parts) -> None:
+        """The borders' factors of the Jacobian just assembled (:class:`JacobianParts` ``parts``), for the
+        next set-up and for :meth:`operator`: zero in the Dirichlet rows and columns (as in J), and only
+        the port data and the resultants that the FE dofs see."""
+        if parts is self._parts:
+            return
+        n_fe, n_fq, N = self.n_fe, self.n_fq, self.n_bodies
+        W, R = parts.port_width, parts.resultant_width
+        keep = np.ones(n_fe)
+        keep[self._dirichlet] = 0.0
+        keep = scipy.sparse.diags(keep)
+        zero = scipy.sparse.csr_matrix
+        Fp = scipy.sparse.vstack([p if p is not None else zero(shape) for p, shape in
+                                  zip(parts.fe_by_ports, [(n_fq, N * W), (n_fe - n_fq, N * W)])])
+        Fr = scipy.sparse.hstack([p if p is not None else zero(shape) for p, shape in
+                                  zip(parts.resultants_by_fe, [(N * R, n_fq), (N * R, n_fe - n_fq)])])
+        Fp, Fr = (keep @ Fp).tocsr(), (Fr @ keep).tocsr()
+        ports = np.flatnonzero(abs(Fp).max(axis=0).toarray().reshape(N, W).max(axis=0))
+        resultants = np.flatnonzero(abs(Fr).max(axis=1).toarray().reshape(N, R).max(axis=0))
+        port_columns = (np.arange(N)[:, None] * W + ports).ravel()
+        resultant_rows = (np.arange(N)[:, None] * R + resultants).ravel()
+        self._Fp, self._Fr = Fp[:, port_columns], Fr[resultant_rows]
+        self._St = parts.ports_by_globals[port_columns]
+        self._Rr = np.ascontiguousarray(parts.rows_by_resultants[:, resultant_rows])
+        self._widths = ports.size, resultants.size
+        self._parts = parts
+
+    def factor(self, J: PETSc.Mat, parts) -> None:
+        """Factor ``J`` (assembled with Dirichlet rows, with its borders or without: only its FE block
+        is read) given its :class:`JacobianParts` ``parts``."""
+        N = self.n_bodies
+        self.factorisations += 1
+        self._ok = False
+        self._fe_matrix = J.createSubMatrix(self._fe_is, self._fe_is, submat=self._fe_matrix)
+        self._fe_ksp.setOperators(self._fe_matrix)
+        self._fe_ksp.setUp()
+        if self._fe_ksp.getPC().getFailedReason() != 0:
+            return
+        self.prepare(parts)
+        w, r = self._widths
+        # A^-1 Fp for all bodies at once: each body's w columns summed into one group (disjoint rows)
+        grouped = np.asarray((self._Fp @ scipy.sparse.kron(np.ones((N, 1)), scipy.sparse.identity(w))).todense())
+        rhs = PETSc.Mat().createDense(grouped.shape, array=np.asfortranarray(grouped), comm=PETSc.COMM_SELF)
+        solved = rhs.duplicate()
+        self._fe_ksp.getPC().getFactorMatrix().matSolve(rhs, solved)
+        M = (self._Fr @ solved.getDenseArray()).reshape(N, r, w)  # Fr_b A_b^-1 Fp_b, body by body
+        rhs.destroy(), solved.destroy()
+        S = parts.global_block.copy()
+        S[self.nq:] -= self._Rr @ np.matmul(M, self._St.reshape(N, w, -1)).reshape(N * r, -1)
+        if not np.all(np.isfinite(S)):
+            return
+        self._S = scipy.linalg.lu_factor(S, check_finite=False)
+        self._ok = bool(np.all(np.diag(self._S[0]) != 0.0))
+
+    def operator(self, P: PETSc.Mat) -> PETSc.Mat:
+        """Newton's matrix J as a python Mat: ``P`` (J assembled without its borders, which this
+        preconditioner factors) plus the borders' products from the factors of :meth:`prepare`. Exact,
+        for a KSP other than ``preonly`` or a monitor; Newton's direct solve does not multiply."""
+        self._P = P
+        A = PETSc.Mat().createPython(P.getSizes(), comm=P.getComm())
+        A.setPythonContext(_Operator(self))
+        A.setUp()
+        return A
+
+    def mult(self, x: np.ndarray, Px: np.ndarray) -> np.ndarray:
+        """J x from ``Px`` = P x: the borders' products added (P has none)."""
+        out = Px.copy()
+        out[:self.n_fe] += self._Fp @ (self._St @ x[self.n_fe:])
+        out[self.n_fe + self.nq:] += self._Rr @ (self._Fr @ x[:self.n_fe])
+        return out
+
+    def _fe_solve(self, f: np.ndarray) -> np.ndarray:
+        self._f.setArray(f)
+        self._fe_ksp.getPC().getFactorMatrix().solve(self._f, self._a)
+        return self._a.getArray().copy()
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """J^-1 rhs, over the monolithic layout (FE dofs, then gq, gw); NaN if the factorisation failed."""
+        if not self._ok:
+            return np.full(rhs.shape, np.nan)
+        f, g = rhs[:self.n_fe], rhs[self.n_fe:]
+        a = self._fe_solve(f)
+        g = g.copy()
+        g[self.nq:] -= self._Rr @ (self._Fr @ a)
+        y = scipy.linalg.lu_solve(self._S, g, check_finite=False)
+        x = a - self._fe_solve(self._Fp @ (self._St @ y))
+        return np.concatenate([x, y])
+
+
+class _Operator:
+    """The python Mat context of :meth:`SchurComplement.operator`."""
+
+    def __init__(self, schur: SchurComplement):
+        self.schur = schur
+
+    def mult(self, mat: PETSc.Mat, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        self.schur._P.mult(x, y)
+        y.setArray(self.schur.mult(x.getArray(readonly=True), y.getArray(readonly=True)))
