@@ -81,12 +81,16 @@ def worker(cfg: dict) -> dict:
             J.assemble()
     else:
         from dolfmb.bodysystem import BodySystem
+        from dolfmb.integrate import linear_solver
 
         t0 = time.perf_counter()
         system = BodySystem(scene, conservative=False)
         out["build_s"] = time.perf_counter() - t0
+        # the Integrator's matrix: without the borders for the Schur complement solve (dolfmb.schur)
+        borders = linear_solver(system) == "lu"
+        out["linear_solver"] = linear_solver(system)
         t0 = time.perf_counter()
-        J = system.create_matrix()  # builds the Jacobian forms
+        J = system.create_matrix(borders=borders)  # builds the Jacobian forms
         out["jacobian_build_s"] = time.perf_counter() - t0
         for f in system.state + system.rates:
             f.x.array[:] = rng.normal(size=f.x.array.size) * 1e-3
@@ -94,8 +98,8 @@ def worker(cfg: dict) -> dict:
         def residual():
             return system.residual_blocks()
 
-        def jacobian():  # as the Integrator does it
-            system.assemble_jacobian(2e3, J)
+        def jacobian():  # as the Integrator does it (its assembly; not the factorisation)
+            system.assemble_jacobian(2e3, J, borders=borders)
 
     out["unknowns"] = int(sum(V.dofmap.index_map.size_local * V.dofmap.index_map_bs
                               for V in (system.spaces if hasattr(system, "spaces") else [])))
