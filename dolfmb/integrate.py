@@ -745,7 +745,13 @@ class Integrator:
             self._raise_load_failure(t0)
         if reason < 0 or t <= t0:
             fnorm = snes.getFunctionNorm()
-            if self._nonfinite_time is not None or not math.isfinite(fnorm):
+            if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+                solve = "the Schur complement's LU" if self.schur is not None else "the LU"
+                why = (f"Newton's linear solve failed (DIVERGED_LINEAR_SOLVE, after {snes.getIterationNumber()} "
+                       f"iterations): {solve} found the Newton matrix singular (a zero pivot: a motion the scene leaves "
+                       f"without stiffness or inertia), or a PETSc option chose a solver that does not pivot or did not "
+                       f"converge")
+            elif self._nonfinite_time is not None or not math.isfinite(fnorm):
                 why = self.explain_nonfinite(self._nonfinite_time if self._nonfinite_time is not None else t0)
             else:
                 why = (f"Newton did not converge ({_snes_reason(reason)}, {snes.getIterationNumber()} iterations, "

@@ -43,8 +43,9 @@ class SchurComplement:
     ``create_matrix(borders=False)``) and hands over its factors with :meth:`prepare`; the set-up takes
     the FE block ``A`` from that matrix and factors it with a PETSc LU (options prefix ``prefix``: PETSc's own LU, MUMPS with ``pivoting``
     as :func:`dolfmb.integrate.direct_solver` chooses it). ``factorisations`` counts its set-ups. A
-    factorisation that fails (a zero pivot, a singular or non-finite Schur complement) makes every
-    solve NaN until the next, so that Newton fails the step as it does when an LU fails."""
+    factorisation that fails (a zero pivot, a singular or non-finite Schur complement) sets the PC's
+    failed reason, so that Newton stops with DIVERGED_LINEAR_SOLVE as when an LU fails, and makes
+    every solve NaN until the next."""
 
     def __init__(self, system, prefix: str = "dolfmb_schur_fe_", pivoting: bool = False):
         if system.comm.size > 1:
@@ -72,6 +73,9 @@ class SchurComplement:
     def setUp(self, pc: PETSc.PC) -> None:
         _, P = pc.getOperators()  # the matrix assembled without its borders
         self.factor(P, self._parts)
+        if not self._ok:  # Newton then stops with DIVERGED_LINEAR_SOLVE, as after a failed LU
+            fe_reason = self._fe_ksp.getPC().getFailedReason()
+            pc.setFailedReason(fe_reason if fe_reason != 0 else PETSc.PC.FailedReason.FACTOR_NUMERIC_ZEROPIVOT)
 
     def apply(self, pc: PETSc.PC, x: PETSc.Vec, y: PETSc.Vec) -> None:
         y.setArray(self.solve(x.getArray(readonly=True)))

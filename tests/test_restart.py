@@ -35,7 +35,8 @@ OTHER_RANKS = 1e-10
 DT = 5e-3
 
 
-def hub_toml(t_end: float, method: str = "alpha", E: float = 7e9) -> str:
+def hub_toml(t_end: float, method: str = "alpha", E: float = 7e9, solver: str = "") -> str:
+    """The scene; ``solver``: more lines of its [solver] table."""
     return f"""\
 name = "hub and arm"
 [model]
@@ -46,6 +47,7 @@ dt = {DT}
 method = "{method}"
 rho_inf = 0.8
 output_every = 2
+{solver}
 [base]
 kind = "revolute"
 rates = [0.4]
@@ -172,6 +174,25 @@ def test_interrupted_run_resumes_to_the_uninterrupted_results(tmp_path, monkeypa
     assert int(load(checkpoint_path(out))["step"]) == 20
     assert str(load(out)["scene_sha256"]) == sha256(scene)
     print(f"{method}: interrupted and resumed vs uninterrupted, max relative difference {difference:.1e}")
+
+
+def test_interrupted_run_with_the_schur_complement_resumes_to_the_uninterrupted_results(tmp_path, monkeypatch):
+    """The same with Newton's solve by the Schur complement of the globals (solver.linear_solver =
+    "schur", on the body-local system that joint_loads = true asks for): the resumed run assembles and
+    factors its Jacobian where the interrupted one had, and the whole run equals the uninterrupted one."""
+    lines = 'linear_solver = "schur"\njoint_loads = true'
+    full_scene = write_scene(tmp_path / "full.toml", 0.1, solver=lines)
+    assert run(full_scene, "-o", tmp_path / "full.npz") == 0
+    full = load(tmp_path / "full.npz")
+    scene = write_scene(tmp_path / "hub.toml", 0.1, solver=lines)
+    out = tmp_path / "hub.npz"
+    with monkeypatch.context() as patch:
+        patch.setattr(simulate_module, "Integrator", InterruptedIntegrator)
+        assert run(scene, "-o", out, "--checkpoint-every", 5 * DT) == cli.EXIT_INTERRUPTED
+    assert int(load(checkpoint_path(out))["step"]) == 10
+    assert run("--resume", out) == 0
+    difference = assert_whole_run(load(out), full, SAME_RANKS)
+    print(f"Schur complement: interrupted and resumed vs uninterrupted, max relative difference {difference:.1e}")
 
 
 def test_finished_run_resumes_to_a_later_t_end(tmp_path, uninterrupted, checkpointed):

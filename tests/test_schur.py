@@ -12,6 +12,7 @@ the same state to Newton's tolerance.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +24,7 @@ import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
 from petsc4py import PETSc
 
 from dolfmb.bodysystem import BodySystem
-from dolfmb.integrate import SCHUR_FROM, linear_solver
+from dolfmb.integrate import SCHUR_FROM, Integrator, SolverError, linear_solver
 from dolfmb.scene import SceneError, Solver
 from dolfmb.schur import SchurComplement
 from dolfmb.system import System
@@ -181,22 +182,26 @@ def test_the_linear_solver_by_size_system_and_choice():
 
 #: run under mpirun -n 2: the Schur complement asked for on two ranks
 MPI_SCHUR = """\
-import sys
+import json, sys
 sys.path.insert(0, {root!r})
 sys.path.insert(0, {tests!r})
 import dolfmb
+from mpi4py import MPI
 from dolfmb.bodysystem import BodySystem
 from dolfmb.integrate import Integrator, linear_solver
 from dolfmb.scene import SceneError
 from benchmarks.step_cost import chain_scene
 scene = chain_scene(8, 1, 1)
 system = BodySystem(scene, conservative=False)
-print("auto", linear_solver(system), flush=True)
+found = [linear_solver(system), None]
 scene.solver.linear_solver = "schur"
 try:
     Integrator(system)
 except SceneError as error:
-    print("error", error, flush=True)
+    found[1] = str(error)
+found = MPI.COMM_WORLD.gather(found)
+if MPI.COMM_WORLD.rank == 0:
+    print("found", json.dumps(found), flush=True)
 """
 
 
@@ -211,7 +216,30 @@ def test_the_schur_complement_under_mpirun_is_an_error_and_auto_takes_the_lu(tmp
     script.write_text(MPI_SCHUR.format(root=str(ROOT), tests=str(ROOT / "tests")))
     out = subprocess.run([str(mpirun), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
                          timeout=600, cwd=ROOT, check=True).stdout
-    assert out.count("auto lu") == 2, out
-    errors = [line for line in out.splitlines() if line.startswith("error")]
-    assert len(errors) == 2, out
-    assert "solver.linear_solver" in errors[0] and "2 MPI ranks" in errors[0] and "'auto' or 'lu'" in errors[0]
+    found = json.loads(next(line for line in out.splitlines() if line.startswith("found")).removeprefix("found"))
+    assert [choice for choice, _ in found] == ["lu", "lu"], out
+    for _, error in found:
+        assert "solver.linear_solver" in error and "2 MPI ranks" in error and "'auto' or 'lu'" in error, out
+
+
+@pytest.mark.parametrize("linear, option", [("schur", "dolfmb_schur_fe_pc_factor_mat_solver_type"),
+                                            ("lu", "dolfmb_pc_factor_mat_solver_type")])
+def test_a_factorisation_that_meets_a_zero_pivot_stops_the_step_naming_the_linear_solve(linear, option):
+    """Without rotatory inertia the rate rows of the section rotations have no diagonal: PETSc's own LU
+    (forced by an option; dolfmb chooses MUMPS there) meets a zero pivot. With either linear solve the
+    step stops with a SolverError that names the linear solve, not a PETSc traceback or a NaN state;
+    the Schur complement sets its PC's failed reason as PETSc's LU does."""
+
+    scene = without_rotatory_inertia()
+    scene.solver.linear_solver = linear
+    options = PETSc.Options()
+    options.setValue(option, "petsc")
+    try:
+        integrator = Integrator(BodySystem(scene, conservative=False))
+    finally:
+        options.delValue(option)
+    try:
+        with pytest.raises(SolverError, match=r"linear solve failed \(DIVERGED_LINEAR_SOLVE.*singular.*does not pivot"):
+            integrator.step()
+    finally:
+        integrator.destroy()
