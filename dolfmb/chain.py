@@ -94,9 +94,17 @@ def spread(x: np.ndarray, shape: tuple) -> np.ndarray:
 
 
 def mv(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``M v`` over leading axes: M (..., m, n), v (..., n) -> (..., m)."""
-    if M.ndim == 2 and v.ndim == 1:
-        return M @ v
+    """``M v`` over leading axes: M (..., m, n), v (..., n) -> (..., m). Where the vectors along the last
+    batch axis share one matrix (M has size 1 there), they are the rows of one matrix product
+    ``v M^T`` per matrix (a batch of complex-step columns, of bodies: numpy's batched matmul of single
+    vectors does not use BLAS)."""
+    if M.ndim == 2:
+        return M @ v if v.ndim == 1 else v @ M.T
+    batch = max(M.ndim - 2, v.ndim - 1)
+    M_batch = (1,) * (batch - M.ndim + 2) + M.shape[:-2]
+    v_batch = (1,) * (batch - v.ndim + 1) + v.shape[:-1]
+    if M_batch[-1] == 1 and v_batch[-1] > 1:
+        return np.matmul(v.reshape(v_batch + v.shape[-1:]), M.reshape(M_batch[:-1] + M.shape[-2:]).mT)
     return np.matmul(M, v[..., None])[..., 0]
 
 
