@@ -1182,13 +1182,18 @@ class BodySystem:
         test = [ufl.TestFunction(V) for V in self.spaces]
         trial = [ufl.TrialFunction(V) for V in self.spaces]
         dx = ufl.dx(domain=self.bm.mesh)
+        # the globals' dense block from one cell per rank: over every cell, each cell would add the whole
+        # (nq + nw)^2 block to the pattern (50 bodies x 20 cells: 7 s of the cold build)
+        first = np.arange(min(1, self.bm.mesh.topology.index_map(1).size_local), dtype=np.int32)
+        one_cell = ufl.Measure("dx", domain=self.bm.mesh, subdomain_data=[(1, first)])(1)
 
         def pattern(i: int, j: int):
             if i < 2 and j < 2 and self._fe_forms[i][j] is not None:
                 return self._fe_forms[i][j]
             if not borders and (i < 2) != (j < 2):
                 return None
-            return fem.form(test[i][0] * trial[j][0] * dx, jit_options=JACOBIAN_JIT_OPTIONS)
+            return fem.form(test[i][0] * trial[j][0] * (one_cell if i >= 2 and j >= 2 else dx),
+                            jit_options=JACOBIAN_JIT_OPTIONS)
 
         return fem_petsc.create_matrix([[pattern(i, j) for j in range(4)] for i in range(4)], kind="mpi")
 
