@@ -921,24 +921,31 @@ class Integrator:
 
 #: ``solver.linear_solver = "auto"`` takes the Schur complement of the globals (:mod:`dolfmb.schur`) from this
 #: many bodies on (body-local system, serial). Measured on the chain of benchmarks/step_cost.py, 20 P2
-#: cells per body (README, "Speed", "The Schur complement of the globals"), LU -> Schur per step: 4 bodies
-#: 6.00 -> 6.71 ms, 6 bodies 8.77 -> 8.83 ms, 8 bodies 13.79 -> 13.35 ms, 30 bodies 2x faster.
-SCHUR_FROM = 8
+#: cells per body (README, "Speed", "The Schur complement of the globals"), LU -> Schur (with its
+#: refinement) per step: 8 bodies 15.8-16.3 -> 17.1-17.9 ms, 10 bodies 19.7-20.4 -> 19.4 ms, 12 bodies
+#: 29.2-29.5 -> 25.4-26.9 ms, 16 bodies 57.8-60.0 -> 45.7-46.2 ms, 30 bodies 2x faster.
+SCHUR_FROM = 10
 
 
 def linear_solver(system) -> str:
-    """Newton's linear solve for ``system``: ``"schur"`` or ``"lu"`` (``solver.linear_solver``; ``"auto"``:
-    the Schur complement on the body-local system in serial from :data:`SCHUR_FROM` bodies on). A
-    ``"schur"`` that the run cannot use is a :class:`SceneError`."""
-    choice = system.scene.solver.linear_solver
-    possible = isinstance(system, BodySystem) and system.comm.size == 1
+    """Newton's linear solve for ``system``: ``"schur"`` or ``"lu"`` (:func:`linear_solver_of`)."""
+    return linear_solver_of(system.scene, isinstance(system, BodySystem), system.comm.size)
+
+
+def linear_solver_of(scene: Scene, body_local: bool, ranks: int) -> str:
+    """Newton's linear solve for ``scene`` on the body-local system or not, on ``ranks`` MPI ranks:
+    ``"schur"`` or ``"lu"`` (``solver.linear_solver``; ``"auto"``: the Schur complement on the body-local
+    system in serial from :data:`SCHUR_FROM` bodies on). A ``"schur"`` that the run cannot use is a
+    :class:`SceneError`."""
+    choice = scene.solver.linear_solver
+    possible = body_local and ranks == 1
     if choice == "schur" and not possible:
-        why = (f"this run has {system.comm.size} MPI ranks" if isinstance(system, BodySystem) else
+        why = (f"this run has {ranks} MPI ranks" if body_local else
                "this run uses the whole-chain system (dolfmb.simulate.body_local)")
-        raise SceneError("solver.linear_solver", f"the Schur complement of the globals needs the body-local system on one MPI rank, and "
-                         f"{why}; use 'auto' or 'lu'", choice)
+        raise SceneError("solver.linear_solver", f"the Schur complement of the globals needs the body-local system "
+                         f"on one MPI rank, and {why}; use 'auto' or 'lu'", choice)
     if choice == "auto":
-        return "schur" if possible and len(system.scene.bodies) >= SCHUR_FROM else "lu"
+        return "schur" if possible and len(scene.bodies) >= SCHUR_FROM else "lu"
     return choice
 
 

@@ -17,12 +17,13 @@ takes ``A^-1`` on W columns only (every body's at once: their columns have disjo
 
     a = A^-1 f,   S y = g - Rr Fr a,   x = a - A^-1 Fp St y
 
-two sparse solves with ``A`` and a dense one with ``S``. The monolithic LU of ``J`` instead fills the
+two sparse solves with ``A`` and a dense one with ``S``, followed by one step of iterative refinement
+(:data:`REFINEMENT_STEPS`). The monolithic LU of ``J`` instead fills the
 dense borders, each body's FE rows by all its inboard globals: at 30 bodies 2.5 M of its 2.9 M
 entries (README, "Speed", "The Schur complement of the globals").
 
 :class:`SchurComplement` is a PETSc python preconditioner (``PC.Type.PYTHON``): with ``KSPPREONLY`` it is
-the direct solve of Newton's linear system, the same solution as the LU to round-off. It factors when
+the direct solve of Newton's linear system, the same solution as the LU's to round-off. It factors when
 PETSc sets the preconditioner up, i.e. when the Jacobian was assembled again (the lagged Newton keeps
 the factors in between, as it keeps an LU's).
 """
@@ -32,8 +33,15 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 import scipy.sparse
-import scipy.sparse.linalg
 from petsc4py import PETSc
+
+
+#: Steps of iterative refinement after each solve (one product with J through its factors and one more
+#: solve): the Schur complement's subtractions leave a componentwise backward error up to ~3e-9 where the
+#: LU's is ~1e-12, one step brings it to ~6e-16 (tests/test_schur.py). Without it the 50-body chain of
+#: benchmarks/step_cost.py (20 P2 cells) fails at its 47th step; with it it takes the LU's iterations
+#: step for step (README, "Time integration", "Linear solve"). It costs ~1 ms per solve at 30 bodies.
+REFINEMENT_STEPS = 1
 
 
 class SchurComplement:
@@ -51,7 +59,6 @@ class SchurComplement:
         if system.comm.size > 1:
             raise ValueError("SchurComplement: serial only")
         n_fq, n_fw = (V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in system.spaces[:2])
-        self.system = system
         self.n_fq, self.n_fe, self.nq = n_fq, n_fq + n_fw, system.layout.nq
         self.n_bodies = len(system.scene.bodies)
         self._dirichlet = np.concatenate([system._dirichlet_block[0], n_fq + system._dirichlet_block[1]])
@@ -66,7 +73,7 @@ class SchurComplement:
         self._f, self._a = PETSc.Vec().createSeq(self.n_fe), PETSc.Vec().createSeq(self.n_fe)
         self._ok = False
         self._parts = None  # the JacobianParts whose border factors are kept
-        self._P = None
+        self._P = self._x = self._y = None  # the matrix factored, and work vectors of its products
         self.factorisations = 0
 
     # -- PETSc's python PC interface -----------------------------------------------------
@@ -81,10 +88,10 @@ class SchurComplement:
         y.setArray(self.solve(x.getArray(readonly=True)))
 
     def destroy(self, pc: PETSc.PC | None = None) -> None:
-        for obj in (self._fe_is, self._fe_matrix, self._fe_ksp, self._f, self._a):
+        for obj in (self._fe_is, self._fe_matrix, self._fe_ksp, self._f, self._a, self._x, self._y):
             if obj is not None:
                 obj.destroy()
-        self._fe_is = self._fe_matrix = self._fe_ksp = self._f = self._a = self._P = None
+        self._fe_is = self._fe_matrix = self._fe_ksp = self._f = self._a = self._P = self._x = self._y = None
 
     # -- the factorisation and the solve ---------------------------------------------------
     def prepare(self, parts) -> None:
@@ -114,13 +121,19 @@ class SchurComplement:
         self._widths = ports.size, resultants.size
         self._parts = parts
 
-    def factor(self, J: PETSc.Mat, parts) -> None:
-        """Factor ``J`` (assembled with Dirichlet rows, with its borders or without: only its FE block
-        is read) given its :class:`JacobianParts` ``parts``."""
+    def factor(self, P: PETSc.Mat, parts) -> None:
+        """Factor J given ``P``, J assembled without its borders (Dirichlet rows: unit diagonal), and its
+        :class:`JacobianParts` ``parts``."""
         N = self.n_bodies
         self.factorisations += 1
         self._ok = False
-        self._fe_matrix = J.createSubMatrix(self._fe_is, self._fe_is, submat=self._fe_matrix)
+        if self._P is not P:
+            self._P = P
+            for v in (self._x, self._y):
+                if v is not None:
+                    v.destroy()
+            self._x, self._y = P.createVecs()
+        self._fe_matrix = P.createSubMatrix(self._fe_is, self._fe_is, submat=self._fe_matrix)
         self._fe_ksp.setOperators(self._fe_matrix)
         self._fe_ksp.setUp()
         if self._fe_ksp.getPC().getFailedReason() != 0:
@@ -145,13 +158,12 @@ class SchurComplement:
         """Newton's matrix J as a python Mat: ``P`` (J assembled without its borders, which this
         preconditioner factors) plus the borders' products from the factors of :meth:`prepare`. Exact,
         for a KSP other than ``preonly`` or a monitor; Newton's direct solve does not multiply."""
-        self._P = P
         A = PETSc.Mat().createPython(P.getSizes(), comm=P.getComm())
-        A.setPythonContext(_Operator(self))
+        A.setPythonContext(_Operator(self, P))
         A.setUp()
         return A
 
-    def mult(self, x: np.ndarray, Px: np.ndarray) -> np.ndarray:
+    def add_borders(self, x: np.ndarray, Px: np.ndarray) -> np.ndarray:
         """J x from ``Px`` = P x: the borders' products added (P has none)."""
         out = Px.copy()
         out[:self.n_fe] += self._Fp @ (self._St @ x[self.n_fe:])
@@ -163,10 +175,23 @@ class SchurComplement:
         self._fe_ksp.getPC().getFactorMatrix().solve(self._f, self._a)
         return self._a.getArray().copy()
 
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """J^-1 rhs, over the monolithic layout (FE dofs, then gq, gw); NaN if the factorisation failed."""
+    def solve(self, rhs: np.ndarray, refine: int = REFINEMENT_STEPS) -> np.ndarray:
+        """J^-1 rhs, over the monolithic layout (FE dofs, then gq, gw), with ``refine`` steps of iterative
+        refinement (:data:`REFINEMENT_STEPS`); NaN if the factorisation failed."""
         if not self._ok:
             return np.full(rhs.shape, np.nan)
+        x = self._solve(rhs)
+        for _ in range(refine):
+            x += self._solve(rhs - self.multiply(x))
+        return x
+
+    def multiply(self, x: np.ndarray) -> np.ndarray:
+        """J x, from the matrix factored (J without its borders) and the borders' factors."""
+        self._x.setArray(x)
+        self._P.mult(self._x, self._y)
+        return self.add_borders(x, self._y.getArray(readonly=True))
+
+    def _solve(self, rhs: np.ndarray) -> np.ndarray:
         f, g = rhs[:self.n_fe], rhs[self.n_fe:]
         a = self._fe_solve(f)
         g = g.copy()
@@ -179,9 +204,9 @@ class SchurComplement:
 class _Operator:
     """The python Mat context of :meth:`SchurComplement.operator`."""
 
-    def __init__(self, schur: SchurComplement):
-        self.schur = schur
+    def __init__(self, schur: SchurComplement, P: PETSc.Mat):
+        self.schur, self.P = schur, P
 
     def mult(self, mat: PETSc.Mat, x: PETSc.Vec, y: PETSc.Vec) -> None:
-        self.schur._P.mult(x, y)
-        y.setArray(self.schur.mult(x.getArray(readonly=True), y.getArray(readonly=True)))
+        self.P.mult(x, y)
+        y.setArray(self.schur.add_borders(x.getArray(readonly=True), y.getArray(readonly=True)))

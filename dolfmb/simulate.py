@@ -507,6 +507,23 @@ def check_runnable(scene: Scene) -> None:
                          f"(the first has {first.degree})", odd.degree)
 
 
+_LINEAR_SOLVES = {"lu": "LU of the whole Jacobian", "schur": "Schur complement of the globals",
+                  "error": "none: 'schur' needs the body-local system on one MPI rank"}
+
+
+def _linear_solve(scene: Scene) -> str:
+    """What :func:`dolfmb.integrate.linear_solver` chooses for a run of ``scene`` on this communicator."""
+    from mpi4py import MPI
+
+    from .integrate import linear_solver_of
+
+    runs = expand(scene)[0] if segmented(scene) else scene  # the bodies the run has
+    try:
+        return linear_solver_of(runs, body_local(scene), MPI.COMM_WORLD.size)
+    except SceneError:
+        return "error"
+
+
 def describe(scene: Scene) -> str:
     """A human-readable summary of the model: bodies, unknowns, switches."""
     from .coupling import build_layout
@@ -525,6 +542,7 @@ def describe(scene: Scene) -> str:
                      + (f", from the static equilibrium ({s.load_steps} load increment(s))"
                         if s.initial_state == "static" else "")
                      + (", joint loads recorded (body-local system)" if s.joint_loads else ""))
+        lines.append(f"linear solve: {_LINEAR_SOLVES[_linear_solve(scene)]} (solver.linear_solver = {s.linear_solver})")
     lines.append(f"base: {scene.base.kind}")
     parents, tree = scene.parents(), not scene.is_chain()
     n_field = 0

@@ -80,20 +80,21 @@ def backward_error(J: PETSc.Mat, x: np.ndarray, b: np.ndarray) -> float:
 @pytest.mark.parametrize("name", list(CASES))
 def test_schur_solve_is_backward_stable_like_the_lu(name):
     """At a random state and shift 2 / dt, and three random right-hand sides: the Schur complement's
-    solution of J x = b is exact for a J and b changed by a relative 3e-9 at most in every entry (the
-    componentwise backward error, measured: 4.2e-14 to 3.0e-9 over the cases, the largest on the stiff
-    chain, E = 1e14; the LU's: 7.8e-15 to 2.7e-12). The Schur complement subtracts ``C A^-1 B`` from
-    the global block and ``A^-1 B y`` from ``A^-1 f``, whose cancellation the LU of the whole matrix
-    avoids; to Newton an error of 1e-9 is nothing beside the lagged Jacobian's (0.02 to 0.5 per step,
-    README "Why the lagged Jacobian goes stale"). Tolerance 1e-7: a factor dropped from the
-    complement (its border product, the Dirichlet rows) gives O(1). The two solutions agree to
-    1.9e-10 of the largest entry (ten tubes), bounded by 1e-6."""
+    solution of J x = b, with its one step of iterative refinement (dolfmb.schur.REFINEMENT_STEPS), is
+    exact for a J and b changed by a relative 5.8e-16 at most in every entry (the componentwise
+    backward error, measured over the cases; the LU's: 7.8e-15 to 3.5e-12). Without the refinement
+    it is 4.1e-14 to 3.0e-9, the largest on the stiff chain (E = 1e14): the Schur complement
+    subtracts ``C A^-1 B`` from the global block and ``A^-1 B y`` from ``A^-1 f``, which the LU of the
+    whole matrix avoids. Tolerance 1e-14 (~45 round-offs): an unrefined solve fails it, and so does a
+    factor dropped from the complement (its border product, the Dirichlet rows: O(1)). The two
+    solutions agree to 1.5e-11 of the largest entry (ten tubes), bounded by 1e-6."""
     system = random_system(name)
-    J = system.create_matrix()
+    J, P = system.create_matrix(), system.create_matrix(borders=False)
     shift = 2.0 / float(system.dt.value)
     system.assemble_jacobian(shift, J)
+    system.assemble_jacobian(shift, P, borders=False)
     schur = SchurComplement(system, pivoting=not system.scene.model.rotatory_inertia)
-    schur.factor(J, system.assembled_parts)
+    schur.factor(P, system.assembled_parts)
     ksp = PETSc.KSP().create(system.comm)
     ksp.setOperators(J)
     ksp.setType("preonly")
@@ -108,16 +109,17 @@ def test_schur_solve_is_backward_stable_like_the_lu(name):
             rhs = rng.normal(size=b.getSize())
             b.setArray(rhs)
             ksp.solve(b, x)
-            by_lu, by_schur = x.getArray().copy(), schur.solve(rhs)
+            by_lu, by_schur, unrefined = x.getArray().copy(), schur.solve(rhs), schur.solve(rhs, refine=0)
             worst.append((backward_error(J, by_schur, rhs), backward_error(J, by_lu, rhs),
-                          np.abs(by_schur - by_lu).max() / np.abs(by_lu).max()))
+                          np.abs(by_schur - by_lu).max() / np.abs(by_lu).max(), backward_error(J, unrefined, rhs)))
     finally:
         schur.destroy()
-        for obj in (ksp, J, b, x):
+        for obj in (ksp, J, P, b, x):
             obj.destroy()
-    schur_error, lu_error, difference = np.max(worst, axis=0)
-    print(f"{name}: backward error Schur {schur_error:.2g}, LU {lu_error:.2g}; difference {difference:.2g}")
-    assert schur_error <= 1e-7
+    schur_error, lu_error, difference, unrefined_error = np.max(worst, axis=0)
+    print(f"{name}: backward error Schur {schur_error:.2g} (unrefined {unrefined_error:.2g}), LU {lu_error:.2g}; "
+          f"difference {difference:.2g}")
+    assert schur_error <= 1e-14
     assert difference <= 1e-6
 
 
@@ -164,11 +166,15 @@ def test_a_run_with_the_schur_complement_equals_the_lu_run():
 
 def test_the_linear_solver_by_size_system_and_choice():
     """``auto``: the LU below SCHUR_FROM bodies, the Schur complement from there on (body-local system,
-    serial); ``schur`` on the whole-chain system is an error naming the key and what is allowed; a
-    value outside the choices is an error at the scene."""
+    serial), and the scene's description says which; ``schur`` on the whole-chain system is an error
+    naming the key and what is allowed; a value outside the choices is an error at the scene."""
+    from dolfmb.simulate import describe
+
+    shown = {"lu": "linear solve: LU of the whole Jacobian", "schur": "linear solve: Schur complement of the globals"}
     for n, expected in ((3, "lu"), (SCHUR_FROM, "schur")):
         system = BodySystem(chain_scene(n, 1, 1), conservative=False)
         assert linear_solver(system) == expected
+        assert shown[expected] in describe(system.scene)  # dolfmb info, and the head of dolfmb run
         system.scene.solver.linear_solver = "lu"
         assert linear_solver(system) == "lu"
     scene = scenes.four_link_arm(1e-3, 0.01)
@@ -191,7 +197,7 @@ from dolfmb.bodysystem import BodySystem
 from dolfmb.integrate import Integrator, linear_solver
 from dolfmb.scene import SceneError
 from benchmarks.step_cost import chain_scene
-scene = chain_scene(8, 1, 1)
+scene = chain_scene({bodies}, 1, 1)
 system = BodySystem(scene, conservative=False)
 found = [linear_solver(system), None]
 scene.solver.linear_solver = "schur"
@@ -207,13 +213,13 @@ if MPI.COMM_WORLD.rank == 0:
 
 @pytest.mark.mpi
 def test_the_schur_complement_under_mpirun_is_an_error_and_auto_takes_the_lu(tmp_path):
-    """On 2 ranks ``auto`` takes the LU (MUMPS) even for 8 bodies, and ``schur`` stops with the key,
+    """On 2 ranks ``auto`` takes the LU (MUMPS) even for SCHUR_FROM bodies, and ``schur`` stops with the key,
     the rank count and what is allowed, before any PETSc object is made."""
     mpirun = Path(sys.executable).with_name("mpirun")
     if not mpirun.exists():
         pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
     script = tmp_path / "schur.py"
-    script.write_text(MPI_SCHUR.format(root=str(ROOT), tests=str(ROOT / "tests")))
+    script.write_text(MPI_SCHUR.format(root=str(ROOT), tests=str(ROOT / "tests"), bodies=SCHUR_FROM))
     out = subprocess.run([str(mpirun), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
                          timeout=600, cwd=ROOT, check=True).stdout
     found = json.loads(next(line for line in out.splitlines() if line.startswith("found")).removeprefix("found"))
