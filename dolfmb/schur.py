@@ -49,8 +49,9 @@ class SchurComplement:
     docstring), serial; a PETSc python PC context (``pc.setPythonContext``). The integrator assembles
     the Jacobian without its borders (``BodySystem.assemble_jacobian(..., borders=False)`` into a
     ``create_matrix(borders=False)``) and hands over its factors with :meth:`prepare`; the set-up takes
-    the FE block ``A`` from that matrix and factors it with a PETSc LU (options prefix ``prefix``: PETSc's own LU, MUMPS with ``pivoting``
-    as :func:`dolfmb.integrate.direct_solver` chooses it). ``factorisations`` counts its set-ups. A
+    the FE block ``A`` from that matrix and factors it with a PETSc LU (options prefix ``prefix``:
+    PETSc's own LU, MUMPS with ``pivoting``, as :func:`dolfmb.integrate.direct_solver` chooses it).
+    ``factorisations`` counts its set-ups. A
     factorisation that fails (a zero pivot, a singular or non-finite Schur complement) sets the PC's
     failed reason, so that Newton stops with DIVERGED_LINEAR_SOLVE as when an LU fails, and makes
     every solve NaN until the next."""
