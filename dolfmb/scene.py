@@ -54,10 +54,10 @@ BASE_KINDS = ("clamped", "revolute", "universal", "spherical", "prescribed", "fr
 BODY_KINDS = ("flexible", "rigid")
 TIP_FRAMES = ("exact", "paper")  # model.tip_frames: exp(-skew(psi)) (issue 10) or the paper's I - skew(psi)
 SOLVER_KINDS = ("dynamic", "static")  # solver.kind: a time integration, or the static equilibrium (dolfmb.statics)
-INITIAL_STATES = ("given", "static")
+INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initial data, or the static equilibrium
 #: solver.linear_solver: Newton's linear solve (dolfmb.integrate.linear_solver): chosen by size, the LU of the
 #: whole Jacobian, or the Schur complement of the globals (body-local system, serial: dolfmb.schur)
-LINEAR_SOLVERS = ("auto", "lu", "schur")  # solver.initial_state: the scene's initial data, or the static equilibrium
+LINEAR_SOLVERS = ("auto", "lu", "schur")
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))

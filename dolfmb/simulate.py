@@ -14,7 +14,7 @@ import numpy as np
 from . import checkpoint as ckpt
 from . import estimate
 from .coupling import active_fields
-from .integrate import Integrator
+from .integrate import Integrator, linear_solver_of
 from .results import Recorder, on_every_rank, scene_digest, start_output
 from .scene import FlexibleBody, RigidBody, Scene, SceneError
 from .bodysystem import BodySystem
@@ -514,8 +514,6 @@ _LINEAR_SOLVES = {"lu": "LU of the whole Jacobian", "schur": "Schur complement o
 def _linear_solve(scene: Scene) -> str:
     """What :func:`dolfmb.integrate.linear_solver` chooses for a run of ``scene`` on this communicator."""
     from mpi4py import MPI
-
-    from .integrate import linear_solver_of
 
     runs = expand(scene)[0] if segmented(scene) else scene  # the bodies the run has
     try:
