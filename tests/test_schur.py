@@ -174,7 +174,7 @@ def test_the_linear_solver_by_size_system_and_choice():
     for n, expected in ((3, "lu"), (SCHUR_FROM, "schur")):
         system = BodySystem(chain_scene(n, 1, 1), conservative=False)
         assert linear_solver(system) == expected
-        assert shown[expected] in describe(system.scene)  # dolfmb info, and the head of dolfmb run
+        assert shown[expected] in describe(system.scene)  # what dolfmb info prints
         system.scene.solver.linear_solver = "lu"
         assert linear_solver(system) == "lu"
     scene = scenes.four_link_arm(1e-3, 0.01)
