@@ -201,6 +201,12 @@ class BodySystem:
         self._all_cells_to_bodies = self._cell_sum(all_ranks=True) if comm.size > 1 else self._cells_to_bodies
         self._owns_globals = self.spaces[2].dofmap.index_map.size_local > 0  # the globals' rows and columns
 
+    @property
+    def dirichlet_dofs(self) -> np.ndarray:
+        """Positions in a monolithic vector's local form of the interior fields' Dirichlet dofs (their
+        rows of the Jacobian are unit rows; the borders vanish there)."""
+        return self._dirichlet_local
+
     def _monolithic_local(self, block_indices: list[np.ndarray]) -> np.ndarray:
         """Positions in a monolithic vector's local form (owned dofs of all blocks, then their ghosts) of
         local dof indices of the FE blocks."""
@@ -1222,15 +1228,15 @@ class BodySystem:
             local.array[self._dirichlet_local] = y.array[self._dirichlet_local]  # Y - 0
         F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
 
-    def assemble_jacobian(self, shift: float, J: PETSc.Mat, borders: bool = True) -> None:
+    def assemble_jacobian(self, shift: float, J: PETSc.Mat, borders: bool = True) -> JacobianParts:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal): the FE x FE
         blocks assembled into ``J`` by DOLFINx, the borders and the global block from
         :meth:`jacobian_blocks` (each rank adds its share). Without ``borders`` the border blocks stay
-        zero: the Schur complement solve (:mod:`dolfmb.schur`) takes them from their factors."""
+        zero: the Schur complement solve (:mod:`dolfmb.schur`) takes them from their factors, the
+        :class:`JacobianParts` returned."""
         self.shift.value = shift
-        #: the factors of the Jacobian last assembled (:class:`dolfmb.schur.SchurComplement` solves with them)
-        self.assembled_parts = self.jacobian_parts(shift)
-        blocks = self._blocks(self.assembled_parts, borders)
+        parts = self.jacobian_parts(shift)
+        blocks = self._blocks(parts, borders)
         J.zeroEntries()
         fem_petsc.assemble_matrix(J, self._fe_forms, self.bcs, diag=1.0)
         J.assemble(PETSc.Mat.AssemblyType.FLUSH)
@@ -1262,6 +1268,7 @@ class BodySystem:
                     sub.setValuesLocalCSR(indptr, indices, block.ravel()[flat], addv=PETSc.InsertMode.ADD_VALUES)
                 J.restoreLocalSubMatrix(iss[i], iss[j], sub)
         J.assemble()
+        return parts
 
 
 def _unit_rows(rows: slice, n: int, value: complex) -> np.ndarray:

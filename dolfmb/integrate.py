@@ -365,7 +365,7 @@ class Integrator:
         # its borders, and that plus their products (the whole J is then made only if asked for: self.J)
         self._J = None
         if use_schur:
-            self.schur = SchurComplement(system, prefix + "schur_fe_", pivoting=not scene.model.rotatory_inertia)
+            self.schur = SchurComplement(system, prefix + "schur_fe_")
             self._newton_matrix = system.create_matrix(borders=False)
             self._operator = self.schur.operator(self._newton_matrix)
         else:
@@ -695,8 +695,7 @@ class Integrator:
         if self.schur is None:
             self.assemble_jacobian(shift, P)
         else:  # the borders stay in their factors (dolfmb.schur): P is J without them
-            self.system.assemble_jacobian(shift, P, borders=False)
-            self.schur.prepare(self.system.assembled_parts)
+            self.schur.prepare(self.system.assemble_jacobian(shift, P, borders=False))
             J.assemble()  # the operator's state: PETSc factors again
         if self._tips_on:  # the tip correction's block of this Jacobian (in the global block: no border)
             regular = True

@@ -49,27 +49,29 @@ class SchurComplement:
     docstring), serial; a PETSc python PC context (``pc.setPythonContext``). The integrator assembles
     the Jacobian without its borders (``BodySystem.assemble_jacobian(..., borders=False)`` into a
     ``create_matrix(borders=False)``) and hands over its factors with :meth:`prepare`; the set-up takes
-    the FE block ``A`` from that matrix and factors it with a PETSc LU (options prefix ``prefix``:
-    PETSc's own LU, MUMPS with ``pivoting``, as :func:`dolfmb.integrate.direct_solver` chooses it).
+    the FE block ``A`` from that matrix and factors it with the LU :func:`dolfmb.integrate.direct_solver`
+    chooses for the scene (options prefix ``prefix``).
     ``factorisations`` counts its set-ups. A
     factorisation that fails (a zero pivot, a singular or non-finite Schur complement) sets the PC's
     failed reason, so that Newton stops with DIVERGED_LINEAR_SOLVE as when an LU fails, and makes
     every solve NaN until the next."""
 
-    def __init__(self, system, prefix: str = "dolfmb_schur_fe_", pivoting: bool = False):
+    def __init__(self, system, prefix: str = "dolfmb_schur_fe_"):
+        from .integrate import direct_solver  # integrate imports this module
+
         if system.comm.size > 1:
             raise ValueError("SchurComplement: serial only")
         n_fq, n_fw = (V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in system.spaces[:2])
         self.n_fq, self.n_fe, self.nq = n_fq, n_fq + n_fw, system.layout.nq
         self.n_bodies = len(system.scene.bodies)
-        self._dirichlet = np.concatenate([system._dirichlet_block[0], n_fq + system._dirichlet_block[1]])
+        keep = np.ones(self.n_fe)  # the borders vanish in the Dirichlet rows and columns (as in J)
+        keep[system.dirichlet_dofs] = 0.0  # serial: the FE dofs come first in the monolithic vector
+        self._keep = scipy.sparse.diags(keep)
         self._fe_is = PETSc.IS().createStride(self.n_fe, 0, 1, comm=PETSc.COMM_SELF)
         self._fe_matrix = None  # the operator's FE block, kept for the next set-up (the same pattern)
         ksp = self._fe_ksp = PETSc.KSP().create(PETSc.COMM_SELF)
         ksp.setOptionsPrefix(prefix)
-        ksp.setType("preonly")
-        ksp.getPC().setType("lu")
-        ksp.getPC().setFactorSolverType("mumps" if pivoting else "petsc")
+        direct_solver(ksp, system.scene, system.comm)
         ksp.setFromOptions()
         self._f, self._a = PETSc.Vec().createSeq(self.n_fe), PETSc.Vec().createSeq(self.n_fe)
         self._ok = False
@@ -103,9 +105,7 @@ class SchurComplement:
             return
         n_fe, n_fq, N = self.n_fe, self.n_fq, self.n_bodies
         W, R = parts.port_width, parts.resultant_width
-        keep = np.ones(n_fe)
-        keep[self._dirichlet] = 0.0
-        keep = scipy.sparse.diags(keep)
+        keep = self._keep
         zero = scipy.sparse.csr_matrix
         Fp = scipy.sparse.vstack([p if p is not None else zero(shape) for p, shape in
                                   zip(parts.fe_by_ports, [(n_fq, N * W), (n_fe - n_fq, N * W)])])

@@ -87,14 +87,15 @@ def test_schur_solve_is_backward_stable_like_the_lu(name):
     subtracts ``C A^-1 B`` from the global block and ``A^-1 B y`` from ``A^-1 f``, which the LU of the
     whole matrix avoids. Tolerance 1e-14 (~45 round-offs): an unrefined solve fails it, and so does a
     factor dropped from the complement (its border product, the Dirichlet rows: O(1)). The two
-    solutions agree to 1.5e-11 of the largest entry (ten tubes), bounded by 1e-6."""
+    solutions agree to 1.5e-11 of the largest entry (ten tubes): their difference is the LU's error
+    times the matrix's condition, which the test does not compute, so it bounds it only grossly (1e-6:
+    a wrong solve differs by O(1))."""
     system = random_system(name)
     J, P = system.create_matrix(), system.create_matrix(borders=False)
     shift = 2.0 / float(system.dt.value)
     system.assemble_jacobian(shift, J)
-    system.assemble_jacobian(shift, P, borders=False)
-    schur = SchurComplement(system, pivoting=not system.scene.model.rotatory_inertia)
-    schur.factor(P, system.assembled_parts)
+    schur = SchurComplement(system)
+    schur.factor(P, system.assemble_jacobian(shift, P, borders=False))
     ksp = PETSc.KSP().create(system.comm)
     ksp.setOperators(J)
     ksp.setType("preonly")
@@ -132,9 +133,8 @@ def test_the_operator_without_assembled_borders_is_the_jacobian(name):
     shift = 2.0 / float(system.dt.value)
     whole, without = system.create_matrix(), system.create_matrix(borders=False)
     system.assemble_jacobian(shift, whole)
-    system.assemble_jacobian(shift, without, borders=False)
-    schur = SchurComplement(system, pivoting=True)
-    schur.prepare(system.assembled_parts)
+    schur = SchurComplement(system)
+    schur.prepare(system.assemble_jacobian(shift, without, borders=False))
     operator = schur.operator(without)
     v, expected, got = whole.createVecRight(), whole.createVecLeft(), whole.createVecLeft()
     v.setArray(np.random.default_rng(5).normal(size=v.getSize()))
