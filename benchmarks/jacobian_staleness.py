@@ -19,7 +19,12 @@ and two steps apart) and between Newton's first two iterates of one step,
 the share of the dominant mode of ``J_a^-1 J_b - I`` (one step apart) on
 the tips' torsion rates (gw entries of psi_x(l)), the radius when parts of
 the stale Jacobian are fresh (the rows and columns of every torsion
-unknown; the global rows; the global columns), and the lagged run's cost
+unknown; the global rows; the global columns; the columns of the tips'
+torsion alone, psi_x(l) and its rate, in their chain part only: the port
+data's and the global rows' derivatives by those globals at the newer state,
+the FE factors of the borders and the global rows' factors by the
+resultants kept from the stale Jacobian, what a refresh of those 2N columns
+inside the Schur complement solve would cost no FE assembly for), and the lagged run's cost
 (Newton iterations, Jacobians and wall time per step, default lag) with
 and without the tip correction (``solver.tip_correction``,
 :data:`dolfmb.integrate.TIP_CORRECTION_RATIO`).
@@ -72,13 +77,17 @@ def staleness(bodies: int, cells: int, tip_frames: str, torsion: bool) -> dict:
     from dolfmb.bodysystem import BodySystem
     from dolfmb.integrate import Integrator
 
+    from dolfmb.bodysystem import through_ports
+
     class Recording(Integrator):
         def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
             super()._ijacobian(ts, t, Y, Ydot, shift, J, P)
-            if self.record is not None:
-                self.record.append(dense(J))
+            if self.record is not None:  # the whole J, and its factors (the state is loaded)
+                self.record.append((dense(J), self.system.jacobian_parts(shift)))
 
-    system = BodySystem(chain(bodies, cells, tip_frames, torsion), conservative=False)
+    scene = chain(bodies, cells, tip_frames, torsion)
+    scene.solver.linear_solver = "lu"  # J assembled whole (the Schur complement's has no borders)
+    system = BodySystem(scene, conservative=False)
     integrator = Recording(system)
     integrator.record = None
     for _ in range(WARM_STEPS):
@@ -96,7 +105,7 @@ def staleness(bodies: int, cells: int, tip_frames: str, torsion: bool) -> dict:
         k = int(np.argmax(np.abs(values)))
         return float(np.abs(values[k])), np.abs(vectors[:, k])
 
-    Ja, Jb = first[0][0], first[1][0]
+    (Ja, parts_a), (Jb, parts_b) = first[0][0], first[1][0]
     one_step, mode = radius(Ja, Jb)
     top = system.topology
     where = dict(zip((f.name for f in system.u.state), (piece for _, piece in system.vector_pieces()[0])))
@@ -116,13 +125,30 @@ def staleness(bodies: int, cells: int, tip_frames: str, torsion: bool) -> dict:
         Jm[:, columns] = Jb[:, columns]
         return radius(Jm, Jb)[0]
 
+    def fresh_tip_columns():  # the tips' torsion columns of J_a in their chain part at J_b's state
+        nq = system.layout.nq
+        tips = np.array([int(t[3]) for t in top.tip_q if t is not None and t[3] >= 0]
+                        + [nq + int(t[3]) for t in top.tip_w if t is not None and t[3] >= 0])
+        St = parts_b.ports_by_globals[:, tips]
+        G = parts_b.global_block[:, tips].copy()  # kinematic rows; the dynamic ones through the ports again:
+        G[nq:] += through_ports(parts_a, St) - through_ports(parts_b, St)  # with J_a's factors
+        Jm = Ja.copy()
+        for piece, by_ports in zip((fq, fw), parts_a.fe_by_ports):
+            if by_ports is not None:
+                Jm[piece, gq.start + tips] = by_ports @ St
+        dirichlet = system.dirichlet_dofs  # serial: the FE dofs first, as in J's rows
+        Jm[np.ix_(dirichlet, gq.start + tips)] = 0.0
+        Jm[gq.start:gw.stop, gq.start + tips] = G
+        return radius(Jm, Jb)[0]
+
     globals_ = np.r_[gq.start:gw.stop]
     none = np.array([], dtype=int)
-    return {"one_step": one_step, "two_steps": radius(Ja, first[2][0])[0],
-            "in_step": radius(Ja, first[0][1])[0] if len(first[0]) > 1 else float("nan"),
+    return {"one_step": one_step, "two_steps": radius(Ja, first[2][0][0])[0],
+            "in_step": radius(Ja, first[0][1][0])[0] if len(first[0]) > 1 else float("nan"),
             "torsion_share": share, "unknowns": int(Ja.shape[0]),
             "fresh_torsion_rows_and_columns": fresh(torsion, torsion) if torsion_on else float("nan"),
-            "fresh_global_rows": fresh(globals_, none), "fresh_global_columns": fresh(none, globals_)}
+            "fresh_global_rows": fresh(globals_, none), "fresh_global_columns": fresh(none, globals_),
+            "fresh_tip_torsion_columns_chain_part": fresh_tip_columns() if torsion_on else float("nan")}
 
 
 def lagged_cost(bodies: int, cells: int, tip_frames: str, torsion: bool, steps: int,
@@ -179,10 +205,11 @@ def main() -> None:
     print("torsion: share of the dominant mode (1 step apart) on the tips' torsion rates; its, J and ms per step:"
           " without -> with the tip correction")
     print("radius (1 step apart) with parts of the stale Jacobian fresh:")
-    print(f"{'model':18s} {'torsion rows + columns':>22s} {'global rows':>12s} {'global columns':>15s}")
+    print(f"{'model':18s} {'torsion rows + columns':>22s} {'global rows':>12s} {'global columns':>15s} "
+          f"{'tip torsion columns, chain part':>32s}")
     for name, r in rows.items():
         print(f"{name:18s} {r['fresh_torsion_rows_and_columns']:22.2e} {r['fresh_global_rows']:12.2e} "
-              f"{r['fresh_global_columns']:15.2e}")
+              f"{r['fresh_global_columns']:15.2e} {r['fresh_tip_torsion_columns_chain_part']:32.2e}")
     out = ROOT / "results" / "jacobian_staleness.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"bodies": args.bodies, "cells": args.cells, "degree": 2, "dt": 1e-3,

@@ -141,6 +141,11 @@ class JacobianParts:
     global_block: np.ndarray
     port_width: int
     resultant_width: int
+    #: (N, resultant_width, port_width): each body's resultants by its port data (its cells' sum), of
+    #: which the global block's part through the ports is ``rows_by_resultants @ (resultants_by_ports @
+    #: ports_by_globals)`` body by body (:func:`through_ports`); None where the resultants do not depend
+    #: on the port data
+    resultants_by_ports: np.ndarray | None = None
 
 
 def _dg0(msh, n: int) -> fem.FunctionSpace:
@@ -934,7 +939,7 @@ class BodySystem:
         return scipy.sparse.csr_matrix((values.copy(), indices.copy(), indptr.copy()),
                                        shape=(A.getLocalSize()[0], A.getSize()[1]))
 
-    def port_derivatives(self, kin: dict, q_rate, w_rate, shift: float):
+    def port_derivatives(self, kin: dict, q_rate, w_rate, shift: float, only: np.ndarray | None = None):
         """d(port data)/d(gq, gw) + shift d/d(dgq/dt, dgw/dt), (N, P, nq + nw) per port function,
         and the columns of the global rows at fixed resultants: by complex step (exact to round-off: no
         subtraction), the columns in batched evaluations, at the state's kinematics ``kin``. The
@@ -943,24 +948,30 @@ class BodySystem:
         ``T_rate`` through the complex step cost O(N^2) per column: 0.31 of a 0.46 s Jacobian at 30
         bodies). The speed columns (:data:`COLUMN_CHUNK` at a time: a batch holds N x chunk x 6 x nw
         numbers) leave the coordinates as they are: their sweeps reuse the coordinates' part of ``kin``
-        (joints, tips, ``T``) and evaluate only the speeds."""
+        (joints, tips, ``T``) and evaluate only the speeds. ``only``: these columns alone (indices into
+        (gq, gw), increasing), the last axis of every array then theirs."""
         _, q, w = kin["y"]
         nq, nw = self.layout.nq, self.layout.nw
         n_columns = nq + nw
+        wanted = np.arange(n_columns) if only is None else np.asarray(only)
         h = 1e-30
         res = self.resultants()
         names = list(self.port_functions())
         N, P = len(self.scene.bodies), self.port.size
-        columns = {name: np.zeros((N, P, n_columns)) for name in names}
-        kinematic, dynamic = np.zeros((nq, n_columns)), np.zeros((nw, n_columns))
-        # the coordinate columns (sweeps of the speeds alone), then the speed columns (at the state's T)
-        chunks = ([slice(start, min(start + COORDINATE_CHUNK, nq)) for start in range(0, nq, COORDINATE_CHUNK)]
-                  + [slice(start, min(start + COLUMN_CHUNK, n_columns)) for start in range(nq, n_columns, COLUMN_CHUNK)])
+        columns = {name: np.zeros((N, P, wanted.size)) for name in names}
+        kinematic, dynamic = np.zeros((nq, wanted.size)), np.zeros((nw, wanted.size))
+        # the coordinate columns (sweeps of the speeds alone), then the speed columns (at the state's T):
+        # positions in ``wanted``
+        n_coordinates = int(np.searchsorted(wanted, nq))
+        chunks = ([np.arange(start, min(start + COORDINATE_CHUNK, n_coordinates))
+                   for start in range(0, n_coordinates, COORDINATE_CHUNK)]
+                  + [np.arange(start, min(start + COLUMN_CHUNK, wanted.size))
+                     for start in range(n_coordinates, wanted.size, COLUMN_CHUNK)])
         for chunk in chunks:
-            e = _unit_rows(chunk, n_columns, 1j * h)  # one row per column of the Jacobian
+            e = _unit_rows(wanted[chunk], n_columns, 1j * h)  # one row per column of the Jacobian
             qc, wc = q + e[:, :nq], w + e[:, nq:]
             qrc, wrc = q_rate + shift * e[:, :nq], w_rate + shift * e[:, nq:]
-            speeds = chunk.start >= nq
+            speeds = chunk[0] >= n_coordinates
             batch = (self.kinematics(q, wc, q_rate, wrc, at=kin) if speeds
                      else self.kinematics(qc, wc, qrc, wrc, speeds_only=True))
             frames = batch["y"][0]
@@ -1072,13 +1083,31 @@ class BodySystem:
         by_resultants = self.resultant_rows(kin, q_rate)  # (nw, N k P)
         resultants_by_fe = [to_bodies @ self._matrix(("resultants", field))  # sparse (N k P, global dofs)
                             if ("resultants", field) in self.jacobian_forms else None for field in ("fq", "fw")]
-        through_ports = 0.0
+        blocks_by_body = None
         if ("resultants", "ports") in self.jacobian_forms:
             blocks_by_body = self._cell_blocks_by_body(("resultants", "ports"), len(names) * P, kp * P)
-            by_ports = np.matmul(blocks_by_body, stacked.reshape(N, kp * P, nq + nw)).reshape(-1, nq + nw)
-            through_ports = by_resultants @ by_ports
-        return JacobianParts(fe, fe_by_ports, stacked, by_resultants, resultants_by_fe,
-                             np.vstack([kinematic, dynamic + through_ports]), kp * P, len(names) * P)
+        parts = JacobianParts(fe, fe_by_ports, stacked, by_resultants, resultants_by_fe, None, kp * P,
+                              len(names) * P, blocks_by_body)
+        parts.global_block = np.vstack([kinematic, dynamic + through_ports(parts, stacked)])
+        return parts
+
+    def fresh_columns(self, parts: JacobianParts, only: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
+        """Columns ``only`` (indices into (gq, gw)) of the Jacobian's ``ports_by_globals`` and
+        ``global_block`` at the loaded state, the FE factors (``resultants_by_ports``) and the rows by
+        the resultants kept from ``parts`` (an earlier Jacobian's): what the chain contributes to those
+        columns, by complex step (:meth:`port_derivatives`). The Newton iteration's column refresh of the
+        tips' torsion (:data:`dolfmb.integrate.COLUMN_REFRESH_RATIO`)."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged state: the residual reports it
+            self.shift.value = shift
+            q, w, q_rate, w_rate = self._globals()
+            kin = self.kinematics(q, w, q_rate, w_rate)
+            self.set_ports(kin, q_rate, w_rate)
+            dport, kinematic, dynamic = self.port_derivatives(kin, q_rate, w_rate, shift, only)
+            N, P = len(self.scene.bodies), self.port.size
+            stacked = np.stack(list(dport.values()), axis=1).reshape(N * len(dport) * P, len(only))
+            if not self._owns_globals:
+                kinematic, dynamic = np.zeros_like(kinematic), np.zeros_like(dynamic)
+            return stacked, np.vstack([kinematic, dynamic + through_ports(parts, stacked)])
 
     # --- the integrator's PETSc objects ------------------------------------------------------
     def set_base_motion(self, value: np.ndarray, rate: np.ndarray, minus: np.ndarray | None = None,
@@ -1121,6 +1150,15 @@ class BodySystem:
                for name, tips in (("gq", self.topology.tip_q), ("gw", self.topology.tip_w))
                for index in tips if index is not None]
         return np.concatenate(out + [np.zeros(0, dtype=int)]).astype(PETSc.IntType)
+
+    def tip_torsion_globals(self) -> np.ndarray:
+        """Indices into the globals (gq, gw) of the tips' torsion psi_x(l) and its rate, of every flexible
+        body that carries another (increasing): the columns of the Newton iteration's column refresh
+        (:data:`dolfmb.integrate.COLUMN_REFRESH_RATIO`)."""
+        top, nq = self.topology, self.layout.nq
+        q = [int(t[3]) for t in top.tip_q if t is not None and t[3] >= 0]
+        w = [nq + int(t[3]) for t in top.tip_w if t is not None and t[3] >= 0]
+        return np.array(sorted(q) + sorted(w), dtype=int)
 
     def coupled_globals(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         """Indices in gq and gw of the globals body ``b``'s port depends on (62)-(65): the joints on its
@@ -1271,9 +1309,20 @@ class BodySystem:
         return parts
 
 
-def _unit_rows(rows: slice, n: int, value: complex) -> np.ndarray:
-    """Rows ``rows`` of ``value`` times the n x n identity (without making the identity)."""
-    index = np.arange(rows.start, rows.stop)
+def through_ports(parts: JacobianParts, ports_by_globals: np.ndarray) -> np.ndarray | float:
+    """The global dynamic rows' part through the port data, ``rows_by_resultants @ resultants_by_ports
+    @ ports_by_globals`` body by body, from ``parts``' factors and ``ports_by_globals`` (N port_width,
+    columns); 0 where the resultants do not depend on the port data."""
+    if parts.resultants_by_ports is None:
+        return 0.0
+    N, _, width = parts.resultants_by_ports.shape
+    n = ports_by_globals.shape[-1]
+    by_ports = np.matmul(parts.resultants_by_ports, ports_by_globals.reshape(N, width, n)).reshape(-1, n)
+    return parts.rows_by_resultants @ by_ports
+
+
+def _unit_rows(index: np.ndarray, n: int, value: complex) -> np.ndarray:
+    """Rows ``index`` of ``value`` times the n x n identity (without making the identity)."""
     out = np.zeros((index.size, n), dtype=np.result_type(value, float))
     out[np.arange(index.size), index] = value
     return out

@@ -13,9 +13,11 @@ needs to go on exactly as if it had not stopped:
 * the integrator (:meth:`dolfmb.integrate.Integrator.continuation`):
   ``time`` (s), ``step``, ``jacobian_calls``, ``jacobian_time`` (s),
   ``jacobian_shift`` (1/s), ``tip_backoff`` and ``tip_wait`` (steps; 0 when
-  absent, as in checkpoints written before them) and the monolithic vectors ``state``,
-  ``jacobian_state``, ``jacobian_rate`` and (generalized-alpha)
-  ``alpha_rate`` as ``<vector>_<block>`` for the blocks ``fq``, ``fw``,
+  absent, as in checkpoints written before them), ``refresh_time`` (s) and
+  ``refresh_shift`` (1/s) of the Newton iteration's column refresh since the
+  last Jacobian (NaN: none, also when absent) and the monolithic vectors ``state``,
+  ``jacobian_state``, ``jacobian_rate``, (generalized-alpha)
+  ``alpha_rate`` and (after a column refresh) ``refresh_state``, ``refresh_rate`` as ``<vector>_<block>`` for the blocks ``fq``, ``fw``,
   ``gq``, ``gw``, in an order that does not depend on the number of MPI
   ranks (:class:`StateLayout`; ``key_<block>`` the dof coordinates, m, or
   global indices it is sorted by);
@@ -40,8 +42,9 @@ from .results import OutputError, _canonical, _reason, write_npz
 CHECKPOINT_FORMAT = "dolfmb-checkpoint"
 CHECKPOINT_VERSION = 1
 BLOCKS = ("fq", "fw", "gq", "gw")
-#: the Integrator's vectors that a checkpoint holds (``alpha_rate`` for generalized-alpha only)
-VECTORS = ("state", "jacobian_state", "jacobian_rate", "alpha_rate")
+#: the Integrator's vectors that a checkpoint holds (``alpha_rate`` for generalized-alpha only, the
+#: ``refresh_`` ones only after a column refresh since the last Jacobian)
+VECTORS = ("state", "jacobian_state", "jacobian_rate", "alpha_rate", "refresh_state", "refresh_rate")
 
 
 class CheckpointError(ValueError):

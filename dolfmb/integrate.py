@@ -63,6 +63,20 @@ TIP_CORRECTION_RATIO = 0.5
 #: is 0.99-1.0 of the one before, on the chains of step_cost.py ~0.03) it then costs ~nothing.
 TIP_CORRECTION_GAIN = 0.9
 TIP_CORRECTION_BACKOFF = 64
+#: The column refresh of the lagged Newton iteration (Schur complement solve, dolfmb.schur): when an
+#: update of a step shrank by less than this factor from the one before, the next iteration first
+#: replaces the lagged Jacobian's columns of the tips' torsion psi_x(l) and its rate (2 per carrying
+#: body) by their values at the current iterate (BodySystem.fresh_columns: the chain's part by
+#: complex step, the FE factors kept) and factors the Schur complement again; not in the iteration
+#: right after a refresh (judged by the update after it). The columns stay until the next Jacobian.
+#: Dense emulations at 10 and 20 bodies x 4 P2 cells (README, "Why the lagged Jacobian goes stale"):
+#: the radius of J_a^-1 J_b - I one step apart 0.25 -> 1.8e-3 and 1.40 -> 5.3e-3. A refresh costs
+#: ~13 ms at 30 bodies x 20 P2 cells, a Newton iteration ~3 ms, hence only where the iteration is
+#: slow. Measured on benchmarks/step_cost.py's chain (alpha, dt = 1 ms, README "Time integration"),
+#: per step, without -> with: 30 bodies x 20 P2 cells 224-237 -> 163-175 ms (19.9 -> 9.6 iterations,
+#: 1.0 -> 0.7 Jacobians), 16 x 20 46-50 -> 36-38 ms, 20 x 4 47-48 -> 39-40 ms, 10 and 20 x 20 the
+#: same within the noise; in every lagged iteration or with 0.1 instead: more refreshes, slower.
+COLUMN_REFRESH_RATIO = 0.25
 
 
 class SolverError(RuntimeError):
@@ -437,6 +451,16 @@ class Integrator:
         self._tip_backoff = self._tip_wait = 0  # steps: TIP_CORRECTION_BACKOFF (continuation() keeps them)
         #: tip corrections so far (each one residual evaluation, counted in residual_evaluations too)
         self.tip_corrections: int = 0
+        # the column refresh (COLUMN_REFRESH_RATIO): with the Schur complement, the tips' torsion columns
+        self._refreshed_columns = system.tip_torsion_globals() if use_schur else np.zeros(0, dtype=int)
+        self._slow_update = False  # this step's last update shrank by less than COLUMN_REFRESH_RATIO
+        self._just_refreshed = False  # this iteration's Jacobian call refreshed
+        # the point of the last refresh since the last Jacobian (time NaN: none), for continuation()
+        self._refresh_state = self.x.duplicate() if self._refreshed_columns.size else None
+        self._refresh_rate = self.x.duplicate() if self._refreshed_columns.size else None
+        self._refresh_time = self._refresh_shift = math.nan
+        #: column refreshes so far (lagged Newton iterations whose Jacobian's tip torsion columns were new)
+        self.column_refreshes: int = 0
         direct_solver(snes.getKSP(), scene, comm)
         if use_schur:
             pc = snes.getKSP().getPC()
@@ -590,13 +614,17 @@ class Integrator:
         residual there (:meth:`_converged`), so the residual at X - Y is not evaluated
         (:meth:`_residual_callback`): one residual evaluation less per step, the same iterates. The norm is
         kept for :meth:`_converged` of the same iteration (the basic line search's update is ``Y``).
-        Otherwise the tip correction (:data:`TIP_CORRECTION_RATIO`) may change ``Y``."""
+        Otherwise it notes whether the update shrank slowly (the column refresh,
+        :data:`COLUMN_REFRESH_RATIO`), and the tip correction (:data:`TIP_CORRECTION_RATIO`) may change ``Y``."""
         applies = self._update_test_applies()
         self._precheck_norm = self._scaled_update_norm(Y) if applies else None
-        if not self._tips_on or self._converged_by_update:
+        if self._converged_by_update or not (self._tips_on or self._refreshed_columns.size):
             return
         norm = self._precheck_norm if applies else self._scaled_update_norm(Y)
         previous, self._last_update_norm = self._last_update_norm, norm
+        self._slow_update = previous is not None and norm > COLUMN_REFRESH_RATIO * previous
+        if not self._tips_on:
+            return
         if self._tip_mode == "judge":  # did the step's first correction shrink the residual enough?
             paid = self.ts.getSNES().getFunctionNorm() <= TIP_CORRECTION_GAIN * self._tip_fnorm
             self._tip_mode = "on" if paid else "off"
@@ -680,6 +708,11 @@ class Integrator:
         LU factors."""
         calls, self._jacobian_calls = self._jacobian_calls, self._jacobian_calls + 1
         if calls > 0 and (self.lag < 1 or calls % self.lag):
+            due = self._slow_update and not self._just_refreshed  # a refresh is judged by the next update
+            self._just_refreshed = False
+            if due and self._refreshed_columns.size:
+                self._refresh_columns(t, Y, Ydot, shift)
+                self._just_refreshed = True
             return
         if self.alpha is not None:
             Ydot = self._alpha_rate(Y, Ydot)
@@ -690,6 +723,7 @@ class Integrator:
 
     def _ijacobian(self, ts, t, Y, Ydot, shift, J, P):
         self.jacobian_refreshes += 1
+        self._refresh_time, self._just_refreshed = math.nan, False  # a new Jacobian has no refreshed columns
         self._load_state(Y, Ydot)
         self._set_time_in_callback(t)  # on failure the Jacobian is still assembled; the residual stops Newton
         if self.schur is None:
@@ -706,6 +740,25 @@ class Integrator:
                     self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
                     regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
             self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
+
+    def _refresh_columns(self, t, Y, Ydot, shift) -> None:
+        """The column refresh of the lagged Jacobian (:data:`COLUMN_REFRESH_RATIO`) at this iterate, its
+        point kept for :meth:`continuation` (the refreshed columns stay until the next Jacobian)."""
+        if self.alpha is not None:
+            Ydot = self._alpha_rate(Y, Ydot)
+        Y.copy(self._refresh_state)
+        Ydot.copy(self._refresh_rate)
+        self._refresh_time, self._refresh_shift = float(t), float(shift)
+        self._refresh_at_point()
+
+    def _refresh_at_point(self) -> None:
+        """The column refresh at the kept point (``_refresh_state``, ``_refresh_rate``, time, shift)."""
+        self._load_state(self._refresh_state, self._refresh_rate)
+        if not self._set_time_in_callback(self._refresh_time):
+            return  # the residual at this time stops Newton
+        columns = self._refreshed_columns
+        self.schur.refresh_columns(columns, *self.system.fresh_columns(self.schur.parts, columns, self._refresh_shift))
+        self.column_refreshes += 1
 
     def assemble_jacobian(self, shift: float, J) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""
@@ -773,6 +826,7 @@ class Integrator:
         norm, the tip correction watching (or off while it backs off)."""
         self._precheck_norm = self._last_update_norm = None
         self._tip_mode = "off" if backing_off else "watch"
+        self._slow_update = self._just_refreshed = False
 
     def _advance_rate(self, X) -> None:
         """V1 = (X1 - X0)/(gamma dt) + (1 - 1/gamma) V0 after a step of generalized-alpha (TSALPHA's
@@ -801,23 +855,29 @@ class Integrator:
         monolithic vectors ``state``, ``jacobian_state``, ``jacobian_rate`` (where the Jacobian was
         assembled) and, for generalized-alpha, ``alpha_rate`` (V; PETSc vectors of this Integrator,
         to be copied before the next step); ``tip_backoff`` and ``tip_wait`` (steps) of the tip
-        correction (:data:`TIP_CORRECTION_BACKOFF`)."""
+        correction (:data:`TIP_CORRECTION_BACKOFF`); ``refresh_time`` and ``refresh_shift`` (NaN if none)
+        of the column refresh made since that Jacobian (:data:`COLUMN_REFRESH_RATIO`), and then its
+        vectors ``refresh_state`` and ``refresh_rate``."""
         vectors = {"state": self.ts.getSolution(), "jacobian_state": self._jacobian_state,
                    "jacobian_rate": self._jacobian_rate}
+        if math.isfinite(self._refresh_time):
+            vectors.update(refresh_state=self._refresh_state, refresh_rate=self._refresh_rate)
         if self.alpha is not None:
             if self._rate is None:
                 raise ValueError("generalized-alpha is continued only after its first step")
             vectors["alpha_rate"] = self._rate
         return {"time": self.ts.getTime(), "step": self.ts.getStepNumber(), "jacobian_calls": self._jacobian_calls,
                 "jacobian_time": self._jacobian_time, "jacobian_shift": self._jacobian_shift,
-                "tip_backoff": self._tip_backoff, "tip_wait": self._tip_wait, "vectors": vectors}
+                "tip_backoff": self._tip_backoff, "tip_wait": self._tip_wait,
+                "refresh_time": self._refresh_time, "refresh_shift": self._refresh_shift, "vectors": vectors}
 
     def resume(self, time: float, step: int, jacobian_calls: int, jacobian_time: float, jacobian_shift: float,
-               vectors: dict, tip_backoff: int = 0, tip_wait: int = 0) -> None:
+               vectors: dict, tip_backoff: int = 0, tip_wait: int = 0, refresh_time: float = math.nan,
+               refresh_shift: float = math.nan) -> None:
         """Continue from a :meth:`continuation` of another Integrator of the same scene (``vectors``:
         PETSc vectors of this Integrator's layout): the state, time and step, the lag's phase, the
-        Jacobian assembled again where that run assembled it (so the same LU factors), V, the tip
-        correction's backoff."""
+        Jacobian assembled again where that run assembled it (so the same LU factors) and its columns
+        refreshed again where that run refreshed them, V, the tip correction's backoff."""
         vectors["state"].copy(self.x)
         self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         self.ts.setSolution(self.x)
@@ -833,6 +893,14 @@ class Integrator:
         self._jacobian_time, self._jacobian_shift = jacobian_time, jacobian_shift
         self._ijacobian(self.ts, jacobian_time, self._jacobian_state, self._jacobian_rate, jacobian_shift,
                         self._operator, self._newton_matrix)
+        if math.isfinite(refresh_time) and self._refreshed_columns.size and "refresh_state" in vectors:
+            ksp = self.ts.getSNES().getKSP()  # factored now (as at the next solve), so that the refresh has factors
+            ksp.setOperators(self._operator, self._newton_matrix)
+            ksp.setUp()
+            vectors["refresh_state"].copy(self._refresh_state)
+            vectors["refresh_rate"].copy(self._refresh_rate)
+            self._refresh_time, self._refresh_shift = refresh_time, refresh_shift
+            self._refresh_at_point()
         self._raise_load_failure(time)
         self.system.load_state(self.x)  # the Jacobian's state was loaded: the state again
 
@@ -908,6 +976,7 @@ class Integrator:
 
     def destroy(self) -> None:
         for obj in (self.ts, self._J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
+                    self._refresh_state, self._refresh_rate,
                     self._jacobian_rate, self._rate, self._last_rate, self._stage_rate, self._update_weights,
                     self._scaled_update, self._tip_point, self._tip_residual):
             if obj is not None:

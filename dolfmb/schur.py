@@ -76,6 +76,8 @@ class SchurComplement:
         self._f, self._a = PETSc.Vec().createSeq(self.n_fe), PETSc.Vec().createSeq(self.n_fe)
         self._ok = False
         self._parts = None  # the JacobianParts whose border factors are kept
+        self._global_update = None  # refresh_columns: (columns, new - old columns of G)
+        self._factored = None  # the JacobianParts of the last factorisation that reached S
         self._P = self._x = self._y = None  # the matrix factored, and work vectors of its products
         self.factorisations = 0
 
@@ -95,6 +97,11 @@ class SchurComplement:
             if obj is not None:
                 obj.destroy()
         self._fe_is = self._fe_matrix = self._fe_ksp = self._f = self._a = self._P = self._x = self._y = None
+
+    @property
+    def parts(self):
+        """The :class:`dolfmb.bodysystem.JacobianParts` of the Jacobian factored (None before the first)."""
+        return self._parts
 
     # -- the factorisation and the solve ---------------------------------------------------
     def prepare(self, parts) -> None:
@@ -117,10 +124,12 @@ class SchurComplement:
         port_columns = (np.arange(N)[:, None] * W + ports).ravel()
         resultant_rows = (np.arange(N)[:, None] * R + resultants).ravel()
         self._Fp, self._Fr = Fp[:, port_columns], Fr[resultant_rows]
-        self._St = parts.ports_by_globals[port_columns]
+        self._port_columns = port_columns
+        self._St = parts.ports_by_globals[port_columns]  # a copy: refresh_columns changes it
         self._Rr = np.ascontiguousarray(parts.rows_by_resultants[:, resultant_rows])
         self._widths = ports.size, resultants.size
         self._parts = parts
+        self._global_update = None
 
     def factor(self, P: PETSc.Mat, parts) -> None:
         """Factor J given ``P``, J assembled without its borders (Dirichlet rows: unit diagonal), and its
@@ -140,6 +149,7 @@ class SchurComplement:
         if self._fe_ksp.getPC().getFailedReason() != 0:
             return
         self.prepare(parts)
+        self._St = parts.ports_by_globals[self._port_columns]  # without an earlier refresh_columns
         w, r = self._widths
         # A^-1 Fp for all bodies at once: each body's w columns summed into one group (disjoint rows)
         grouped = np.asarray((self._Fp @ scipy.sparse.kron(np.ones((N, 1)), scipy.sparse.identity(w))).todense())
@@ -148,12 +158,40 @@ class SchurComplement:
         self._fe_ksp.getPC().getFactorMatrix().matSolve(rhs, solved)
         M = (self._Fr @ solved.getDenseArray()).reshape(N, r, w)  # Fr_b A_b^-1 Fp_b, body by body
         rhs.destroy(), solved.destroy()
-        S = parts.global_block.copy()
-        S[self.nq:] -= self._Rr @ np.matmul(M, self._St.reshape(N, w, -1)).reshape(N * r, -1)
+        self._M, self._global_update = M, None
+        self._schur = parts.global_block.copy()
+        self._schur[self.nq:] -= self._through_fe(self._St)
+        self._factor_schur()
+        self._factored = parts
+
+    def _through_fe(self, St: np.ndarray) -> np.ndarray:
+        """``C A^-1 B`` on the columns of ``St`` (rows of the speeds): ``sum_b Rr_b M_b St_b``."""
+        N, (w, r) = self.n_bodies, self._widths
+        return self._Rr @ np.matmul(self._M, St.reshape(N, w, -1)).reshape(N * r, -1)
+
+    def _factor_schur(self) -> None:
+        S = self._schur
+        self._ok = False
         if not np.all(np.isfinite(S)):
             return
         self._S = scipy.linalg.lu_factor(S, check_finite=False)
         self._ok = bool(np.all(np.diag(self._S[0]) != 0.0))
+
+    def refresh_columns(self, columns: np.ndarray, ports_by_globals: np.ndarray, global_block: np.ndarray) -> None:
+        """Replace the columns ``columns`` (indices into the globals (gq, gw)) of the Jacobian factored by
+        newer ones: ``ports_by_globals`` and ``global_block`` of :meth:`BodySystem.fresh_columns` (the FE
+        factors ``A``, ``Fp``, ``Fr`` and the rows stay). Only ``St``'s and ``G``'s columns change, so only
+        the columns of ``S`` do: they are made again and ``S`` factored again (n_g x n_g dense). Newton's
+        operator (:meth:`operator`) then is the refreshed J. Replaces an earlier refresh's columns; a
+        new Jacobian (:meth:`factor`) drops them. A non-finite or singular ``S`` makes every solve NaN."""
+        if self._factored is not self._parts:
+            raise RuntimeError("SchurComplement.refresh_columns: the Jacobian prepared is not factored yet")
+        St = ports_by_globals[self._port_columns]
+        self._St[:, columns] = St
+        self._schur[:, columns] = global_block
+        self._schur[self.nq:, columns] -= self._through_fe(St)
+        self._global_update = (columns, global_block - self._parts.global_block[:, columns])
+        self._factor_schur()
 
     def operator(self, P: PETSc.Mat) -> PETSc.Mat:
         """Newton's matrix J as a python Mat: ``P`` (J assembled without its borders, which this
@@ -169,6 +207,9 @@ class SchurComplement:
         out = Px.copy()
         out[:self.n_fe] += self._Fp @ (self._St @ x[self.n_fe:])
         out[self.n_fe + self.nq:] += self._Rr @ (self._Fr @ x[:self.n_fe])
+        if self._global_update is not None:  # refresh_columns: G's columns (P holds the old ones)
+            columns, update = self._global_update
+            out[self.n_fe:] += update @ x[self.n_fe + columns]
         return out
 
     def _fe_solve(self, f: np.ndarray) -> np.ndarray:

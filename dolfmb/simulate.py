@@ -247,7 +247,8 @@ def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, p
     try:
         integrator.resume(float(entries["time"]), step, int(entries["jacobian_calls"]),
                           float(entries["jacobian_time"]), float(entries["jacobian_shift"]), vectors,
-                          int(entries.get("tip_backoff", 0)), int(entries.get("tip_wait", 0)))
+                          int(entries.get("tip_backoff", 0)), int(entries.get("tip_wait", 0)),
+                          float(entries.get("refresh_time", math.nan)), float(entries.get("refresh_shift", math.nan)))
     finally:
         for vec in vectors.values():
             vec.destroy()
@@ -267,7 +268,8 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
                "scene_file": np.array(str(Path(scene_file).resolve()) if scene_file is not None else ""),
                "checkpoint_every": np.array(float(checkpoint_every)),
                **{key: np.array(state[key]) for key in ("time", "step", "jacobian_calls", "jacobian_time",
-                                                        "jacobian_shift", "tip_backoff", "tip_wait")},
+                                                        "jacobian_shift", "tip_backoff", "tip_wait",
+                                                        "refresh_time", "refresh_shift")},
                **recorder.continuation(), **cost.arrays()}
     for name, vec in state["vectors"].items():
         blocks = layout.gather(vec)

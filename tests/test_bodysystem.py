@@ -546,7 +546,7 @@ def tube_chain_run(steps: int = 12, **solver) -> dict:
     """``steps`` steps of the chain of ten tubes of benchmarks/step_cost.py (4 P2 cells per tube, exact
     tip frames, generalized-alpha, dt = 1 ms; ``solver``: fields of its Solver): the final state
     (monolithic vector) in units of Newton's update scales (dolfmb.integrate.update_scales), Newton
-    iterations, tip corrections, Jacobians and the Schur complement's factorisations."""
+    iterations, tip corrections, Jacobians, the Schur complement's factorisations and column refreshes."""
     from benchmarks.step_cost import chain_scene
     from dolfmb.integrate import Integrator
 
@@ -559,7 +559,8 @@ def tube_chain_run(steps: int = 12, **solver) -> dict:
         return {"state": integrator.x.getArray() * integrator._update_weights.getArray(),
                 "newton": integrator.newton_iterations_total, "corrections": integrator.tip_corrections,
                 "jacobians": integrator.jacobian_refreshes,
-                "factorisations": 0 if integrator.schur is None else integrator.schur.factorisations}
+                "factorisations": 0 if integrator.schur is None else integrator.schur.factorisations,
+                "refreshes": integrator.column_refreshes}
     finally:
         integrator.destroy()
 
@@ -571,8 +572,10 @@ def test_tip_correction_same_solution_fewer_newton_iterations():
     each step's last update moved no unknown by more than 1e-9 of its update scale), so their states
     agree to that, in those scales, over 12 steps, not to round-off. Measured: 128 -> 87 Newton
     iterations (0.68), 0 -> 34 corrections; largest state difference 5.1e-10 update scales; tolerance
-    1.2e-8 (12 steps x the Newton tolerance)."""
-    off, on = tube_chain_run(tip_correction=False), tube_chain_run(tip_correction=True)
+    1.2e-8 (12 steps x the Newton tolerance). With the LU: the Schur complement's column refresh
+    (dolfmb.integrate.COLUMN_REFRESH_RATIO) alone takes this chain to 87 iterations too."""
+    off = tube_chain_run(tip_correction=False, linear_solver="lu")
+    on = tube_chain_run(tip_correction=True, linear_solver="lu")
     state_off, newton_off, corrections_off = off["state"], off["newton"], off["corrections"]
     state_on, newton_on, corrections_on = on["state"], on["newton"], on["corrections"]
     difference = np.abs(state_on - state_off).max()

@@ -330,3 +330,35 @@ def test_bad_checkpoint_every_is_a_usage_error_naming_it(tmp_path, capsys, value
     last = err.splitlines()[-1]
     assert code == 2 and "argument --checkpoint-every" in last and value in last, err
     assert not list(tmp_path.iterdir())
+
+
+def test_interrupted_run_with_column_refreshes_resumes_to_the_uninterrupted_results(tmp_path, monkeypatch):
+    """The ten tubes of benchmarks/step_cost.py (Schur complement, generalized-alpha, dt = 1 ms) with
+    the column refresh of the lagged Newton iteration (dolfmb.integrate.COLUMN_REFRESH_RATIO), whose
+    refreshed columns stay until the next Jacobian: the checkpoint at step 10 holds the last refresh's
+    point, the resumed run refreshes there again, and the whole run equals the uninterrupted one to
+    round-off. Measured: 0 (the same iterates); resumed without refreshing there (the lagged Jacobian
+    as assembled) the runs differ by 1.1e-11 of a channel, above the tolerance SAME_RANKS = 1e-12."""
+    from benchmarks.step_cost import chain_scene
+    from dolfmb.simulate import simulate
+
+    def scene():
+        chain = chain_scene(10, 4, 2, t_end=0.02)
+        chain.solver.output_every = 1
+        return chain
+
+    full = simulate(scene(), tmp_path / "full.npz", progress=False)
+    out = tmp_path / "tubes.npz"
+    with monkeypatch.context() as patch:
+        patch.setattr(simulate_module, "Integrator", InterruptedIntegrator)
+        with pytest.raises(KeyboardInterrupt):
+            simulate(scene(), out, progress=False, checkpoint_every=5e-3)
+    checkpoint = load(checkpoint_path(out))
+    assert int(checkpoint["step"]) == 10 and np.isfinite(float(checkpoint["refresh_time"]))
+    assert "refresh_state_gq" in checkpoint
+    simulate(scene(), out, progress=False, resume=checkpoint_path(out))
+    resumed = load(out)
+    difference = max(float(np.abs(resumed[key] - full[key]).max() / max(np.abs(full[key]).max(), 1e-300))
+                     for key in TIME_CHANNELS if key in full)
+    print(f"column refresh: interrupted and resumed vs uninterrupted, max relative difference {difference:.1e}")
+    assert difference <= SAME_RANKS

@@ -23,7 +23,7 @@ import pytest
 import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
 from petsc4py import PETSc
 
-from dolfmb.bodysystem import BodySystem
+from dolfmb.bodysystem import BodySystem, through_ports
 from dolfmb.integrate import SCHUR_FROM, Integrator, SolverError, linear_solver
 from dolfmb.scene import SceneError, Solver
 from dolfmb.schur import SchurComplement
@@ -153,11 +153,15 @@ def test_the_operator_without_assembled_borders_is_the_jacobian(name):
     assert error <= 1e-13
 
 
-def test_a_run_with_the_schur_complement_equals_the_lu_run():
-    """The ten tubes over 12 steps (tests/test_bodysystem.py's tube_chain_run): the same Newton
-    iterations and Jacobians, one factorisation per Jacobian, and the same final state to Newton's
-    tolerance (newton_tol = 1e-9 in update units; both runs stop at their own iterate within it).
-    Measured: 1.9e-15 update units apart; tolerance 1e-9."""
+def test_a_run_with_the_schur_complement_equals_the_lu_run(monkeypatch):
+    """The ten tubes over 12 steps (tests/test_bodysystem.py's tube_chain_run), without the Schur
+    path's column refresh (the same Newton matrix as the LU's): the same Newton iterations and
+    Jacobians, one factorisation per Jacobian, and the same final state to Newton's tolerance
+    (newton_tol = 1e-9 in update units; both runs stop at their own iterate within it). Measured:
+    1.9e-15 update units apart; tolerance 1e-9."""
+    import dolfmb.integrate as integrate
+
+    monkeypatch.setattr(integrate, "COLUMN_REFRESH_RATIO", np.inf)
     lu, schur = tube_chain_run(linear_solver="lu"), tube_chain_run(linear_solver="schur")
     assert (schur["newton"], schur["jacobians"]) == (lu["newton"], lu["jacobians"])
     assert schur["factorisations"] == schur["jacobians"] and lu["factorisations"] == 0
@@ -249,3 +253,123 @@ def test_a_factorisation_that_meets_a_zero_pivot_stops_the_step_naming_the_linea
             integrator.step()
     finally:
         integrator.destroy()
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
+
+
+def _move(system: BodySystem, seed: int) -> None:
+    """Another state and rates: every value scaled by 1 + 0.2 N(0, 1) (the fields' zero end dofs stay zero)."""
+    rng = np.random.default_rng(seed)
+    for f in list(system.state) + list(system.rates):
+        f.x.array[:] *= 1.0 + 0.2 * rng.normal(size=f.x.array.size)
+
+
+@pytest.mark.parametrize("name", ["ten_tubes", "free_chain", "fork"])
+def test_fresh_columns_are_the_chain_part_of_a_new_jacobians_columns(name):
+    """BodySystem.fresh_columns (the column refresh of dolfmb.integrate.COLUMN_REFRESH_RATIO) at the
+    state of the Jacobian it is given equals that Jacobian's columns, and at another state the new
+    Jacobian's columns of ``ports_by_globals`` and of the global block but for the part through the
+    ports, ``rows_by_resultants @ resultants_by_ports @ ports_by_globals`` (bodysystem.through_ports),
+    which it takes with the given Jacobian's factors. Columns: the tips' torsion and 7 others (alpha
+    and midpoint, a tree). Measured: at most 1e-19 of the block (complex steps in other batches);
+    tolerance 1e-12. The other state moves the port columns by 5-18 %, the global ones by 7e-6 to
+    3e-4 and the kept factors' part by 4e-6 to 1.3e-4 of the block, so a refresh that ignored either
+    fails."""
+    system = random_system(name)
+    shift = 2.0 / float(system.dt.value)
+    nq, n = system.layout.nq, system.layout.nq + system.layout.nw
+    columns = np.unique(np.r_[system.tip_torsion_globals(), np.random.default_rng(2).choice(n, 7, replace=False)])
+    old = system.jacobian_parts(shift)
+    St, G = system.fresh_columns(old, columns, shift)
+    same = max(_relative(St, old.ports_by_globals[:, columns]), _relative(G, old.global_block[:, columns]))
+    _move(system, 23)
+    new = system.jacobian_parts(shift)
+    St, G = system.fresh_columns(old, columns, shift)
+    expected_St = new.ports_by_globals[:, columns]
+    kept = through_ports(old, expected_St) - through_ports(new, expected_St)
+    expected_G = new.global_block[:, columns].copy()
+    expected_G[nq:] += kept
+    moved = (_relative(new.ports_by_globals[:, columns], old.ports_by_globals[:, columns]),
+             _relative(new.global_block[:, columns], old.global_block[:, columns]),
+             float(np.abs(kept).max() / np.abs(expected_G).max()))
+    print(f"{name}: same state {same:.1e}; another: ports {_relative(St, expected_St):.1e}, "
+          f"global {_relative(G, expected_G):.1e}; moved {moved[0]:.1e}, {moved[1]:.1e}, kept factors {moved[2]:.1e}")
+    assert same <= 1e-12
+    assert _relative(St, expected_St) <= 1e-12 and _relative(G, expected_G) <= 1e-12
+    assert min(moved) > 1e-8  # so that a refresh ignoring either would fail the tolerance by 1e4
+
+
+@pytest.mark.parametrize("name", ["ten_tubes", "free_chain", "no_rotatory_inertia"])
+def test_refreshed_columns_give_the_solve_and_the_operator_of_the_refreshed_jacobian(name):
+    """SchurComplement.refresh_columns: with the tips' torsion columns of the Jacobian factored at one
+    state replaced by BodySystem.fresh_columns at another (the borders' columns ``Fp St_new``, zero in
+    the Dirichlet rows; the global block's columns), the solve has a componentwise backward error at
+    round-off against that refreshed J (dense here) and the operator multiplies as it; a new
+    factorisation drops the refresh. Measured: backward error <= 7e-16 (tolerance 1e-14, as for the
+    plain solve), operator <= 3.3e-16 of |J| |v| (tolerance 1e-13). Refreshed columns without their
+    ``C A^-1 B`` part in S fail the solve (backward error 0.13-0.16), the operator without the new
+    columns of G both (1e-5 to 5e-2)."""
+    import scipy.sparse
+
+    system = random_system(name)
+    shift = 2.0 / float(system.dt.value)
+    whole, without = system.create_matrix(), system.create_matrix(borders=False)
+    system.assemble_jacobian(shift, whole)
+    indptr, indices, values = whole.getValuesCSR()
+    J = scipy.sparse.csr_matrix((values, indices, indptr), shape=whole.getSize()).toarray()
+    schur = SchurComplement(system)
+    schur.factor(without, system.assemble_jacobian(shift, without, borders=False))
+    columns = system.tip_torsion_globals()
+    assert columns.size
+    _move(system, 29)
+    St, G = system.fresh_columns(schur.parts, columns, shift)
+    n_fe = schur.n_fe
+    refreshed = J.copy()
+    by_ports = [p if p is not None else np.zeros((rows, St.shape[0])) for p, rows in
+                zip(schur.parts.fe_by_ports, (schur.n_fq, n_fe - schur.n_fq))]
+    border = np.vstack([p @ St for p in by_ports])
+    border[system.dirichlet_dofs] = 0.0
+    refreshed[:n_fe, n_fe + columns] = border
+    refreshed[n_fe:, n_fe + columns] = G
+    rng = np.random.default_rng(7)
+    try:
+        schur.refresh_columns(columns, St, G)
+        errors = []
+        for _ in range(3):
+            rhs, v = rng.normal(size=J.shape[0]), rng.normal(size=J.shape[0])
+            x = schur.solve(rhs)
+            errors.append((float(np.max(np.abs(refreshed @ x - rhs) / (np.abs(refreshed) @ np.abs(x) + np.abs(rhs)))),
+                           float(np.abs(schur.multiply(v) - refreshed @ v).max() / (np.abs(refreshed) @ np.abs(v)).max())))
+        schur.factor(without, schur.parts)  # a new factorisation: the Jacobian as assembled
+        dropped = float(np.abs(schur.multiply(v) - J @ v).max() / (np.abs(J) @ np.abs(v)).max())
+        changed = float(np.abs(refreshed - J).max() / np.abs(J).max())
+    finally:
+        schur.destroy()
+        whole.destroy(), without.destroy()
+    solve_error, operator_error = np.max(errors, axis=0)
+    print(f"{name}: refreshed J: backward error {solve_error:.1e}, operator {operator_error:.1e}; "
+          f"after a new factorisation {dropped:.1e}; the refresh changed J by {changed:.1e}")
+    assert solve_error <= 1e-14 and operator_error <= 1e-13 and dropped <= 1e-13
+    assert changed > 1e-6
+
+
+def test_the_column_refresh_takes_fewer_iterations_to_the_same_solution(monkeypatch):
+    """The ten tubes over 12 steps with the Schur complement and without the tip correction: the column
+    refresh (dolfmb.integrate.COLUMN_REFRESH_RATIO) takes fewer Newton iterations and Jacobians to the
+    same solution (both to Newton's tolerance, 1e-9 of the update scales per step). Measured: 128 -> 87
+    iterations, 7 -> 5 Jacobians, 18 refreshes; states 7.6e-10 update scales apart; tolerance 1.2e-8
+    (12 steps x the tolerance). (With the tip correction both take 87: on this chain the two do the
+    same work; from 16 bodies on the refresh saves time: README, "Time integration".)"""
+    import dolfmb.integrate as integrate
+
+    on = tube_chain_run(linear_solver="schur", tip_correction=False)
+    monkeypatch.setattr(integrate, "COLUMN_REFRESH_RATIO", np.inf)
+    off = tube_chain_run(linear_solver="schur", tip_correction=False)
+    print(f"without -> with the refresh: {off['newton']} -> {on['newton']} iterations, {off['jacobians']} -> "
+          f"{on['jacobians']} Jacobians, {on['refreshes']} refreshes; "
+          f"{np.abs(on['state'] - off['state']).max():.1e} update scales apart")
+    assert off["refreshes"] == 0 and on["refreshes"] > 0
+    assert on["newton"] < off["newton"] and on["jacobians"] <= off["jacobians"]
+    assert np.abs(on["state"] - off["state"]).max() <= 12 * 1e-9
