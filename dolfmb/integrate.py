@@ -67,15 +67,16 @@ TIP_CORRECTION_BACKOFF = 64
 #: update of a step shrank by less than this factor from the one before, the next iteration first
 #: replaces the lagged Jacobian's columns of the tips' torsion psi_x(l) and its rate (2 per carrying
 #: body) by their values at the current iterate (BodySystem.fresh_columns: the chain's part by
-#: complex step, the FE factors kept) and factors the Schur complement again; not in the iteration
-#: right after a refresh (judged by the update after it). The columns stay until the next Jacobian.
-#: Dense emulations at 10 and 20 bodies x 4 P2 cells (README, "Why the lagged Jacobian goes stale"):
-#: the radius of J_a^-1 J_b - I one step apart 0.25 -> 1.8e-3 and 1.40 -> 5.3e-3. A refresh costs
-#: ~13 ms at 30 bodies x 20 P2 cells, a Newton iteration ~3 ms, hence only where the iteration is
-#: slow. Measured on benchmarks/step_cost.py's chain (alpha, dt = 1 ms, README "Time integration"),
-#: per step, without -> with: 30 bodies x 20 P2 cells 224-237 -> 163-175 ms (19.9 -> 9.6 iterations,
-#: 1.0 -> 0.7 Jacobians), 16 x 20 46-50 -> 36-38 ms, 20 x 4 47-48 -> 39-40 ms, 10 and 20 x 20 the
-#: same within the noise; in every lagged iteration or with 0.1 instead: more refreshes, slower.
+#: complex step, the FE factors kept), factors the Schur complement again and makes the tip
+#: correction's block again from the refreshed Jacobian; not in the iteration right after a refresh
+#: (judged by the update after it). The columns stay until the next Jacobian. Dense emulations at
+#: 10 and 20 bodies x 4 P2 cells (README, "Why the lagged Jacobian goes stale"): the radius of
+#: J_a^-1 J_b - I one step apart 0.25 -> 1.8e-3 and 1.40 -> 5.3e-3. A refresh costs ~13 ms at 30
+#: bodies x 20 P2 cells, a Newton iteration ~3 ms, hence only where the iteration is slow. Measured
+#: on benchmarks/step_cost.py's chain (alpha, dt = 1 ms, README "Time integration"), per step,
+#: without -> with: 30 bodies x 20 P2 cells 312-323 -> 152-163 ms (19.9 -> 6.5 iterations, 1.0 ->
+#: 0.4 Jacobians), 20 x 20 90-102 -> 72-77 ms, 16 x 20 63-65 -> 54 ms, 10 x 20 29 -> 27 ms; in every
+#: lagged iteration or with 0.1 instead: more refreshes, slower.
 COLUMN_REFRESH_RATIO = 0.25
 
 
@@ -732,14 +733,17 @@ class Integrator:
             self.schur.prepare(self.system.assemble_jacobian(shift, P, borders=False))
             J.assemble()  # the operator's state: PETSc factors again
         if self._tips_on:  # the tip correction's block of this Jacobian (in the global block: no border)
-            regular = True
-            if self._tip_dofs.size:
-                block = P.getValues(self._tip_dofs, self._tip_dofs)
-                regular = bool(np.all(np.isfinite(block)))
-                if regular:
-                    self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
-                    regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
+            regular = self._factor_tip_block(P.getValues(self._tip_dofs, self._tip_dofs)) if self._tip_dofs.size else True
             self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
+
+    def _factor_tip_block(self, block: np.ndarray) -> bool:
+        """LU factors of the tip correction's block (this rank owns the globals); False if it is not
+        finite or singular (the correction then waits for the next Jacobian)."""
+        regular = bool(np.all(np.isfinite(block)))
+        if regular:
+            self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
+            regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
+        return regular
 
     def _refresh_columns(self, t, Y, Ydot, shift) -> None:
         """The column refresh of the lagged Jacobian (:data:`COLUMN_REFRESH_RATIO`) at this iterate, its
@@ -759,6 +763,10 @@ class Integrator:
         columns = self._refreshed_columns
         self.schur.refresh_columns(columns, *self.system.fresh_columns(self.schur.parts, columns, self._refresh_shift))
         self.column_refreshes += 1
+        if self._tip_dofs.size:  # the tip correction's block of the refreshed Jacobian (serial: the FE dofs first)
+            tips = self._tip_dofs - self.schur.n_fe
+            self._tip_block_ok = self._factor_tip_block(self._newton_matrix.getValues(self._tip_dofs, self._tip_dofs)
+                                                        + self.schur.refreshed_entries(tips, tips))
 
     def assemble_jacobian(self, shift: float, J) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""

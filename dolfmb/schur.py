@@ -193,6 +193,17 @@ class SchurComplement:
         self._global_update = (columns, global_block - self._parts.global_block[:, columns])
         self._factor_schur()
 
+    def refreshed_entries(self, rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """What :meth:`refresh_columns` changed in the global block at ``rows`` x ``columns`` (indices
+        into the globals), dense; zero without a refresh."""
+        out = np.zeros((len(rows), len(columns)))
+        if self._global_update is not None:
+            refreshed, update = self._global_update
+            where = np.searchsorted(refreshed, columns)
+            hit = (where < refreshed.size) & (refreshed[np.minimum(where, refreshed.size - 1)] == columns)
+            out[:, hit] = update[np.asarray(rows)][:, where[hit]]
+        return out
+
     def operator(self, P: PETSc.Mat) -> PETSc.Mat:
         """Newton's matrix J as a python Mat: ``P`` (J assembled without its borders, which this
         preconditioner factors) plus the borders' products from the factors of :meth:`prepare`. Exact,

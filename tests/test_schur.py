@@ -306,8 +306,9 @@ def test_refreshed_columns_give_the_solve_and_the_operator_of_the_refreshed_jaco
     """SchurComplement.refresh_columns: with the tips' torsion columns of the Jacobian factored at one
     state replaced by BodySystem.fresh_columns at another (the borders' columns ``Fp St_new``, zero in
     the Dirichlet rows; the global block's columns), the solve has a componentwise backward error at
-    round-off against that refreshed J (dense here) and the operator multiplies as it; a new
-    factorisation drops the refresh. Measured: backward error <= 7e-16 (tolerance 1e-14, as for the
+    round-off against that refreshed J (dense here) and the operator multiplies as it;
+    ``refreshed_entries`` (the tip correction's block after a refresh) is its change in the global
+    block; a new factorisation drops the refresh. Measured: backward error <= 7e-16 (tolerance 1e-14, as for the
     plain solve), operator <= 3.3e-16 of |J| |v| (tolerance 1e-13). Refreshed columns without their
     ``C A^-1 B`` part in S fail the solve (backward error 0.13-0.16), the operator without the new
     columns of G both (1e-5 to 5e-2)."""
@@ -342,6 +343,9 @@ def test_refreshed_columns_give_the_solve_and_the_operator_of_the_refreshed_jaco
             x = schur.solve(rhs)
             errors.append((float(np.max(np.abs(refreshed @ x - rhs) / (np.abs(refreshed) @ np.abs(x) + np.abs(rhs)))),
                            float(np.abs(schur.multiply(v) - refreshed @ v).max() / (np.abs(refreshed) @ np.abs(v)).max())))
+        everything = np.arange(J.shape[0] - n_fe)  # the globals: what the tip correction's block reads
+        entries = float(np.abs(schur.refreshed_entries(everything, everything)
+                               - (refreshed - J)[n_fe:, n_fe:]).max() / np.abs(J).max())
         schur.factor(without, schur.parts)  # a new factorisation: the Jacobian as assembled
         dropped = float(np.abs(schur.multiply(v) - J @ v).max() / (np.abs(J) @ np.abs(v)).max())
         changed = float(np.abs(refreshed - J).max() / np.abs(J).max())
@@ -352,7 +356,7 @@ def test_refreshed_columns_give_the_solve_and_the_operator_of_the_refreshed_jaco
     print(f"{name}: refreshed J: backward error {solve_error:.1e}, operator {operator_error:.1e}; "
           f"after a new factorisation {dropped:.1e}; the refresh changed J by {changed:.1e}")
     assert solve_error <= 1e-14 and operator_error <= 1e-13 and dropped <= 1e-13
-    assert changed > 1e-6
+    assert changed > 1e-6 and entries == 0.0  # refreshed_entries: the same numbers, copied
 
 
 def test_the_column_refresh_takes_fewer_iterations_to_the_same_solution(monkeypatch):
