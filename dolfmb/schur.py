@@ -183,8 +183,11 @@ class SchurComplement:
         factors ``A``, ``Fp``, ``Fr`` and the rows stay). Only ``St``'s and ``G``'s columns change, so only
         the columns of ``S`` do: they are made again and ``S`` factored again (n_g x n_g dense). Newton's
         operator (:meth:`operator`) then is the refreshed J. Replaces an earlier refresh's columns; a
-        new Jacobian (:meth:`factor`) drops them. A non-finite or singular ``S`` makes every solve NaN."""
+        new Jacobian (:meth:`factor`) drops them. A non-finite or singular ``S`` makes every solve NaN, as
+        does a failed factorisation (then nothing is refreshed)."""
         if self._factored is not self._parts:
+            if self._fe_ksp.getPC().getFailedReason() != 0:
+                return  # the FE block's LU failed: every solve is NaN until the next Jacobian
             raise RuntimeError("SchurComplement.refresh_columns: the Jacobian prepared is not factored yet")
         St = ports_by_globals[self._port_columns]
         self._St[:, columns] = St
