@@ -87,8 +87,8 @@ def worker(cfg: dict) -> dict:
         system = BodySystem(scene, conservative=False)
         out["build_s"] = time.perf_counter() - t0
         # the Integrator's matrix: without the borders for the Schur complement solve (dolfmb.schur)
-        borders = linear_solver(system) == "lu"
         out["linear_solver"] = linear_solver(system)
+        borders = out["linear_solver"] == "lu"
         t0 = time.perf_counter()
         J = system.create_matrix(borders=borders)  # builds the Jacobian forms
         out["jacobian_build_s"] = time.perf_counter() - t0

@@ -158,7 +158,7 @@ def test_a_run_with_the_schur_complement_equals_the_lu_run(monkeypatch):
     path's column refresh (the same Newton matrix as the LU's): the same Newton iterations and
     Jacobians, one factorisation per Jacobian, and the same final state to Newton's tolerance
     (newton_tol = 1e-9 in update units; both runs stop at their own iterate within it). Measured:
-    1.9e-15 update units apart; tolerance 1e-9."""
+    1.9e-15 to 2.3e-15 update units apart (other sessions' BLAS); tolerance 1e-9."""
     import dolfmb.integrate as integrate
 
     monkeypatch.setattr(integrate, "COLUMN_REFRESH_RATIO", np.inf)
