@@ -15,7 +15,8 @@ needs to go on exactly as if it had not stopped:
   ``jacobian_shift`` (1/s), ``tip_backoff`` and ``tip_wait`` (steps; 0 when
   absent, as in checkpoints written before them), ``refresh_time`` (s) and
   ``refresh_shift`` (1/s) of the Newton iteration's column refresh since the
-  last Jacobian (NaN: none, also when absent) and the monolithic vectors
+  last Jacobian (NaN: none, also when absent), ``halving_level`` and
+  ``halving_wait`` (steps) of the step halving (0 when absent) and the monolithic vectors
   ``state``, ``jacobian_state``, ``jacobian_rate``, (generalized-alpha)
   ``alpha_rate`` and (after a column refresh) ``refresh_state`` and
   ``refresh_rate``, as ``<vector>_<block>`` for the blocks ``fq``, ``fw``,

@@ -408,7 +408,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"{PROG}: cost: build {cost['build_s']:.2f} s, {steps} steps in {steps_s:.2f} s "
               f"({1e3 * steps_s / steps:.2f} ms/step, {cost['solve_s']:.2f} s in the solver), "
               f"{cost['newton_iterations'] / steps:.1f} Newton its/step, "
-              f"{cost['jacobian_refreshes']} Jacobian refreshes, {cost['residual_evaluations']} residual evaluations")
+              f"{cost['jacobian_refreshes']} Jacobian refreshes, {cost['residual_evaluations']} residual evaluations"
+              + (f", {cost['step_halvings']} step halving{'s' * (cost['step_halvings'] != 1)}"
+                 if cost.get("step_halvings") else ""))
     if "quality_energy_residual" in results:  # above QUALITY_THRESHOLD simulate() has warned (one line, stderr)
         from dolfmb.simulate import quality_summary
 

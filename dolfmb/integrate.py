@@ -78,6 +78,15 @@ TIP_CORRECTION_BACKOFF = 64
 #: 0.4 Jacobians), 20 x 20 90-102 -> 72-77 ms, 16 x 20 63-65 -> 54 ms, 10 x 20 29 -> 27 ms; in every
 #: lagged iteration or with 0.1 instead: more refreshes, slower.
 COLUMN_REFRESH_RATIO = 0.25
+#: Step halving (``solver.max_step_halvings``): a step whose Newton iteration fails twice (lagged, then
+#: with a fresh Jacobian in every iteration) is taken again as two half steps, each of which may be
+#: halved again; the steps that follow keep the finest size reached for this many steps of
+#: ``solver.dt``, then try twice that size (after generalized-alpha's first step; not when the Newton
+#: matrix is singular or a load is not finite). A failed attempt costs several steps (both attempts,
+#: the second with a new Jacobian in every iteration), and failures come in stretches: the 50-body
+#: chain of benchmarks/step_cost.py (20 P2 cells per body, dt = 1 ms), whose step from t = 0.094 s
+#: failed without halving, halves 15 times up to t = 0.44 s, at times down to dt / 4.
+STEP_HALVING_HOLD = 16
 
 
 class SolverError(RuntimeError):
@@ -348,8 +357,9 @@ class Integrator:
     (residuals evaluated: the residual callback's calls but those after an
     update that passed Newton's scaled test, which only load the state),
     ``jacobian_refreshes`` (Jacobian assemblies;
-    the lagged Newton reuses the factorised Jacobian in between) and
-    :attr:`newton_iterations_total`.
+    the lagged Newton reuses the factorised Jacobian in between),
+    ``step_halvings`` (steps, or parts of steps, taken again as two halves,
+    ``solver.max_step_halvings``) and :attr:`newton_iterations_total`.
 
     Everything a step depends on beyond the state is kept here, not inside
     PETSc, so that :meth:`continuation` and :meth:`resume` can continue a run
@@ -368,6 +378,7 @@ class Integrator:
         use_schur = linear_solver(system) == "schur"  # before any PETSc object: it may raise
         self.residual_evaluations: int = 0
         self.jacobian_refreshes: int = 0
+        self.step_halvings: int = 0
         self.system = system
         scene = system.scene
         self.solver = scene.solver
@@ -385,6 +396,11 @@ class Integrator:
             self._operator = self.schur.operator(self._newton_matrix)
         else:
             self._J = self._newton_matrix = self._operator = system.create_matrix()
+        # the step size of the next (part of a) step; a step of solver.dt is made of 2^_halving_level
+        # parts, for _halving_wait more steps (STEP_HALVING_HOLD)
+        self._dt = self.solver.dt
+        self._halving_level = self._halving_wait = 0
+        self._step_time = 0.0  # the start of the step of solver.dt being made (its failure's time)
         system.dt.value = self.solver.dt
         system.inv_dt.value = 1.0 / self.solver.dt
         # feedback torques f(t, state) see the state being solved for (the stage state)
@@ -540,7 +556,7 @@ class Integrator:
             value, rate = prescribed_motion(system.scene, t)
             ends = (None, None)
             if system.conservative:  # the midpoint rule's momentum difference needs t -+ dt/2
-                h = 0.5 * self.solver.dt
+                h = 0.5 * self._dt
                 ends = (prescribed_motion(system.scene, t - h)[0], prescribed_motion(system.scene, t + h)[0])
             system.set_base_motion(value, rate, *ends)
         self._data_time = t  # only once everything at t was evaluated: a failure is met again at t
@@ -564,7 +580,7 @@ class Integrator:
         rate = self._stage_rate
         Y.copy(rate)
         rate.axpy(-1.0, self._saved)  # X_a - X0 = alpha_f (X1 - X0)
-        rate.axpby(1.0 - alpha_m / gamma, alpha_m / (alpha_f * gamma * self.solver.dt), self._rate)
+        rate.axpby(1.0 - alpha_m / gamma, alpha_m / (alpha_f * gamma * self._dt), self._rate)
         return rate
 
     def _residual_callback(self, ts, t, Y, Ydot, F):
@@ -778,12 +794,76 @@ class Integrator:
         return int(round(self.solver.t_end / self.solver.dt))
 
     def step(self) -> float:
-        """Advance one step; the state functions then hold the new state."""
+        """Advance one step of ``solver.dt``; the state functions then hold the new state.
+
+        A step whose Newton iteration fails twice (lagged, then with a fresh Jacobian in every
+        iteration) is taken again as two half steps, each of which may be halved again, down to
+        ``solver.dt / 2^solver.max_step_halvings``; the steps that follow are made of parts of the finest
+        size reached for :data:`STEP_HALVING_HOLD` steps, then of twice that size, and so on (not in
+        generalized-alpha's first step, whose start-up estimates the initial rates; not when the Newton
+        matrix is singular or a load is not finite). Each halving counts in :attr:`step_halvings`.
+        A step that still fails raises :class:`SolverError`."""
+        ts = self.ts
+        self._step_time, step = ts.getTime(), ts.getStepNumber()
+        level = self._halving_level
+        finest = level
+        for _ in range(2**level):
+            finest = max(finest, self._part(self.solver.dt / 2**level, level))
+        if level:  # the time PETSc's sum of whole steps gives (the parts' sum may differ by an ulp)
+            ts.setTime(self._step_time + self.solver.dt)
+        ts.setStepNumber(step + 1)
+        if finest > level:
+            self._halving_level, self._halving_wait = finest, STEP_HALVING_HOLD
+        elif level:
+            self._halving_wait -= 1
+            if self._halving_wait == 0:
+                self._halving_level -= 1
+                self._halving_wait = STEP_HALVING_HOLD if self._halving_level else 0
+        self._set_step_size(self.solver.dt / 2**self._halving_level)  # for the next step (and continuation)
+        return ts.getTime()
+
+    def _set_step_size(self, dt: float) -> None:
+        """Make the next step (or part of one) ``dt`` long: a new size needs a new Jacobian (its shift)."""
+        if dt != self._dt:  # after a failed attempt the last Jacobian is also at its last (failed) iterate
+            self._jacobian_calls = 0  # the next Jacobian callback assembles
+            self._use_step_size(dt)
+
+    def _use_step_size(self, dt: float) -> None:
+        self._dt = dt
+        self.system.dt.value = dt
+        self.system.inv_dt.value = 1.0 / dt
+
+    def _part(self, dt: float, level: int) -> int:
+        """One part of a step, ``dt`` = solver.dt / 2^level long, from the current state: halved while
+        Newton fails (up to ``solver.max_step_halvings``). Returns the finest level it took."""
+        self._set_step_size(dt)
+        failure = self._attempt()
+        if failure is None:
+            return level
+        why, halvable = failure
+        limit = self.solver.max_step_halvings
+        if not halvable or level >= limit or self._rate is None and self.alpha is not None:
+            where = ""
+            if level:
+                where = (f" (in its part of dt / {2**level} = {dt:g} s from t = {self.ts.getTime():.6g} s; "
+                         f"solver.max_step_halvings = {limit})")
+            raise SolverError(f"step at t = {self._step_time:.6g} s failed{where}: {why}")
+        self.step_halvings += 1
+        finest = level + 1
+        for _ in range(2):
+            finest = max(finest, self._part(dt / 2, level + 1))
+        return finest
+
+    def _attempt(self) -> tuple[str, bool] | None:
+        """Newton for the next ``self._dt`` from the current state, lagged, then (if that fails) with a
+        fresh Jacobian in every iteration. None if it converged (the state functions then hold the new
+        state); else why not and whether a shorter step may converge, with the state, time and
+        generalized-alpha's rate back at the start."""
         ts = self.ts
         t0 = ts.getTime()
-        saved = self._saved  # the step start, to retry from after a failed step
+        saved = self._saved  # the start, to retry from after a failed attempt
         ts.getSolution().copy(saved)
-        ts.setTimeStep(self.solver.dt)
+        ts.setTimeStep(self._dt)
         self._failure, self._nonfinite_time = None, None
         self._start_attempt(backing_off=self._tip_wait > 0)
         self._tip_wait = max(self._tip_wait - 1, 0)
@@ -791,32 +871,21 @@ class Integrator:
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
         t = ts.getTime()
-        self._raise_load_failure(t0)
+        self._raise_load_failure(self._step_time)
         if reason < 0 or t <= t0:  # retry once with a fresh Jacobian in every iteration
-            saved.copy(ts.getSolution())
-            ts.setTime(t0)
-            ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
+            self._back_to(t0)
             self.lag = 1
             self._start_attempt(backing_off=False)
             ts.step()
             self.lag = self._default_lag
             reason = snes.getConvergedReason()
             t = ts.getTime()
-            self._raise_load_failure(t0)
+            self._raise_load_failure(self._step_time)
         if reason < 0 or t <= t0:
-            fnorm = snes.getFunctionNorm()
-            if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
-                solve = "the Schur complement's LU" if self.schur is not None else "the LU"
-                why = (f"Newton's linear solve failed (DIVERGED_LINEAR_SOLVE, after {snes.getIterationNumber()} "
-                       f"iterations): {solve} found the Newton matrix singular (a zero pivot: a motion the scene leaves "
-                       f"without stiffness or inertia), or a PETSc option chose a solver that does not pivot or did not "
-                       f"converge")
-            elif self._nonfinite_time is not None or not math.isfinite(fnorm):
-                why = self.explain_nonfinite(self._nonfinite_time if self._nonfinite_time is not None else t0)
-            else:
-                why = (f"Newton did not converge ({_snes_reason(reason)}, {snes.getIterationNumber()} iterations, "
-                       f"residual {fnorm:.3e}); reduce solver.dt = {self.solver.dt:g} s or raise solver.max_newton")
-            raise SolverError(f"step at t = {t0:.6g} s failed: {why}")
+            failure = self._newton_failure(reason, t0)
+            self._back_to(t0)
+            self.system.load_state(saved)
+            return failure
         if self.stage_hook is not None:  # the last residual's state, rates and time: the step's stage
             self.stage_hook(float(self.system.time.value))
         u = self.system.u
@@ -824,10 +893,34 @@ class Integrator:
         self.system.load_state(X)
         finite = all(np.all(np.isfinite(f.x.array)) for f in u.state)
         if not self.system.comm.allreduce(finite, op=MPI.LAND):  # every rank raises, or none
-            raise SolverError(f"step at t = {t0:.6g} s produced a non-finite state")
+            raise SolverError(f"step at t = {self._step_time:.6g} s produced a non-finite state")
         if self.alpha is not None:
             self._advance_rate(X)
-        return t
+        return None
+
+    def _back_to(self, t0: float) -> None:
+        """The TS back at the start ``t0`` of a failed attempt (state ``self._saved``)."""
+        self._saved.copy(self.ts.getSolution())
+        self.ts.setTime(t0)
+        self.ts.setConvergedReason(PETSc.TS.ConvergedReason.ITERATING)
+
+    def _newton_failure(self, reason: int, t0: float) -> tuple[str, bool]:
+        """Why Newton failed in an attempt from ``t0``, and whether a
+        shorter step may converge: not for a singular Newton matrix, nor for a load that is not finite."""
+        snes = self.ts.getSNES()
+        fnorm = snes.getFunctionNorm()
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+            solve = "the Schur complement's LU" if self.schur is not None else "the LU"
+            return (f"Newton's linear solve failed (DIVERGED_LINEAR_SOLVE, after {snes.getIterationNumber()} "
+                    f"iterations): {solve} found the Newton matrix singular (a zero pivot: a motion the scene leaves "
+                    f"without stiffness or inertia), or a PETSc option chose a solver that does not pivot or did not "
+                    f"converge"), False
+        if self._nonfinite_time is not None or not math.isfinite(fnorm):
+            at = self._nonfinite_time if self._nonfinite_time is not None else t0
+            load = self._nonfinite_load(at)
+            return self.explain_nonfinite(at), load is None
+        return (f"Newton did not converge ({_snes_reason(reason)}, {snes.getIterationNumber()} iterations, "
+                f"residual {fnorm:.3e}); reduce solver.dt = {self.solver.dt:g} s or raise solver.max_newton"), True
 
     def _start_attempt(self, backing_off: bool) -> None:
         """Reset the per-step state of Newton's pre-check before an attempt at a step: no kept update
@@ -842,7 +935,7 @@ class Integrator:
         the converged state), V_a = alpha_m (X1 - X0)/(gamma dt) + (1 - alpha_m/gamma) V0, as TSALPHA's
         start-up estimated it; with alpha_m = gamma (rho_inf = 1) V0 does not enter V_a and is taken 0."""
         alpha_m, _, gamma = self.alpha
-        dt = self.solver.dt
+        dt = self._dt
         if self._rate is None:
             self._rate = self.x.duplicate()
             self._rate.zeroEntries()
@@ -865,7 +958,8 @@ class Integrator:
         to be copied before the next step); ``tip_backoff`` and ``tip_wait`` (steps) of the tip
         correction (:data:`TIP_CORRECTION_BACKOFF`); ``refresh_time`` and ``refresh_shift`` (NaN if none)
         of the column refresh made since that Jacobian (:data:`COLUMN_REFRESH_RATIO`), and then its
-        vectors ``refresh_state`` and ``refresh_rate``."""
+        vectors ``refresh_state`` and ``refresh_rate``; ``halving_level`` and ``halving_wait`` (steps) of
+        the step halving (:data:`STEP_HALVING_HOLD`: the next steps are made of 2^halving_level parts)."""
         vectors = {"state": self.ts.getSolution(), "jacobian_state": self._jacobian_state,
                    "jacobian_rate": self._jacobian_rate}
         if math.isfinite(self._refresh_time):
@@ -877,15 +971,22 @@ class Integrator:
         return {"time": self.ts.getTime(), "step": self.ts.getStepNumber(), "jacobian_calls": self._jacobian_calls,
                 "jacobian_time": self._jacobian_time, "jacobian_shift": self._jacobian_shift,
                 "tip_backoff": self._tip_backoff, "tip_wait": self._tip_wait,
-                "refresh_time": self._refresh_time, "refresh_shift": self._refresh_shift, "vectors": vectors}
+                "refresh_time": self._refresh_time, "refresh_shift": self._refresh_shift,
+                "halving_level": self._halving_level, "halving_wait": self._halving_wait, "vectors": vectors}
 
     def resume(self, time: float, step: int, jacobian_calls: int, jacobian_time: float, jacobian_shift: float,
                vectors: dict, tip_backoff: int = 0, tip_wait: int = 0, refresh_time: float = math.nan,
-               refresh_shift: float = math.nan) -> None:
+               refresh_shift: float = math.nan, halving_level: int = 0, halving_wait: int = 0) -> None:
         """Continue from a :meth:`continuation` of another Integrator of the same scene (``vectors``:
         PETSc vectors of this Integrator's layout): the state, time and step, the lag's phase, the
         Jacobian assembled again where that run assembled it (so the same LU factors) and its columns
-        refreshed again where that run refreshed them, V, the tip correction's backoff."""
+        refreshed again where that run refreshed them, V, the tip correction's backoff, the step
+        halving's level."""
+        if not 0 <= halving_level <= self.solver.max_step_halvings:
+            raise ValueError(f"halving_level = {halving_level}: allowed 0 to solver.max_step_halvings = "
+                             f"{self.solver.max_step_halvings}")
+        self._halving_level, self._halving_wait = halving_level, halving_wait
+        self._use_step_size(self.solver.dt / 2**halving_level)
         vectors["state"].copy(self.x)
         self.x.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         self.ts.setSolution(self.x)
@@ -918,18 +1019,23 @@ class Integrator:
         if failure is not None:
             raise _with_prefix(failure, what or f"step at t = {t0:.6g} s failed: ") from failure.__cause__
 
+    def _nonfinite_load(self, t: float) -> str | None:
+        """The distributed load (or actuator shape) or prescribed base motion not finite at ``t``, else None."""
+        scene = self.system.scene
+        load = nonfinite_distributed_load(scene, t)
+        if load is None and scene.base.kind == "prescribed":
+            value, rate = prescribed_motion(scene, t)
+            if not (np.all(np.isfinite(value)) and np.all(np.isfinite(rate))):
+                load = (f"the prescribed base motion (base.attitude_law, base.position_laws) is not finite at "
+                        f"t = {t:.6g} s")
+        return load
+
     def explain_nonfinite(self, t: float) -> str:
         """Why the residual is not finite at ``t``: the distributed load (or actuator shape) that is not
         finite there, else a diverged state (the point loads are checked when they are evaluated)."""
-        scene = self.system.scene
-        load = nonfinite_distributed_load(scene, t)
+        load = self._nonfinite_load(t)
         if load is not None:
             return f"the residual is not finite (NaN/Inf): {load}"
-        if scene.base.kind == "prescribed":
-            value, rate = prescribed_motion(scene, t)
-            if not (np.all(np.isfinite(value)) and np.all(np.isfinite(rate))):
-                return (f"the residual is not finite (NaN/Inf): the prescribed base motion (base.attitude_law, "
-                        f"base.position_laws) is not finite at t = {t:.6g} s")
         return (f"the residual is not finite (NaN/Inf) at t = {t:.6g} s, with all loads finite there: the state "
                 f"diverged in Newton; reduce solver.dt = {self.solver.dt:g} s")
 

@@ -22,7 +22,8 @@ coordinates kept), ``section_forces`` N and ``section_moments`` N m (body axes).
 :func:`dolfmb.simulate.simulate` adds the cost of the run to the metadata
 (0-d arrays, see :class:`dolfmb.simulate.RunCost`): ``cost_build_s``,
 ``cost_steps_s``, ``cost_solve_s`` s and the counts ``cost_steps``,
-``cost_newton_iterations``, ``cost_jacobian_refreshes``, ``cost_residual_evaluations``.
+``cost_newton_iterations``, ``cost_jacobian_refreshes``, ``cost_residual_evaluations``,
+``cost_step_halvings``.
 Every file written here also holds ``format`` (``"dolfmb-results"``),
 ``complete`` (False until the final write of a run that reached its end) and
 ``scene_sha256`` (of the scene file, or of :func:`scene_digest` of the Scene).

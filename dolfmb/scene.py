@@ -63,6 +63,7 @@ _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 #: The most time steps (t_end / dt) a scene may ask for.
 MAX_STEPS = 10**9
+MAX_STEP_HALVINGS = 20  # solver.max_step_halvings: a failed step is halved at most this often (dt / ~1e6)
 _MAX_NESTING = 16  # lists/tables in scene values nest at most 5 deep
 _FLOAT_MAX = sys.float_info.max
 
@@ -228,7 +229,10 @@ class Solver:
     the same solution, fewer iterations on long chains). linear_solver: Newton's linear solve, "lu"
     (PETSc's LU of the whole Jacobian), "schur" (the Schur complement of the global unknowns,
     :mod:`dolfmb.schur`: the body-local system on one MPI rank) or "auto" (the Schur complement where it
-    is the faster, :func:`dolfmb.integrate.linear_solver`).
+    is the faster, :func:`dolfmb.integrate.linear_solver`). max_step_halvings: a step whose Newton
+    iteration fails (also with a fresh Jacobian in every iteration) is taken as two half steps, each of
+    which may be halved again, down to dt / 2^max_step_halvings; the next steps keep that size for a
+    while (:data:`dolfmb.integrate.STEP_HALVING_HOLD`); 0: the run stops at the first such step.
     """
 
     t_end: float = 1.0
@@ -247,6 +251,7 @@ class Solver:
     joint_loads: bool = False
     tip_correction: bool = True
     linear_solver: str = "auto"
+    max_step_halvings: int = 4
 
     def __post_init__(self) -> None:
         _precheck(self)
@@ -265,6 +270,10 @@ class Solver:
         self.snes_stol = check_real(self.snes_stol, "snes_stol", ge=0)
         self.newton_tol = check_real(self.newton_tol, "newton_tol", ge=0)
         self.max_newton = check_int(self.max_newton, "max_newton", ge=1)
+        self.max_step_halvings = check_int(self.max_step_halvings, "max_step_halvings", ge=0, unit="halvings")
+        if self.max_step_halvings > MAX_STEP_HALVINGS:
+            raise SceneError("max_step_halvings", f"must be <= {MAX_STEP_HALVINGS} (steps down to dt / "
+                             f"2^{MAX_STEP_HALVINGS}, a millionth of dt)", self.max_step_halvings)
         self.output_every = check_int(self.output_every, "output_every", ge=1, unit="steps")
         if self.dt > self.t_end:
             raise SceneError("dt", f"must be <= t_end = {self.t_end!r} (s)", self.dt)

@@ -84,7 +84,8 @@ class RunCost:
     attempts and generalized-alpha's start-up solves included);
     ``jacobian_refreshes``, Jacobian assemblies (each with a new LU
     factorisation); ``residual_evaluations`` (the tip corrections' among them,
-    :data:`dolfmb.integrate.TIP_CORRECTION_RATIO`).
+    :data:`dolfmb.integrate.TIP_CORRECTION_RATIO`); ``step_halvings``, steps (or parts of steps) whose
+    Newton iteration failed and that were taken again as two halves (``solver.max_step_halvings``).
     """
 
     build_s: float
@@ -94,6 +95,7 @@ class RunCost:
     newton_iterations: int
     jacobian_refreshes: int
     residual_evaluations: int
+    step_halvings: int
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {f"cost_{name}": np.array(value) for name, value in asdict(self).items()}
@@ -175,7 +177,7 @@ def simulate(scene: Scene, output: Path | str | None = None, progress: bool | st
         else:
             first = _resume(previous, integrator, recorder, layout, Path(resume))
             steps_done = bar.done0 = first - 1
-            prior = {field: previous[f"cost_{field}"].item() for field in prior}
+            prior = {field: previous[f"cost_{field}"].item() if f"cost_{field}" in previous else 0 for field in prior}
             recorder.flush()  # the results of the parts before this one, at once
         loop_start = time.perf_counter()
         output_every = scene.solver.output_every
@@ -231,7 +233,8 @@ def _cost(prior: dict, build_start: float, loop_start: float, end: float, solve_
                    steps_s=prior["steps_s"] + end - loop_start, solve_s=prior["solve_s"] + solve_s, steps=steps,
                    newton_iterations=prior["newton_iterations"] + integrator.newton_iterations_total,
                    jacobian_refreshes=prior["jacobian_refreshes"] + integrator.jacobian_refreshes,
-                   residual_evaluations=prior["residual_evaluations"] + integrator.residual_evaluations)
+                   residual_evaluations=prior["residual_evaluations"] + integrator.residual_evaluations,
+                   step_halvings=prior["step_halvings"] + integrator.step_halvings)
 
 
 def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, path: Path) -> int:
@@ -248,7 +251,8 @@ def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, p
         integrator.resume(float(entries["time"]), step, int(entries["jacobian_calls"]),
                           float(entries["jacobian_time"]), float(entries["jacobian_shift"]), vectors,
                           int(entries.get("tip_backoff", 0)), int(entries.get("tip_wait", 0)),
-                          float(entries.get("refresh_time", math.nan)), float(entries.get("refresh_shift", math.nan)))
+                          float(entries.get("refresh_time", math.nan)), float(entries.get("refresh_shift", math.nan)),
+                          int(entries.get("halving_level", 0)), int(entries.get("halving_wait", 0)))
     finally:
         for vec in vectors.values():
             vec.destroy()
@@ -269,7 +273,8 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
                "checkpoint_every": np.array(float(checkpoint_every)),
                **{key: np.array(state[key]) for key in ("time", "step", "jacobian_calls", "jacobian_time",
                                                         "jacobian_shift", "tip_backoff", "tip_wait",
-                                                        "refresh_time", "refresh_shift")},
+                                                        "refresh_time", "refresh_shift", "halving_level",
+                                                        "halving_wait")},
                **recorder.continuation(), **cost.arrays()}
     for name, vec in state["vectors"].items():
         blocks = layout.gather(vec)

@@ -25,7 +25,7 @@ from dolfmb.simulate import simulate
 from tests.scenes import SMALL_BAR_TOML, stiff_chain
 
 COST_KEYS = {"cost_build_s", "cost_steps_s", "cost_solve_s", "cost_steps", "cost_newton_iterations",
-             "cost_jacobian_refreshes", "cost_residual_evaluations"}
+             "cost_jacobian_refreshes", "cost_residual_evaluations", "cost_step_halvings"}
 
 # one bar on a driven hinge (the scene of test_runnable_errors' solver failure, same forms)
 ONE_BAR_TOML = """\
