@@ -484,14 +484,22 @@ def _mounts(joints: list[JointMap], partial_joint: np.ndarray) -> tuple:
     return M, M[partial_joint]
 
 
+def _move_axis(x: np.ndarray, source: int, destination: int) -> np.ndarray:
+    """``np.moveaxis`` of one axis, without its argument checks (5 of its ~6 us on small arrays, and
+    the sweep and its pullback move axes a few times per residual)."""
+    order = list(range(x.ndim))
+    order.insert(destination % x.ndim, order.pop(source % x.ndim))
+    return x.transpose(order)
+
+
 def _last(x: np.ndarray) -> np.ndarray:
     """Move the leading (joint or link) axis of x (k, ...) to the end: the inverse of :func:`_first`."""
-    return x if x.ndim == 1 else np.moveaxis(x, 0, -1)
+    return x if x.ndim == 1 else _move_axis(x, 0, -1)
 
 
 def _first(x: np.ndarray, tail: int = 0) -> np.ndarray:
     """Move the joint (or link) axis of a gather ``q[..., index]`` (..., k, *tail) to the front."""
-    return x if x.ndim == 1 + tail else np.moveaxis(x, -1 - tail, 0)
+    return x if x.ndim == 1 + tail else _move_axis(x, -1 - tail, 0)
 
 
 @dataclass
@@ -528,10 +536,10 @@ class _Joints:
         dC = np.zeros((3, 3, nz), dtype=np.result_type(self.dC, w))
         dom = np.zeros((3, nz), dtype=dC.dtype)
         mine = plan.joint == j
-        dC[:, :, plan.z[mine]] = np.moveaxis(self.dC[mine], 0, -1)
+        dC[:, :, plan.z[mine]] = _move_axis(self.dC[mine], 0, -1)
         if self.dTw is not None:
             mine = plan.Tjoint == j
-            dom[:, plan.Tz[mine]] = np.moveaxis(self.dTw[mine] @ w, 0, -1)
+            dom[:, plan.Tz[mine]] = _move_axis(self.dTw[mine] @ w, 0, -1)
         return dC, dom
 
 
@@ -1203,7 +1211,7 @@ def _link_sum(x: np.ndarray, S: np.ndarray) -> np.ndarray:
     if any(d != 1 for d in S.shape[1:-2]):  # S varies over the batch (a universal joint's Tw)
         return np.einsum("k...c,k...cn->...n", x, S)
     k, c, n = S.shape[0], S.shape[-2], S.shape[-1]
-    return np.moveaxis(x, 0, -2).reshape(x.shape[1:-1] + (k * c,)) @ S.reshape(k * c, n)
+    return _move_axis(x, 0, -2).reshape(x.shape[1:-1] + (k * c,)) @ S.reshape(k * c, n)
 
 
 def _axial(M: np.ndarray) -> np.ndarray:
