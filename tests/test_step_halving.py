@@ -234,7 +234,7 @@ def test_the_fifty_body_chain_runs_past_the_step_that_failed():
     iteration); with it the run goes on past t = 0.1 s with at least one halving, its kinetic plus strain
     energy conserved as in the steps before (1277.080 J: measured 4e-7 relative at t = 0.1 s and up to
     t = 0.44 s within 3e-7; tolerance 1e-5: generalized-alpha's numerical damping of the unresolved
-    modes). ~3 minutes."""
+    modes). ~2 minutes."""
     from benchmarks.step_cost import chain_scene
 
     scene = chain_scene(50, 20, 2, t_end=0.1)
