@@ -15,6 +15,9 @@ not merely to Newton's default tolerance (with the default tolerances: 5e-9). Th
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +32,7 @@ from dolfmb.scene import SceneError, Solver
 from dolfmb.simulate import build_system, simulate
 from tests.scenes import loaded_arm
 
+ROOT = Path(__file__).resolve().parents[1]
 DT, STEPS = 0.01, 40
 
 
@@ -213,6 +217,29 @@ def test_the_command_line_prints_the_halvings_with_the_cost(tmp_path, capsys, mo
     (line,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("dolfmb: cost:")]
     assert line.endswith(" residual evaluations, 1 step halving"), line  # 10 steps: halved at step 1
     assert int(np.load(out)["cost_step_halvings"]) == 1
+
+
+@pytest.mark.mpi
+def test_halved_run_under_mpirun_equals_serial(tmp_path):
+    """The halved run of simulate (whole steps fail from step 1 on: 3 halvings in 40 steps) under
+    mpirun -n 2 gives the serial channels to 1e-10 with the same halvings: the decisions to halve are
+    the same on every rank (SNES's reasons are global). Measured: 4.1e-12 of a channel's scale (Newton
+    iterations 827 and 826: the tight tolerances meet round-off at a different iterate)."""
+    from test_bodysystem import _mpirun, assert_channels_equal
+
+    script = tmp_path / "run.py"
+    script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\n"
+                      "import dolfmb.simulate as simulate_module\n"
+                      "from tests.test_step_halving import HalvedRun, arm\n"
+                      "simulate_module.Integrator = HalvedRun\n"
+                      "simulate_module.simulate(arm('alpha'), sys.argv[1], progress=False)\n")
+    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
+        subprocess.run([str(_mpirun()), "-n", str(n), sys.executable, str(script), str(tmp_path / name)],
+                       check=True, timeout=600, cwd=ROOT, capture_output=True)
+    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    assert bool(serial["complete"]) and bool(parallel["complete"])
+    assert int(serial["cost_step_halvings"]) == int(parallel["cost_step_halvings"]) == 3
+    assert_channels_equal(serial, parallel, 1e-10)
 
 
 @pytest.mark.parametrize("value, message", [
