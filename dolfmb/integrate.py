@@ -809,7 +809,7 @@ class Integrator:
         finest = level
         for _ in range(2**level):
             finest = max(finest, self._part(self.solver.dt / 2**level, level))
-        if level:  # the time PETSc's sum of whole steps gives (the parts' sum may differ by an ulp)
+        if finest:  # the time PETSc's sum of whole steps gives (the parts' sum may differ by an ulp)
             ts.setTime(self._step_time + self.solver.dt)
         ts.setStepNumber(step + 1)
         if finest > level:

@@ -524,6 +524,17 @@ def test_body_local_jacobian_under_mpirun_matches_central_differences(tmp_path):
         assert float(relative) <= 1e-9, (name, relative)
 
 
+def serial_and_parallel_runs(script: Path, tmp_path: Path) -> tuple:
+    """The results of ``script OUT.npz`` (a run that writes its results to its first argument) under
+    mpirun -n 1 and -n 2, both complete."""
+    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
+        subprocess.run([str(_mpirun()), "-n", str(n), sys.executable, str(script), str(tmp_path / name)],
+                       check=True, timeout=600, cwd=ROOT, capture_output=True)
+    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    assert bool(serial["complete"]) and bool(parallel["complete"])
+    return serial, parallel
+
+
 @pytest.mark.mpi
 def test_body_local_run_under_mpirun_equals_serial(tmp_path):
     """A four-body run (simulate builds the body-local system on every rank count) under mpirun -n 2
@@ -533,11 +544,7 @@ def test_body_local_run_under_mpirun_equals_serial(tmp_path):
     script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\nsys.path.insert(0, {str(ROOT / 'tests')!r})\n"
                       "from dolfmb.simulate import simulate\nimport scenes\n"
                       "simulate(scenes.four_link_arm(5e-4, 0.01), sys.argv[1], progress=False)\n")
-    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
-        subprocess.run([str(_mpirun()), "-n", str(n), sys.executable, str(script), str(tmp_path / name)],
-                       check=True, timeout=600, cwd=ROOT, capture_output=True)
-    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
-    assert bool(serial["complete"]) and bool(parallel["complete"])
+    serial, parallel = serial_and_parallel_runs(script, tmp_path)
     assert int(serial["cost_newton_iterations"]) == int(parallel["cost_newton_iterations"])
     assert_channels_equal(serial, parallel, 1e-10)
 

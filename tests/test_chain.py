@@ -276,3 +276,19 @@ def test_exact_frames_are_orthonormal_and_agree_with_the_paper_to_first_order():
         gaps.append(max(np.max(np.abs(a.A - b.A)), np.max(np.abs(a.s - b.s))))
     ratios = np.array(gaps[:-1]) / np.array(gaps[1:])
     assert np.all(np.abs(ratios - 4.0) < 0.2), (gaps, ratios)
+
+
+def test_move_axis_is_numpys_moveaxis():
+    """chain._move_axis (np.moveaxis without its argument checks) gives numpy's view, for every source and
+    destination axis, negative ones included, on arrays of 1 to 4 axes."""
+    from dolfmb.chain import _move_axis
+
+    rng = np.random.default_rng(7)
+    for shape in [(3,), (2, 3), (2, 3, 4), (5, 1, 3, 2)]:
+        x = rng.random(shape)
+        for source in range(-x.ndim, x.ndim):
+            for destination in range(-x.ndim, x.ndim):
+                expected = np.moveaxis(x, source, destination)
+                got = _move_axis(x, source, destination)
+                assert got.shape == expected.shape and np.array_equal(got, expected), (shape, source, destination)
+                assert np.shares_memory(got, x)

@@ -15,8 +15,6 @@ not merely to Newton's default tolerance (with the default tolerances: 5e-9). Th
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -100,16 +98,17 @@ def test_failing_whole_steps_are_taken_as_half_steps(method):
     of the state's largest entry over 40 steps, both methods: Newton's residual to 1e-12 and the lag's
     other phase after a change of size, where a new Jacobian is made; tolerance 1e-10). Mutations
     checked: the whole step's dt in the half steps' stage rates (alpha) fails the run at t = 0.01 s;
-    the midpoint forms' dt constant not set differs by 0.096."""
+    the midpoint forms' dt constant not set differs by 0.096; the sum of the parts as the time (not the
+    whole steps' sum) fails the exact time check."""
     clean = 1 if method == "alpha" else 0
     hold = integrate_module.STEP_HALVING_HOLD
     states = half_step_reference(method)
     integrator = WholeStepsFail(build_system(arm(method), MPI.COMM_WORLD, method == "midpoint"), clean=clean)
     try:
-        worst = 0.0
+        worst, time = 0.0, 0.0
         for k in range(STEPS):
-            t = integrator.step()
-            assert t == pytest.approx((k + 1) * DT, abs=1e-15)
+            time += DT  # PETSc's sum of whole steps: the time of the unhalved run, to the bit
+            assert integrator.step() == time == integrator.ts.getTime()
             assert integrator.ts.getStepNumber() == k + 1
             worst = max(worst, scaled(state(integrator), states[k]))
         expected = len(range(clean, STEPS, hold + 1))  # halved at clean, clean + hold + 1, ...
@@ -225,7 +224,7 @@ def test_halved_run_under_mpirun_equals_serial(tmp_path):
     mpirun -n 2 gives the serial channels to 1e-10 with the same halvings: the decisions to halve are
     the same on every rank (SNES's reasons are global). Measured: 4.1e-12 of a channel's scale (Newton
     iterations 827 and 826: the tight tolerances meet round-off at a different iterate)."""
-    from test_bodysystem import _mpirun, assert_channels_equal
+    from test_bodysystem import assert_channels_equal, serial_and_parallel_runs
 
     script = tmp_path / "run.py"
     script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\n"
@@ -233,13 +232,33 @@ def test_halved_run_under_mpirun_equals_serial(tmp_path):
                       "from tests.test_step_halving import HalvedRun, arm\n"
                       "simulate_module.Integrator = HalvedRun\n"
                       "simulate_module.simulate(arm('alpha'), sys.argv[1], progress=False)\n")
-    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
-        subprocess.run([str(_mpirun()), "-n", str(n), sys.executable, str(script), str(tmp_path / name)],
-                       check=True, timeout=600, cwd=ROOT, capture_output=True)
-    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
-    assert bool(serial["complete"]) and bool(parallel["complete"])
+    serial, parallel = serial_and_parallel_runs(script, tmp_path)
     assert int(serial["cost_step_halvings"]) == int(parallel["cost_step_halvings"]) == 3
     assert_channels_equal(serial, parallel, 1e-10)
+
+
+def test_a_singular_newton_matrix_is_not_halved():
+    """A zero pivot (no rotatory inertia, PETSc's LU forced: tests/test_schur.py) stops the first step of
+    the midpoint rule, which could be halved, at once: a shorter step has the same singular matrix."""
+    from petsc4py import PETSc
+
+    from dolfmb.bodysystem import BodySystem
+    from tests.test_schur import without_rotatory_inertia
+
+    scene = without_rotatory_inertia()
+    scene.solver.method = "midpoint"
+    options = PETSc.Options()
+    options.setValue("dolfmb_pc_factor_mat_solver_type", "petsc")
+    try:
+        integrator = Integrator(BodySystem(scene, MPI.COMM_WORLD, conservative=True))
+    finally:
+        options.delValue("dolfmb_pc_factor_mat_solver_type")
+    try:
+        with pytest.raises(SolverError, match=r"^step at t = 0 s failed: Newton's linear solve failed"):
+            integrator.step()
+        assert integrator.step_halvings == 0
+    finally:
+        integrator.destroy()
 
 
 @pytest.mark.parametrize("value, message", [
