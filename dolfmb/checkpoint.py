@@ -278,6 +278,7 @@ def read_checkpoint(path: Path | str, scene, comm) -> dict[str, np.ndarray]:
                 raise CheckpointError(f"{path}: solver.t_end = {scene.solver.t_end:g} s is before the checkpoint's "
                                       f"time {t:.6g} s (step {step}): a resumed run can only go on; set "
                                       f"solver.t_end >= {t:.6g} s")
+            _check_halving(entries, scene, path)
         except CheckpointError as exc:
             failure = str(exc)
     if comm.size > 1:
@@ -289,6 +290,18 @@ def read_checkpoint(path: Path | str, scene, comm) -> dict[str, np.ndarray]:
                             {k: v for k, v in entries.items() if not k.startswith("channel_")}, root=0)
         entries = entries if comm.rank == 0 else shared
     return entries
+
+
+def _check_halving(entries: dict, scene, path: Path) -> None:
+    """CheckpointError unless the checkpoint's step halving state is one a run leaves (0 when absent:
+    checkpoints before the step halving), before anything of the resumed run is written."""
+    from .integrate import check_halving_state  # integrate imports the scene and the systems: not at import
+
+    try:
+        check_halving_state(int(entries.get("halving_level", 0)), int(entries.get("halving_wait", 0)),
+                            scene.solver.max_step_halvings)
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
 
 
 def checkpoint_steps(checkpoint_every: float | None, dt: float) -> int | None:

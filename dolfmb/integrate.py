@@ -89,6 +89,18 @@ COLUMN_REFRESH_RATIO = 0.25
 STEP_HALVING_HOLD = 16
 
 
+def check_halving_state(level: int, wait: int, max_step_halvings: int) -> None:
+    """ValueError unless ``level`` and ``wait`` (steps) are a state the step halving leaves: the steps are
+    made of 2^level parts, ``level`` from 0 to ``max_step_halvings``, for ``wait`` more steps, 1 to
+    :data:`STEP_HALVING_HOLD` (0 at level 0)."""
+    if not 0 <= level <= max_step_halvings:
+        raise ValueError(f"halving_level = {level}: allowed 0 to solver.max_step_halvings = {max_step_halvings}")
+    if not (wait == 0 if level == 0 else 1 <= wait <= STEP_HALVING_HOLD):
+        allowed = "0 at halving_level = 0" if level == 0 else f"1 to STEP_HALVING_HOLD = {STEP_HALVING_HOLD}"
+        raise ValueError(f"halving_wait = {wait} (steps) at halving_level = {level}: allowed {allowed}")
+
+
+
 class SolverError(RuntimeError):
     """The time integration could not continue."""
 
@@ -982,9 +994,7 @@ class Integrator:
         Jacobian assembled again where that run assembled it (so the same LU factors) and its columns
         refreshed again where that run refreshed them, V, the tip correction's backoff, the step
         halving's level."""
-        if not 0 <= halving_level <= self.solver.max_step_halvings:
-            raise ValueError(f"halving_level = {halving_level}: allowed 0 to solver.max_step_halvings = "
-                             f"{self.solver.max_step_halvings}")
+        check_halving_state(halving_level, halving_wait, self.solver.max_step_halvings)
         self._halving_level, self._halving_wait = halving_level, halving_wait
         self._use_step_size(self.solver.dt / 2**halving_level)
         vectors["state"].copy(self.x)

@@ -282,7 +282,8 @@ def refused(capsys, *argv) -> str:
     return err
 
 
-@pytest.mark.parametrize("case", ["missing", "text", "results", "scene", "t_end", "output", "foreign"])
+@pytest.mark.parametrize("case", ["missing", "text", "results", "scene", "t_end", "halving_level", "halving_wait",
+                                  "output", "foreign"])
 def test_resume_refusals_are_one_line_exit_2_and_overwrite_nothing(tmp_path, capsys, checkpointed, case):
     out = copy_run(checkpointed, tmp_path)
     scene = tmp_path / "hub.toml"
@@ -311,6 +312,15 @@ def test_resume_refusals_are_one_line_exit_2_and_overwrite_nothing(tmp_path, cap
         before["hub.toml"] = scene.read_bytes()
         err = refused(capsys, scene, "--resume", out)
         needles = ["solver.t_end = 0.02 s is before the checkpoint's time 0.045 s (step 9)"]
+    elif case in ("halving_level", "halving_wait"):  # a step halving state no run leaves (an edited file)
+        entries = dict(np.load(checkpoint_path(out)))
+        entries.update(halving_level=np.array(9 if case == "halving_level" else 1), halving_wait=np.array(0))
+        np.savez(checkpoint_path(out), **entries)
+        before["hub.checkpoint.npz"] = checkpoint_path(out).read_bytes()
+        err = refused(capsys, scene, "--resume", out)
+        needles = (["hub.checkpoint.npz: halving_level = 9: allowed 0 to solver.max_step_halvings = 4"]
+                   if case == "halving_level" else
+                   ["hub.checkpoint.npz: halving_wait = 0 (steps) at halving_level = 1: allowed 1 to STEP_HALVING_HOLD = 16"])
     elif case == "output":
         err = refused(capsys, scene, "--resume", out, "-o", tmp_path / "new.npz")
         needles = ["-o", "leave out -o"]
