@@ -70,16 +70,22 @@ def scene_fingerprint(scene) -> str:
     return json.dumps(tree, sort_keys=True, separators=(",", ":"))
 
 
-def _first_difference(a, b, path: str = "") -> tuple[str, object, object] | None:
-    """The first field where two canonical scene trees differ: (dotted path, value in a, value in b)."""
+#: What :func:`_first_difference` gives for a field that one of the two scene trees has not.
+ABSENT = object()
+
+
+def _first_difference(a, b, path: str = "", fields: bool = False) -> tuple[str, object, object] | None:
+    """The first field where two canonical scene trees differ: (dotted path, value in a, value in b); a
+    field of a scene class (``fields``: a dict of them) that one tree has not gives :data:`ABSENT` there."""
     if isinstance(a, dict) and isinstance(b, dict):
         if a.keys() == {"type", "fields"} == b.keys():
             if a["type"] != b["type"]:
                 return path or "scene", a["type"], b["type"]
-            return _first_difference(a["fields"], b["fields"], path)
+            return _first_difference(a["fields"], b["fields"], path, fields=True)
+        missing = ABSENT if fields else "(absent)"
         for key in sorted(a.keys() | b.keys()):
             if key not in a or key not in b:
-                return f"{path}.{key}".lstrip("."), a.get(key, "(absent)"), b.get(key, "(absent)")
+                return f"{path}.{key}".lstrip("."), a.get(key, missing), b.get(key, missing)
             found = _first_difference(a[key], b[key], f"{path}.{key}")
             if found:
                 return found[0].lstrip("."), found[1], found[2]
@@ -93,6 +99,19 @@ def _first_difference(a, b, path: str = "") -> tuple[str, object, object] | None
                 return found
         return None
     return None if a == b else (path.lstrip("."), a, b)
+
+
+def _scene_difference(field: str, was, now) -> str:
+    """Why a checkpoint's scene is not this one, for the first ``field`` that differs: a field that one of
+    the two scenes has not is a field of another dolfmb version (the scene cannot be edited to match)."""
+    if was is ABSENT:
+        return (f"was written by an earlier dolfmb, whose scenes have no {field} ({_shown(now)} in this one): "
+                f"resume it with that dolfmb, or run this scene from t = 0")
+    if now is ABSENT:
+        return (f"was written by a later dolfmb, whose scenes have {field} = {_shown(was)}, a field this dolfmb "
+                f"does not know: resume it with that dolfmb")
+    return (f"was written for another scene: {field} is {_shown(was)} there, {_shown(now)} in this scene "
+            f"(only solver.t_end may change)")
 
 
 def _shown(value) -> str:
@@ -270,9 +289,7 @@ def read_checkpoint(path: Path | str, scene, comm) -> dict[str, np.ndarray]:
             current = json.loads(scene_fingerprint(scene))
             difference = _first_difference(stored, current)
             if difference is not None:
-                field, was, now = difference
-                raise CheckpointError(f"{path}: was written for another scene: {field} is {_shown(was)} there, "
-                                      f"{_shown(now)} in this scene (only solver.t_end may change)")
+                raise CheckpointError(f"{path}: {_scene_difference(*difference)}")
             t, step, dt = float(entries["time"]), int(entries["step"]), scene.solver.dt
             if int(round(scene.solver.t_end / dt)) < step:
                 raise CheckpointError(f"{path}: solver.t_end = {scene.solver.t_end:g} s is before the checkpoint's "

@@ -8,6 +8,7 @@ damped, driven hinge under gravity, so that every recorder accumulator (work, di
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -282,8 +283,8 @@ def refused(capsys, *argv) -> str:
     return err
 
 
-@pytest.mark.parametrize("case", ["missing", "text", "results", "scene", "t_end", "halving_level", "halving_wait",
-                                  "output", "foreign"])
+@pytest.mark.parametrize("case", ["missing", "text", "results", "scene", "earlier", "later", "t_end", "halving_level",
+                                  "halving_wait", "output", "foreign"])
 def test_resume_refusals_are_one_line_exit_2_and_overwrite_nothing(tmp_path, capsys, checkpointed, case):
     out = copy_run(checkpointed, tmp_path)
     scene = tmp_path / "hub.toml"
@@ -312,6 +313,22 @@ def test_resume_refusals_are_one_line_exit_2_and_overwrite_nothing(tmp_path, cap
         before["hub.toml"] = scene.read_bytes()
         err = refused(capsys, scene, "--resume", out)
         needles = ["solver.t_end = 0.02 s is before the checkpoint's time 0.045 s (step 9)"]
+    elif case in ("earlier", "later"):  # the scene of another dolfmb version: one scene class field more or less
+        entries = dict(np.load(checkpoint_path(out)))
+        tree = json.loads(str(entries["scene_fingerprint"]))
+        solver = tree["fields"]["solver"]["fields"]
+        if case == "earlier":
+            del solver["max_step_halvings"]
+        else:
+            solver["substeps"] = 3
+        entries["scene_fingerprint"] = np.array(json.dumps(tree, sort_keys=True, separators=(",", ":")))
+        np.savez(checkpoint_path(out), **entries)
+        before["hub.checkpoint.npz"] = checkpoint_path(out).read_bytes()
+        err = refused(capsys, scene, "--resume", out)
+        needles = (["was written by an earlier dolfmb, whose scenes have no solver.max_step_halvings (4 in this one)",
+                    "resume it with that dolfmb, or run this scene from t = 0"] if case == "earlier" else
+                   ["was written by a later dolfmb, whose scenes have solver.substeps = 3, a field this dolfmb does "
+                    "not know: resume it with that dolfmb"])
     elif case in ("halving_level", "halving_wait"):  # a step halving state no run leaves (an edited file)
         entries = dict(np.load(checkpoint_path(out)))
         entries.update(halving_level=np.array(9 if case == "halving_level" else 1), halving_wait=np.array(0))
