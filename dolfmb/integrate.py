@@ -791,10 +791,13 @@ class Integrator:
         columns = self._refreshed_columns
         self.schur.refresh_columns(columns, *self.system.fresh_columns(self.schur.parts, columns, self._refresh_shift))
         self.column_refreshes += 1
-        if self._tip_dofs.size:  # the tip correction's block of the refreshed Jacobian (serial: the FE dofs first)
-            tips = self._tip_dofs - self.schur.n_fe
-            self._tip_block_ok = self._factor_tip_block(self._newton_matrix.getValues(self._tip_dofs, self._tip_dofs)
-                                                        + self.schur.refreshed_entries(tips, tips))
+        if self._tips_on:  # the tip correction's block of the refreshed Jacobian (on the globals' owner)
+            regular = True
+            if self._tip_dofs.size:  # their places among the globals, which follow this rank's FE rows
+                tips = self._tip_dofs - self.x.getOwnershipRange()[0] - self.schur.n_fe
+                regular = self._factor_tip_block(self._newton_matrix.getValues(self._tip_dofs, self._tip_dofs)
+                                                 + self.schur.refreshed_entries(tips, tips))
+            self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
 
     def assemble_jacobian(self, shift: float, J) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""
@@ -1112,7 +1115,7 @@ class Integrator:
 
 
 #: ``solver.linear_solver = "auto"`` takes the Schur complement of the globals (:mod:`dolfmb.schur`) from this
-#: many bodies on (body-local system, serial). Measured on the chain of benchmarks/step_cost.py, 20 P2
+#: many bodies on (body-local system; serial and under MPI). Measured on the chain of benchmarks/step_cost.py, 20 P2
 #: cells per body (README, "Speed", "The Schur complement of the globals"), LU -> Schur (with its
 #: refinement) per step: 8 bodies 15.8-16.3 -> 17.1-17.9 ms, 10 bodies 19.7-20.4 -> 19.4 ms, 12 bodies
 #: 29.2-29.5 -> 25.4-26.9 ms, 16 bodies 57.8-60.0 -> 45.7-46.2 ms, 30 bodies 2x faster.
@@ -1121,23 +1124,21 @@ SCHUR_FROM = 10
 
 def linear_solver(system) -> str:
     """Newton's linear solve for ``system``: ``"schur"`` or ``"lu"`` (:func:`linear_solver_of`)."""
-    return linear_solver_of(system.scene, isinstance(system, BodySystem), system.comm.size)
+    return linear_solver_of(system.scene, isinstance(system, BodySystem))
 
 
-def linear_solver_of(scene: Scene, body_local: bool, ranks: int) -> str:
-    """Newton's linear solve for ``scene`` on the body-local system or not, on ``ranks`` MPI ranks:
+def linear_solver_of(scene: Scene, body_local: bool) -> str:
+    """Newton's linear solve for ``scene`` on the body-local system or not:
     ``"schur"`` or ``"lu"`` (``solver.linear_solver``; ``"auto"``: the Schur complement on the body-local
-    system in serial from :data:`SCHUR_FROM` bodies on). A ``"schur"`` that the run cannot use is a
-    :class:`SceneError`."""
+    system from :data:`SCHUR_FROM` bodies on, serial and under MPI alike). A ``"schur"`` that the run
+    cannot use is a :class:`SceneError`."""
     choice = scene.solver.linear_solver
-    possible = body_local and ranks == 1
-    if choice == "schur" and not possible:
-        why = (f"this run has {ranks} MPI ranks" if body_local else
-               "this run uses the whole-chain system (dolfmb.simulate.body_local)")
-        raise SceneError("solver.linear_solver", f"the Schur complement of the globals needs the body-local system "
-                         f"on one MPI rank, and {why}; use 'auto' or 'lu'", choice)
+    if choice == "schur" and not body_local:
+        raise SceneError("solver.linear_solver", "the Schur complement of the globals needs the body-local system, "
+                         "and this run uses the whole-chain system (dolfmb.simulate.body_local); use 'auto' or 'lu'",
+                         choice)
     if choice == "auto":
-        return "schur" if possible and len(scene.bodies) >= SCHUR_FROM else "lu"
+        return "schur" if body_local and len(scene.bodies) >= SCHUR_FROM else "lu"
     return choice
 
 

@@ -56,7 +56,7 @@ TIP_FRAMES = ("exact", "paper")  # model.tip_frames: exp(-skew(psi)) (issue 10) 
 SOLVER_KINDS = ("dynamic", "static")  # solver.kind: a time integration, or the static equilibrium (dolfmb.statics)
 INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initial data, or the static equilibrium
 #: solver.linear_solver: Newton's linear solve (dolfmb.integrate.linear_solver): chosen by size, the LU of the
-#: whole Jacobian, or the Schur complement of the globals (body-local system, serial: dolfmb.schur)
+#: whole Jacobian, or the Schur complement of the globals (body-local system: dolfmb.schur)
 LINEAR_SOLVERS = ("auto", "lu", "schur")
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
@@ -228,7 +228,7 @@ class Solver:
     rotations once the lagged Newton iteration slows down (:data:`dolfmb.integrate.TIP_CORRECTION_RATIO`;
     the same solution, fewer iterations on long chains). linear_solver: Newton's linear solve, "lu"
     (PETSc's LU of the whole Jacobian), "schur" (the Schur complement of the global unknowns,
-    :mod:`dolfmb.schur`: the body-local system on one MPI rank) or "auto" (the Schur complement where it
+    :mod:`dolfmb.schur`: the body-local system, serial or under MPI) or "auto" (the Schur complement where it
     is the faster, :func:`dolfmb.integrate.linear_solver`). max_step_halvings: a step whose Newton
     iteration fails (also with a fresh Jacobian in every iteration) is taken as two half steps, each of
     which may be halved again, down to dt / 2^max_step_halvings; the next steps keep that size for a

@@ -1,4 +1,4 @@
-"""Newton's linear solve through the Schur complement of the global unknowns (serial).
+"""Newton's linear solve through the Schur complement of the global unknowns (serial and under MPI).
 
 The body-local Jacobian (:class:`dolfmb.bodysystem.JacobianParts`) is, over the FE dofs ``x`` of all
 bodies and the ``n_g = nq + nw`` globals ``y``,
@@ -22,6 +22,13 @@ two sparse solves with ``A`` and a dense one with ``S``, followed by one step of
 dense borders, each body's FE rows by all its inboard globals: at 30 bodies 2.5 M of its 2.9 M
 entries (README, "Speed", "The Schur complement of the globals").
 
+Under MPI each rank holds its owned FE rows of ``A``, ``Fp`` and of the vectors, and its cells' share
+of ``Fr`` (columns in each FE block's global numbering) and of ``G``; ``St`` and ``Rr`` (the chain) are
+alike on every rank. ``A`` is factored in parallel (MUMPS), ``Fr`` applies to the whole FE vector
+(gathered from every rank: a few thousand numbers per body), its products and ``G`` are summed over the
+ranks, and ``S`` (n_g x n_g) is made and factored alike on every rank; the globals' values of a
+vector live on the rank that owns them and are broadcast from there.
+
 :class:`SchurComplement` is a PETSc python preconditioner (``PC.Type.PYTHON``): with ``KSPPREONLY`` it is
 the direct solve of Newton's linear system, the same solution as the LU's to round-off. It factors when
 PETSc sets the preconditioner up, i.e. when the Jacobian was assembled again (the lagged Newton keeps
@@ -33,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 import scipy.sparse
+from mpi4py import MPI
 from petsc4py import PETSc
 
 
@@ -46,7 +54,7 @@ REFINEMENT_STEPS = 1
 
 class SchurComplement:
     """The direct solve of the body-local Jacobian by the Schur complement of the globals (module
-    docstring), serial; a PETSc python PC context (``pc.setPythonContext``). The integrator assembles
+    docstring), serial or under MPI; a PETSc python PC context (``pc.setPythonContext``). The integrator assembles
     the Jacobian without its borders (``BodySystem.assemble_jacobian(..., borders=False)`` into a
     ``create_matrix(borders=False)``) and hands over its factors with :meth:`prepare`; the set-up takes
     the FE block ``A`` from that matrix and factors it with the LU :func:`dolfmb.integrate.direct_solver`
@@ -59,27 +67,59 @@ class SchurComplement:
     def __init__(self, system, prefix: str = "dolfmb_schur_fe_"):
         from .integrate import direct_solver  # integrate imports this module
 
-        if system.comm.size > 1:
-            raise ValueError("SchurComplement: serial only")
-        n_fq, n_fw = (V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in system.spaces[:2])
-        self.n_fq, self.n_fe, self.nq = n_fq, n_fq + n_fw, system.layout.nq
+        comm = self.comm = system.comm
+        sizes = [V.dofmap.index_map_bs * V.dofmap.index_map.size_local for V in system.spaces[:2]]
+        #: this rank's FE rows: the first ``n_fe`` of its part of a monolithic vector (fq, then fw), then
+        #: the globals on the rank that owns them
+        self.n_fq, self.n_fe, self.nq = sizes[0], sum(sizes), system.layout.nq
+        self._block_sizes = sizes
         self.n_bodies = len(system.scene.bodies)
+        self._owner = bool(system._owns_globals)
+        self._root = comm.allreduce(comm.rank if self._owner else -1, op=MPI.MAX)
+        start = system.create_vector()
+        first = start.getOwnershipRange()[0]
+        start.destroy()
+        dirichlet = system.dirichlet_dofs
         keep = np.ones(self.n_fe)  # the borders vanish in the Dirichlet rows and columns (as in J)
-        keep[system.dirichlet_dofs] = 0.0  # serial: the FE dofs come first in the monolithic vector
-        self._keep = scipy.sparse.diags(keep)
-        self._fe_is = PETSc.IS().createStride(self.n_fe, 0, 1, comm=PETSc.COMM_SELF)
+        keep[dirichlet[dirichlet < self.n_fe]] = 0.0  # this rank's owned FE dofs come first
+        self._keep = scipy.sparse.diags(keep)  # Fp's rows
+        self._keep_columns = scipy.sparse.diags(self._gathered(keep))  # Fr's columns: every rank's FE dofs
+        self._fe_is = PETSc.IS().createStride(self.n_fe, first, 1, comm=comm)
         self._fe_matrix = None  # the operator's FE block, kept for the next set-up (the same pattern)
-        ksp = self._fe_ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        ksp = self._fe_ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(prefix)
-        direct_solver(ksp, system.scene, system.comm)
+        direct_solver(ksp, system.scene, comm)
         ksp.setFromOptions()
-        self._f, self._a = PETSc.Vec().createSeq(self.n_fe), PETSc.Vec().createSeq(self.n_fe)
+        self._f = self._a = None  # work vectors of the FE block (made with it)
         self._ok = False
         self._parts = None  # the JacobianParts whose border factors are kept
         self._global_update = None  # refresh_columns: (columns, new - old columns of G)
         self._factored = None  # the JacobianParts of the last factorisation that reached S
         self._P = self._x = self._y = None  # the matrix factored, and work vectors of its products
+        self._G = None  # the global block of the Jacobian prepared: every rank's share summed
         self.factorisations = 0
+
+    # -- the ranks' shares -----------------------------------------------------------------
+    def _gathered(self, local: np.ndarray) -> np.ndarray:
+        """This rank's FE rows (n_fe, ...) -> the whole FE vector (or block of columns) of every rank, in
+        the FE blocks' global numbering (fq, then fw): the columns of ``Fr``. Serial: ``local`` itself."""
+        if self.comm.size == 1:
+            return local
+        parts, start = [], 0
+        for n in self._block_sizes:
+            parts.append(np.concatenate(self.comm.allgather(np.ascontiguousarray(local[start:start + n])), axis=0))
+            start += n
+        return np.concatenate(parts, axis=0)
+
+    def _summed(self, x: np.ndarray) -> np.ndarray:
+        """The sum over the ranks of their shares ``x`` (serial: ``x``)."""
+        return x if self.comm.size == 1 else self.comm.allreduce(np.asarray(x), op=MPI.SUM)
+
+    def _globals_of(self, local: np.ndarray) -> np.ndarray:
+        """The globals' part of a monolithic vector's local array, on every rank (from their owner)."""
+        if self.comm.size == 1:
+            return local[self.n_fe:]
+        return self.comm.bcast(local[self.n_fe:] if self._owner else None, root=self._root)
 
     # -- PETSc's python PC interface -----------------------------------------------------
     def setUp(self, pc: PETSc.PC) -> None:
@@ -116,11 +156,13 @@ class SchurComplement:
         zero = scipy.sparse.csr_matrix
         Fp = scipy.sparse.vstack([p if p is not None else zero(shape) for p, shape in
                                   zip(parts.fe_by_ports, [(n_fq, N * W), (n_fe - n_fq, N * W)])])
+        fe_columns = [int(self._summed(n)) for n in self._block_sizes]  # every rank's FE dofs of each block
         Fr = scipy.sparse.hstack([p if p is not None else zero(shape) for p, shape in
-                                  zip(parts.resultants_by_fe, [(N * R, n_fq), (N * R, n_fe - n_fq)])])
-        Fp, Fr = (keep @ Fp).tocsr(), (Fr @ keep).tocsr()
-        ports = np.flatnonzero(abs(Fp).max(axis=0).toarray().reshape(N, W).max(axis=0))
-        resultants = np.flatnonzero(abs(Fr).max(axis=1).toarray().reshape(N, R).max(axis=0))
+                                  zip(parts.resultants_by_fe, [(N * R, fe_columns[0]), (N * R, fe_columns[1])])])
+        Fp, Fr = (keep @ Fp).tocsr(), (Fr @ self._keep_columns).tocsr()
+        # the port data and resultants that any rank's FE dofs see (every rank keeps the same ones)
+        ports = np.flatnonzero(self._summed(abs(Fp).max(axis=0).toarray().reshape(N, W).max(axis=0)))
+        resultants = np.flatnonzero(self._summed(abs(Fr).max(axis=1).toarray().reshape(N, R).max(axis=0)))
         port_columns = (np.arange(N)[:, None] * W + ports).ravel()
         resultant_rows = (np.arange(N)[:, None] * R + resultants).ravel()
         self._Fp, self._Fr = Fp[:, port_columns], Fr[resultant_rows]
@@ -128,6 +170,7 @@ class SchurComplement:
         self._St = parts.ports_by_globals[port_columns]  # a copy: refresh_columns changes it
         self._Rr = np.ascontiguousarray(parts.rows_by_resultants[:, resultant_rows])
         self._widths = ports.size, resultants.size
+        self._G = self._summed(parts.global_block)
         self._parts = parts
         self._global_update = None
 
@@ -144,6 +187,8 @@ class SchurComplement:
                     v.destroy()
             self._x, self._y = P.createVecs()
         self._fe_matrix = P.createSubMatrix(self._fe_is, self._fe_is, submat=self._fe_matrix)
+        if self._f is None:
+            self._f, self._a = self._fe_matrix.createVecs()
         self._fe_ksp.setOperators(self._fe_matrix)
         self._fe_ksp.setUp()
         if self._fe_ksp.getPC().getFailedReason() != 0:
@@ -153,13 +198,16 @@ class SchurComplement:
         w, r = self._widths
         # A^-1 Fp for all bodies at once: each body's w columns summed into one group (disjoint rows)
         grouped = np.asarray((self._Fp @ scipy.sparse.kron(np.ones((N, 1)), scipy.sparse.identity(w))).todense())
-        rhs = PETSc.Mat().createDense(grouped.shape, array=np.asfortranarray(grouped), comm=PETSc.COMM_SELF)
+        rhs = PETSc.Mat().createDense([[self.n_fe, None], [None, w]], array=np.asfortranarray(grouped),
+                                      comm=self.comm)
+        rhs.assemble()
         solved = rhs.duplicate()
         self._fe_ksp.getPC().getFactorMatrix().matSolve(rhs, solved)
-        M = (self._Fr @ solved.getDenseArray()).reshape(N, r, w)  # Fr_b A_b^-1 Fp_b, body by body
+        # Fr_b A_b^-1 Fp_b, body by body (each rank's cells' share, summed)
+        M = self._summed(self._Fr @ self._gathered(solved.getDenseArray())).reshape(N, r, w)
         rhs.destroy(), solved.destroy()
         self._M, self._global_update = M, None
-        self._schur = parts.global_block.copy()
+        self._schur = self._G.copy()
         self._schur[self.nq:] -= self._through_fe(self._St)
         self._factor_schur()
         self._factored = parts
@@ -171,11 +219,12 @@ class SchurComplement:
 
     def _factor_schur(self) -> None:
         S = self._schur
-        self._ok = False
-        if not np.all(np.isfinite(S)):
-            return
-        self._S = scipy.linalg.lu_factor(S, check_finite=False)
-        self._ok = bool(np.all(np.diag(self._S[0]) != 0.0))
+        regular = bool(np.all(np.isfinite(S)))
+        if regular:
+            self._S = scipy.linalg.lu_factor(S, check_finite=False)
+            regular = bool(np.all(np.diag(self._S[0]) != 0.0))
+        # S is alike on every rank; decided by all of them all the same (Newton's reasons must agree)
+        self._ok = regular if self.comm.size == 1 else self.comm.allreduce(regular, op=MPI.LAND)
 
     def refresh_columns(self, columns: np.ndarray, ports_by_globals: np.ndarray, global_block: np.ndarray) -> None:
         """Replace the columns ``columns`` (indices into the globals (gq, gw)) of the Jacobian factored by
@@ -190,10 +239,11 @@ class SchurComplement:
                 return  # the FE block's LU failed: every solve is NaN until the next Jacobian
             raise RuntimeError("SchurComplement.refresh_columns: the Jacobian prepared is not factored yet")
         St = ports_by_globals[self._port_columns]
+        global_block = self._summed(global_block)  # every rank's share (ports_by_globals is alike on all)
         self._St[:, columns] = St
         self._schur[:, columns] = global_block
         self._schur[self.nq:, columns] -= self._through_fe(St)
-        self._global_update = (columns, global_block - self._parts.global_block[:, columns])
+        self._global_update = (columns, global_block - self._G[:, columns])
         self._factor_schur()
 
     def refreshed_entries(self, rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
@@ -217,13 +267,17 @@ class SchurComplement:
         return A
 
     def add_borders(self, x: np.ndarray, Px: np.ndarray) -> np.ndarray:
-        """J x from ``Px`` = P x: the borders' products added (P has none)."""
+        """J x from ``Px`` = P x (this rank's parts of monolithic vectors): the borders' products added
+        (P has none). Collective."""
         out = Px.copy()
-        out[:self.n_fe] += self._Fp @ (self._St @ x[self.n_fe:])
-        out[self.n_fe + self.nq:] += self._Rr @ (self._Fr @ x[:self.n_fe])
-        if self._global_update is not None:  # refresh_columns: G's columns (P holds the old ones)
-            columns, update = self._global_update
-            out[self.n_fe:] += update @ x[self.n_fe + columns]
+        y = self._globals_of(x)
+        out[:self.n_fe] += self._Fp @ (self._St @ y)
+        by_fe = self._Rr @ self._summed(self._Fr @ self._gathered(x[:self.n_fe]))
+        if self._owner:
+            out[self.n_fe + self.nq:] += by_fe
+            if self._global_update is not None:  # refresh_columns: G's columns (P holds the old ones)
+                columns, update = self._global_update
+                out[self.n_fe:] += update @ y[columns]
         return out
 
     def _fe_solve(self, f: np.ndarray) -> np.ndarray:
@@ -232,8 +286,9 @@ class SchurComplement:
         return self._a.getArray().copy()
 
     def solve(self, rhs: np.ndarray, refine: int = REFINEMENT_STEPS) -> np.ndarray:
-        """J^-1 rhs, over the monolithic layout (FE dofs, then gq, gw), with ``refine`` steps of iterative
-        refinement (:data:`REFINEMENT_STEPS`); NaN if the factorisation failed."""
+        """J^-1 rhs, over this rank's part of the monolithic layout (its FE dofs, then gq, gw on the rank
+        that owns them), with ``refine`` steps of iterative refinement (:data:`REFINEMENT_STEPS`); NaN if
+        the factorisation failed. Collective."""
         if not self._ok:
             return np.full(rhs.shape, np.nan)
         x = self._solve(rhs)
@@ -248,13 +303,12 @@ class SchurComplement:
         return self.add_borders(x, self._y.getArray(readonly=True))
 
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
-        f, g = rhs[:self.n_fe], rhs[self.n_fe:]
-        a = self._fe_solve(f)
-        g = g.copy()
-        g[self.nq:] -= self._Rr @ (self._Fr @ a)
-        y = scipy.linalg.lu_solve(self._S, g, check_finite=False)
+        a = self._fe_solve(rhs[:self.n_fe])
+        g = self._globals_of(rhs).copy()
+        g[self.nq:] -= self._Rr @ self._summed(self._Fr @ self._gathered(a))
+        y = scipy.linalg.lu_solve(self._S, g, check_finite=False)  # alike on every rank
         x = a - self._fe_solve(self._Fp @ (self._St @ y))
-        return np.concatenate([x, y])
+        return np.concatenate([x, y]) if self._owner else x
 
 
 class _Operator:

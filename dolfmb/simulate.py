@@ -515,16 +515,14 @@ def check_runnable(scene: Scene) -> None:
 
 
 _LINEAR_SOLVES = {"lu": "LU of the whole Jacobian", "schur": "Schur complement of the globals",
-                  "error": "none: 'schur' needs the body-local system on one MPI rank"}
+                  "error": "none: 'schur' needs the body-local system"}
 
 
 def _linear_solve(scene: Scene) -> str:
-    """What :func:`dolfmb.integrate.linear_solver` chooses for a run of ``scene`` on this communicator."""
-    from mpi4py import MPI
-
+    """What :func:`dolfmb.integrate.linear_solver` chooses for a run of ``scene``."""
     runs = expand(scene)[0] if segmented(scene) else scene  # the bodies the run has
     try:
-        return linear_solver_of(runs, body_local(scene), MPI.COMM_WORLD.size)
+        return linear_solver_of(runs, body_local(scene))
     except SceneError:
         return "error"
 
