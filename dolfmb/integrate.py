@@ -100,7 +100,6 @@ def check_halving_state(level: int, wait: int, max_step_halvings: int) -> None:
         raise ValueError(f"halving_wait = {wait} (steps) at halving_level = {level}: allowed {allowed}")
 
 
-
 class SolverError(RuntimeError):
     """The time integration could not continue."""
 
@@ -760,18 +759,26 @@ class Integrator:
         else:  # the borders stay in their factors (dolfmb.schur): P is J without them
             self.schur.prepare(self.system.assemble_jacobian(shift, P, borders=False))
             J.assemble()  # the operator's state: PETSc factors again
-        if self._tips_on:  # the tip correction's block of this Jacobian (in the global block: no border)
-            regular = self._factor_tip_block(P.getValues(self._tip_dofs, self._tip_dofs)) if self._tip_dofs.size else True
-            self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
+        self._factor_tip_block(P)  # in the global block: no border
 
-    def _factor_tip_block(self, block: np.ndarray) -> bool:
-        """LU factors of the tip correction's block (this rank owns the globals); False if it is not
-        finite or singular (the correction then waits for the next Jacobian)."""
-        regular = bool(np.all(np.isfinite(block)))
-        if regular:
-            self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
-            regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
-        return regular
+    def _factor_tip_block(self, P, refreshed: bool = False) -> None:
+        """LU factors of the tip correction's block of Newton's matrix ``P`` (on the rank that owns the
+        globals), with ``refreshed`` the column refresh's change of it added; :attr:`_tip_block_ok`, decided
+        by all ranks, False if it is not finite or singular (the correction then waits for the next
+        Jacobian)."""
+        if not self._tips_on:
+            return
+        regular = True
+        if self._tip_dofs.size:
+            block = P.getValues(self._tip_dofs, self._tip_dofs)
+            if refreshed:  # their places among the globals, which follow this rank's FE rows
+                tips = self._tip_dofs - self.x.getOwnershipRange()[0] - self.schur.n_fe
+                block = block + self.schur.refreshed_entries(tips, tips)
+            regular = bool(np.all(np.isfinite(block)))
+            if regular:
+                self._tip_lu = scipy.linalg.lu_factor(block, check_finite=False)
+                regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
+        self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
 
     def _refresh_columns(self, t, Y, Ydot, shift) -> None:
         """The column refresh of the lagged Jacobian (:data:`COLUMN_REFRESH_RATIO`) at this iterate, its
@@ -791,13 +798,7 @@ class Integrator:
         columns = self._refreshed_columns
         self.schur.refresh_columns(columns, *self.system.fresh_columns(self.schur.parts, columns, self._refresh_shift))
         self.column_refreshes += 1
-        if self._tips_on:  # the tip correction's block of the refreshed Jacobian (on the globals' owner)
-            regular = True
-            if self._tip_dofs.size:  # their places among the globals, which follow this rank's FE rows
-                tips = self._tip_dofs - self.x.getOwnershipRange()[0] - self.schur.n_fe
-                regular = self._factor_tip_block(self._newton_matrix.getValues(self._tip_dofs, self._tip_dofs)
-                                                 + self.schur.refreshed_entries(tips, tips))
-            self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
+        self._factor_tip_block(self._newton_matrix, refreshed=True)
 
     def assemble_jacobian(self, shift: float, J) -> None:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal)."""

@@ -73,6 +73,7 @@ class SchurComplement:
         #: the globals on the rank that owns them
         self.n_fq, self.n_fe, self.nq = sizes[0], sum(sizes), system.layout.nq
         self._block_sizes = sizes
+        self._fe_columns = [comm.allreduce(n) for n in sizes]  # every rank's FE dofs of each block: Fr's columns
         self.n_bodies = len(system.scene.bodies)
         self._owner = bool(system._owns_globals)
         self._root = comm.allreduce(comm.rank if self._owner else -1, op=MPI.MAX)
@@ -156,9 +157,8 @@ class SchurComplement:
         zero = scipy.sparse.csr_matrix
         Fp = scipy.sparse.vstack([p if p is not None else zero(shape) for p, shape in
                                   zip(parts.fe_by_ports, [(n_fq, N * W), (n_fe - n_fq, N * W)])])
-        fe_columns = [int(self._summed(n)) for n in self._block_sizes]  # every rank's FE dofs of each block
-        Fr = scipy.sparse.hstack([p if p is not None else zero(shape) for p, shape in
-                                  zip(parts.resultants_by_fe, [(N * R, fe_columns[0]), (N * R, fe_columns[1])])])
+        Fr = scipy.sparse.hstack([p if p is not None else zero((N * R, n)) for p, n in
+                                  zip(parts.resultants_by_fe, self._fe_columns)])
         Fp, Fr = (keep @ Fp).tocsr(), (Fr @ self._keep_columns).tocsr()
         # the port data and resultants that any rank's FE dofs see (every rank keeps the same ones)
         ports = np.flatnonzero(self._summed(abs(Fp).max(axis=0).toarray().reshape(N, W).max(axis=0)))
@@ -272,9 +272,9 @@ class SchurComplement:
         out = Px.copy()
         y = self._globals_of(x)
         out[:self.n_fe] += self._Fp @ (self._St @ y)
-        by_fe = self._Rr @ self._summed(self._Fr @ self._gathered(x[:self.n_fe]))
+        by_fe = self._summed(self._Fr @ self._gathered(x[:self.n_fe]))  # collective
         if self._owner:
-            out[self.n_fe + self.nq:] += by_fe
+            out[self.n_fe + self.nq:] += self._Rr @ by_fe
             if self._global_update is not None:  # refresh_columns: G's columns (P holds the old ones)
                 columns, update = self._global_update
                 out[self.n_fe:] += update @ y[columns]

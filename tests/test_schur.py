@@ -240,7 +240,7 @@ def test_the_schur_complement_under_mpirun_equals_the_serial_run(tmp_path):
     factored on each (:mod:`dolfmb.schur`). The twelve steps of the ten tubes give the serial channels
     to 1e-10 with the same Newton iterations and column refreshes, and the parallel Schur solve of a
     Jacobian is backward stable against that J assembled whole (|J x - b| / (|J| |x| + |b|), max norm,
-    at round-off: below 1e-12, as the serial solve's in test_schur_solve_is_backward_stable_like_the_lu).
+    at round-off: below 1e-14, the bound of the serial solve's in test_schur_solve_is_backward_stable_like_the_lu).
     Measured: the channels 3.1e-13 apart, 16 column refreshes on either rank count, backward errors
     1.7e-16 (serial) and 3.3e-16 (2 ranks). Mutations: the refresh's global block not summed over the
     ranks: 10 refreshes instead of 16; Fr A^-1 Fp not summed: the parallel run fails."""
@@ -250,15 +250,10 @@ def test_the_schur_complement_under_mpirun_equals_the_serial_run(tmp_path):
     script.write_text(MPI_SCHUR.format(root=str(ROOT), tests=str(ROOT / "tests")))
     serial, parallel = serial_and_parallel_runs(script, tmp_path)
     probes = [json.loads((tmp_path / f"{name}.npz.json").read_text()) for name in ("serial", "parallel")]
-    print(probes)
     for probe in probes:
-        assert probe["schur"] and probe["refreshes"] > 0 and probe["backward"] <= 1e-12, probe
+        assert probe["schur"] and probe["refreshes"] > 0 and probe["backward"] <= 1e-14, probe
     assert probes[0]["refreshes"] == probes[1]["refreshes"]
     assert int(serial["cost_newton_iterations"]) == int(parallel["cost_newton_iterations"])
-    difference = max(float(np.abs(parallel[key] - serial[key]).max() / max(np.abs(serial[key]).max(), 1e-300))
-                     for key in serial if not key.startswith(("cost_", "quality_")) and serial[key].dtype.kind == "f"
-                     and serial[key].size)
-    print(f"channels {difference:.1e} apart")
     assert_channels_equal(serial, parallel, 1e-10)
 
 
