@@ -146,6 +146,9 @@ class JacobianParts:
     #: ports_by_globals)`` body by body (:func:`through_ports`); None where the resultants do not depend
     #: on the port data
     resultants_by_ports: np.ndarray | None = None
+    #: the chain's part of ``global_block`` (the kinematic rows, and the dynamic rows at fixed resultants):
+    #: ``global_block`` less its part through the ports
+    chain_block: np.ndarray | None = None
 
 
 def _dg0(msh, n: int) -> fem.FunctionSpace:
@@ -736,6 +739,7 @@ class BodySystem:
     def set_ports(self, kin: dict, q_rate: np.ndarray, w_rate: np.ndarray) -> None:
         """Port data of the state (and of its rate, or of the ends y +- dt/2 ydot) on the body cells."""
         frames, q, w = kin["y"]
+        self._ports_key = self._port_key(q, w, q_rate, w_rate)
         self._set_port(self.port_values, self._port_rows(frames, q, w))
         if self.conservative:
             for key, function in (("plus", self.port_plus), ("minus", self.port_minus)):
@@ -743,6 +747,19 @@ class BodySystem:
                 self._set_port(function, self._port_rows(fr, qs, ws))
         else:
             self._set_port(self.port_rate, self.port_rate_rows(frames, q_rate, w_rate))
+
+    def _port_key(self, q, w, q_rate, w_rate) -> tuple:
+        """What the port data depend on: the globals and their rates, the step size (the midpoint rule's
+        ends) and the driven base's motion (arrays that :meth:`set_base_motion` replaces)."""
+        return (np.concatenate([q, w, q_rate, w_rate]), float(self.dt.value), self.prescribed,
+                self.prescribed_rate, self.prescribed_minus, self.prescribed_plus)
+
+    def _ports_at(self, q, w, q_rate, w_rate) -> bool:
+        """The port data on the body cells are those of these globals (:meth:`set_ports`, at the same
+        step size and base motion)."""
+        key, now = getattr(self, "_ports_key", None), self._port_key(q, w, q_rate, w_rate)
+        return (key is not None and np.array_equal(key[0], now[0]) and key[1] == now[1]
+                and all(a is b for a, b in zip(key[2:], now[2:])))
 
     def resultants(self) -> dict[str, np.ndarray]:
         """Port resultants summed per body, (N, port size) each: ``lagrangian`` dL/dport, ``forcing``,
@@ -1030,11 +1047,17 @@ class BodySystem:
         """
         return self._blocks(self.jacobian_parts(shift, fe_blocks))
 
-    def jacobian_parts(self, shift: float, fe_blocks: bool = False) -> JacobianParts:
+    def jacobian_parts(self, shift: float, fe_blocks: bool = False,
+                       chain_of: JacobianParts | None = None) -> JacobianParts:
         """The Jacobian's factors (:class:`JacobianParts`), of which :meth:`jacobian_blocks` are the
-        products; the FE x FE blocks only with ``fe_blocks`` (serial)."""
+        products; the FE x FE blocks only with ``fe_blocks`` (serial). With ``chain_of`` (an earlier
+        Jacobian's factors) the chain's factors (``ports_by_globals``, ``chain_block``: the complex-step
+        sweeps of :meth:`port_derivatives`; ``rows_by_resultants``) are taken from it and only the body
+        forms' factors are made at the loaded state, on the port data of the last residual if that was
+        at this state (:meth:`set_ports`): the Newton iteration's form refresh
+        (:data:`dolfmb.integrate.FORM_REFRESH_RATIO`)."""
         with np.errstate(over="ignore", invalid="ignore"):  # a diverged state: the residual reports it
-            return self._jacobian_parts(shift, fe_blocks)
+            return self._jacobian_parts(shift, fe_blocks, chain_of)
 
     def _blocks(self, parts: JacobianParts, borders: bool = True) -> list[list[object]]:
         nq = self.layout.nq
@@ -1053,7 +1076,7 @@ class BodySystem:
         blocks[3][2], blocks[3][3] = parts.global_block[nq:, :nq], parts.global_block[nq:, nq:]
         return blocks
 
-    def _jacobian_parts(self, shift: float, fe_blocks: bool) -> JacobianParts:
+    def _jacobian_parts(self, shift: float, fe_blocks: bool, chain_of: JacobianParts | None) -> JacobianParts:
         if not hasattr(self, "jacobian_forms"):
             self._build_jacobian_forms()
         self.shift.value = shift
@@ -1061,12 +1084,19 @@ class BodySystem:
         N, P = len(self.scene.bodies), self.port.size
         names = self.resultant_names
         q, w, q_rate, w_rate = self._globals()
-        kin = self.kinematics(q, w, q_rate, w_rate)
-        self.set_ports(kin, q_rate, w_rate)
-        dport, kinematic, dynamic = self.port_derivatives(kin, q_rate, w_rate, shift)
-        # d(port data)/d(globals) of all port functions, body by body: (N kp P, nq + nw)
-        kp = len(dport)
-        stacked = np.stack(list(dport.values()), axis=1).reshape(N * kp * P, nq + nw)
+        if chain_of is None or not self._ports_at(q, w, q_rate, w_rate):
+            kin = self.kinematics(q, w, q_rate, w_rate)
+            self.set_ports(kin, q_rate, w_rate)
+        kp = len(self.port_functions())
+        if chain_of is None:
+            dport, kinematic, dynamic = self.port_derivatives(kin, q_rate, w_rate, shift)
+            # d(port data)/d(globals) of all port functions, body by body: (N kp P, nq + nw)
+            stacked = np.stack(list(dport.values()), axis=1).reshape(N * kp * P, nq + nw)
+            if not self._owns_globals:  # computed alike on every rank: counted once
+                kinematic, dynamic = np.zeros_like(kinematic), np.zeros_like(dynamic)
+            chain_block = np.vstack([kinematic, dynamic])
+        else:
+            stacked, chain_block = chain_of.ports_by_globals, chain_of.chain_block
         fe = [[None] * 2 for _ in range(2)]
         fe_by_ports = [None, None]
         for row, name in ((0, "field_kinematics"), (1, "field_dynamics")):
@@ -1075,20 +1105,19 @@ class BodySystem:
                     fe[row][col] = self._matrix((name, field))
             if (name, "ports") in self.jacobian_forms:
                 fe_by_ports[row] = (self._matrix((name, "ports")) @ self._body_sum(kp * P, columns=True).T).tocsr()
-        if not self._owns_globals:  # computed alike on every rank: counted once
-            kinematic, dynamic = np.zeros_like(kinematic), np.zeros_like(dynamic)
 
         # global rows: linear in the resultants (through them), plus the chain itself at fixed resultants
         to_bodies = self._body_sum(len(names) * P)
-        by_resultants = self.resultant_rows(kin, q_rate)  # (nw, N k P)
+        by_resultants = self.resultant_rows(kin, q_rate) if chain_of is None else chain_of.rows_by_resultants
         resultants_by_fe = [to_bodies @ self._matrix(("resultants", field))  # sparse (N k P, global dofs)
                             if ("resultants", field) in self.jacobian_forms else None for field in ("fq", "fw")]
         blocks_by_body = None
         if ("resultants", "ports") in self.jacobian_forms:
             blocks_by_body = self._cell_blocks_by_body(("resultants", "ports"), len(names) * P, kp * P)
         parts = JacobianParts(fe, fe_by_ports, stacked, by_resultants, resultants_by_fe, None, kp * P,
-                              len(names) * P, blocks_by_body)
-        parts.global_block = np.vstack([kinematic, dynamic + through_ports(parts, stacked)])
+                              len(names) * P, blocks_by_body, chain_block)
+        parts.global_block = chain_block.copy()
+        parts.global_block[nq:] += through_ports(parts, stacked)
         return parts
 
     def fresh_columns(self, parts: JacobianParts, only: np.ndarray, shift: float) -> tuple[np.ndarray, np.ndarray]:
@@ -1266,14 +1295,16 @@ class BodySystem:
             local.array[self._dirichlet_local] = y.array[self._dirichlet_local]  # Y - 0
         F.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
 
-    def assemble_jacobian(self, shift: float, J: PETSc.Mat, borders: bool = True) -> JacobianParts:
+    def assemble_jacobian(self, shift: float, J: PETSc.Mat, borders: bool = True,
+                          chain_of: JacobianParts | None = None) -> JacobianParts:
         """dF/dY + shift dF/d(dY/dt) at the loaded state (Dirichlet rows: unit diagonal): the FE x FE
         blocks assembled into ``J`` by DOLFINx, the borders and the global block from
         :meth:`jacobian_blocks` (each rank adds its share). Without ``borders`` the border blocks stay
         zero: the Schur complement solve (:mod:`dolfmb.schur`) takes them from their factors, the
-        :class:`JacobianParts` returned."""
+        :class:`JacobianParts` returned. ``chain_of``: the chain's factors of that earlier Jacobian
+        (:meth:`jacobian_parts`)."""
         self.shift.value = shift
-        parts = self.jacobian_parts(shift)
+        parts = self.jacobian_parts(shift, chain_of=chain_of)
         blocks = self._blocks(parts, borders)
         J.zeroEntries()
         fem_petsc.assemble_matrix(J, self._fe_forms, self.bcs, diag=1.0)
@@ -1431,6 +1462,7 @@ class BodyOutputs:
             self._frames, self._state_id = chain.sweep(system.topology, q, w, system.prescribed), key
         frames = self._frames
         system._set_port(system.port_values, system._port_rows(frames, q, w))
+        system._ports_key = None  # the port rates are not set: not the ports of a state (set_ports)
         return frames, q, w
 
     def _scalar(self, name: str) -> float:

@@ -78,6 +78,49 @@ TIP_CORRECTION_BACKOFF = 64
 #: 0.4 Jacobians), 20 x 20 90-102 -> 72-77 ms, 16 x 20 63-65 -> 54 ms, 10 x 20 29 -> 27 ms; in every
 #: lagged iteration or with 0.1 instead: more refreshes, slower.
 COLUMN_REFRESH_RATIO = 0.25
+#: The form refresh of the lagged Newton iteration (the LU of the body-local system): when an update of
+#: a step shrank by less than this factor from the one before, the next iteration first assembles the
+#: Newton matrix again from the body forms' factors at the current iterate (FE blocks, the borders' FE
+#: factors, the resultants' derivatives: compiled assemblies) and the chain's factors of the lagged
+#: Jacobian (the complex-step sweeps of the port data and the global rows by the resultants: the
+#: costly part; BodySystem.jacobian_parts with ``chain_of``), and factors it; not in the iteration
+#: right after a refresh. The refreshed matrix stays until the next Jacobian. Where the lagged
+#: Jacobian goes stale in the body forms (geometric stiffening: the membrane coupling E A u' of the
+#: bending and axial fields turns with the deflection), that is most of its staleness: the planar
+#: two-link arm of benchmarks/peer_exudyn.py (4 P2 cells per link, dt = 5 ms), radius of
+#: J_a^-1 J_b - I one step apart 0.152 lagged, 0.0059 refreshed (0.0011 with the global rows by the
+#: resultants made again too: not worth their cost); on the chains of benchmarks/step_cost.py, which
+#: go stale in the chain (the tips' torsion), a refresh does not help (3 bodies x 20 P2: 0.021).
+FORM_REFRESH_RATIO = COLUMN_REFRESH_RATIO
+#: A form refresh is judged by the update of its iteration: it paid if that update differs from the
+#: lagged matrix's update of the same residual (one more solve with the lagged factors, before the
+#: refresh) by this fraction at least (scaled max norms: the lagged iteration's contraction in the
+#: direction Newton goes). A refresh costs ~2 Newton iterations on the two-link arm (4 P2 cells per
+#: link), ~5 on the 3-body chain (20 P2 cells per body); the lagged iteration at a contraction of 0.05
+#: takes ~2 more iterations to Newton's tolerance than a refreshed one (~0.005). A refresh that paid
+#: makes the next step start with one (at its first iteration); one that did not ends the refreshes
+#: for the rest of the step and the next 1, 2, 4, ... FORM_REFRESH_BACKOFF steps (doubling while they
+#: do not pay; reset when one at a step's start pays). Measured (generalized-alpha, per step: Newton
+#: iterations, form refreshes): the two-link arm (dt = 5 ms, 0.5 s) 7.38 -> 3.13 iterations with 0.77
+#: refreshes (the first updates' differences 0.5-65: every step starts with one); the chain of
+#: 3 bodies x 20 P2 (dt = 1 ms, 60 steps) 4.95 -> 4.98 iterations with 0.08 refreshes (differences at
+#: a step's start ~1e-4: backing off); the arm of tests/scenes.py (stiffened_arm, dt = 5 ms, 0.3 s)
+#: 11.98 -> 6.68 iterations with 0.82 refreshes (0.1 instead: 8.35 and 0.60, 0.25: 9.32).
+FORM_REFRESH_MOVE = 0.05
+FORM_REFRESH_BACKOFF = 64
+#: Newton's starting point of a step (``solver.predictor = "extrapolate"``): the polynomial through the
+#: states at the end of the last steps of the same size, up to this many (the state at the step's start
+#: among them): the quadratic X_1 = 3 X_0 - 3 X_-1 + X_-2 from three on, the line 2 X_0 - X_-1 with two,
+#: X_0 after a start or a change of the step size. Generalized-alpha solves for X_1; the midpoint rule
+#: for its stage, (X_0 + X_1) / 2. Measured (Newton iterations per step, none -> extrapolated):
+#: benchmarks/peer_exudyn.py's pendulum (8 P2, dt = 0.625 ms) 6.41 -> 5.37, its spin-up (4 P2,
+#: dt = 20 ms) 4.58 -> 3.39, its two-link arm (4 P2 per link, dt = 5 ms) 8.38 -> 7.38; the chains of
+#: benchmarks/step_cost.py (20 P2 per body, dt = 1 ms) 3 bodies 5.08 -> 4.95, 10 bodies 6.47 -> 6.23;
+#: the line through two states instead: 6.04, 3.99, 7.75; X_0 + dt V_0 (V generalized-alpha's rate):
+#: 5.90, 3.84, 7.74.
+PREDICTOR_STATES = 3
+#: the names of the predictor's earlier states in a continuation (X_-1, X_-2)
+PREVIOUS_STATES = ("previous_state", "previous_state_2")
 #: Step halving (``solver.max_step_halvings``): a step whose Newton iteration fails twice (lagged, then
 #: with a fresh Jacobian in every iteration) is taken again as two half steps, each of which may be
 #: halved again; the steps that follow keep the finest size reached for this many steps of
@@ -481,14 +524,31 @@ class Integrator:
         self.tip_corrections: int = 0
         # the column refresh (COLUMN_REFRESH_RATIO): with the Schur complement, the tips' torsion columns
         self._refreshed_columns = system.tip_torsion_globals() if use_schur else np.zeros(0, dtype=int)
-        self._slow_update = False  # this step's last update shrank by less than COLUMN_REFRESH_RATIO
+        # the form refresh (FORM_REFRESH_RATIO): the LU of the body-local system, from the chain's factors
+        # of the last Jacobian (self._parts)
+        self._form_refresh = not use_schur and isinstance(system, BodySystem)
+        self._parts = None
+        self._form_judge: str | bool = False  # a form refresh ("start": at a step's start; "step") waits for its update
+        self._form_probe = self.x.duplicate() if self._form_refresh else None  # the lagged matrix's update
+        self._form_start = False  # the next step starts with a form refresh (the last one paid)
+        self._form_off = False  # no more form refreshes in this step (one did not pay, or backing off)
+        self._form_backoff = self._form_wait = 0  # steps: FORM_REFRESH_BACKOFF (continuation() keeps them)
+        refreshes = self._form_refresh or self._refreshed_columns.size > 0
+        self._slow_update = False  # this step's last update shrank by less than the refresh ratio
         self._just_refreshed = False  # this iteration's Jacobian call refreshed
         # the point of the last refresh since the last Jacobian (time NaN: none), for continuation()
-        self._refresh_state = self.x.duplicate() if self._refreshed_columns.size else None
-        self._refresh_rate = self.x.duplicate() if self._refreshed_columns.size else None
+        self._refresh_state = self.x.duplicate() if refreshes else None
+        self._refresh_rate = self.x.duplicate() if refreshes else None
         self._refresh_time = self._refresh_shift = math.nan
         #: column refreshes so far (lagged Newton iterations whose Jacobian's tip torsion columns were new)
         self.column_refreshes: int = 0
+        #: form refreshes so far (lagged Newton iterations whose matrix's body forms were new)
+        self.form_refreshes: int = 0
+        # the predictor (PREDICTOR_STATES): the states at the end of the steps before the current one, of
+        # the current step size, newest first (self._n_previous of them hold one)
+        self._extrapolate = self.solver.predictor == "extrapolate"
+        self._previous = [self.x.duplicate() for _ in range(PREDICTOR_STATES - 1)] if self._extrapolate else []
+        self._n_previous = 0
         direct_solver(snes.getKSP(), scene, comm)
         if use_schur:
             pc = snes.getKSP().getPC()
@@ -497,6 +557,8 @@ class Integrator:
         ts.setFromOptions()
         if snes.getType() == PETSc.SNES.Type.NEWTONLS and snes.getLineSearch().getType() == "basic":
             snes.setLineSearchPreCheck(self._update_precheck)
+        if self._extrapolate:
+            snes.setInitialGuess(self._initial_guess)
         if given is None:
             opts.delValue(lag_key)
         else:
@@ -646,11 +708,18 @@ class Integrator:
         :data:`COLUMN_REFRESH_RATIO`), and the tip correction (:data:`TIP_CORRECTION_RATIO`) may change ``Y``."""
         applies = self._update_test_applies()
         self._precheck_norm = self._scaled_update_norm(Y) if applies else None
-        if self._converged_by_update or not (self._tips_on or self._refreshed_columns.size):
+        if self._form_judge:  # how far the refresh moved Newton's update
+            self._form_probe.axpy(-1.0, Y)
+            self._form_probe.pointwiseMult(self._form_probe, self._update_weights)
+            self._scaled_update.pointwiseMult(Y, self._update_weights)
+            moved = self._form_probe.norm(PETSc.NormType.INFINITY)
+            self._judge_form_refresh(moved > FORM_REFRESH_MOVE * self._scaled_update.norm(PETSc.NormType.INFINITY))
+        if self._converged_by_update or not (self._tips_on or self._refreshed_columns.size or self._form_refresh):
             return
         norm = self._precheck_norm if applies else self._scaled_update_norm(Y)
         previous, self._last_update_norm = self._last_update_norm, norm
-        self._slow_update = previous is not None and norm > COLUMN_REFRESH_RATIO * previous
+        ratio = FORM_REFRESH_RATIO if self._form_refresh else COLUMN_REFRESH_RATIO
+        self._slow_update = previous is not None and norm > ratio * previous
         if not self._tips_on:
             return
         if self._tip_mode == "judge":  # did the step's first correction shrink the residual enough?
@@ -664,6 +733,17 @@ class Integrator:
             self._correct_tips(X, Y)
             if applies:
                 self._precheck_norm = self._scaled_update_norm(Y)
+
+    def _judge_form_refresh(self, paid: bool) -> None:
+        """The verdict on the last form refresh (:data:`FORM_REFRESH_RATIO`): if it paid, the next step
+        starts with one (and one at a step's start that paid ends the backoff); else none for the rest
+        of this step, and the next steps back off."""
+        at_start, self._form_judge = self._form_judge == "start", False
+        self._form_start, self._form_off = paid, not paid
+        if paid and at_start:
+            self._form_backoff = 0
+        elif not paid:
+            self._form_backoff = self._form_wait = min(max(2 * self._form_backoff, 1), FORM_REFRESH_BACKOFF)
 
     def _correct_tips(self, X, Y) -> None:
         """The tip correction of Newton's update ``Y`` (:data:`TIP_CORRECTION_RATIO`): at W = X - Y the
@@ -739,8 +819,14 @@ class Integrator:
             due = self._slow_update and not self._just_refreshed  # a refresh is judged by the next update
             self._just_refreshed = False
             if due and self._refreshed_columns.size:
-                self._refresh_columns(t, Y, Ydot, shift)
+                self._refresh(t, Y, Ydot, shift)
                 self._just_refreshed = True
+            elif due and self._form_refresh and not self._form_off:
+                snes = ts.getSNES()  # the lagged matrix's update, to judge the refresh by
+                snes.getKSP().solve(snes.getFunction()[0], self._form_probe)
+                self._refresh(t, Y, Ydot, shift)
+                self._just_refreshed = True
+                self._form_judge = "start" if self._last_update_norm is None else "step"
             return
         if self.alpha is not None:
             Ydot = self._alpha_rate(Y, Ydot)
@@ -754,8 +840,8 @@ class Integrator:
         self._refresh_time, self._just_refreshed = math.nan, False  # a new Jacobian has no refreshed columns
         self._load_state(Y, Ydot)
         self._set_time_in_callback(t)  # on failure the Jacobian is still assembled; the residual stops Newton
-        if self.schur is None:
-            self.assemble_jacobian(shift, P)
+        if self.schur is None:  # the body-local system's factors are kept for the form refresh
+            self._parts = self.system.assemble_jacobian(shift, P)
         else:  # the borders stay in their factors (dolfmb.schur): P is J without them
             self.schur.prepare(self.system.assemble_jacobian(shift, P, borders=False))
             J.assemble()  # the operator's state: PETSc factors again
@@ -780,9 +866,10 @@ class Integrator:
                 regular = bool(np.all(np.diag(self._tip_lu[0]) != 0.0))
         self._tip_block_ok = self.system.comm.allreduce(regular, op=MPI.LAND)
 
-    def _refresh_columns(self, t, Y, Ydot, shift) -> None:
-        """The column refresh of the lagged Jacobian (:data:`COLUMN_REFRESH_RATIO`) at this iterate, its
-        point kept for :meth:`continuation` (the refreshed columns stay until the next Jacobian)."""
+    def _refresh(self, t, Y, Ydot, shift) -> None:
+        """The column refresh (:data:`COLUMN_REFRESH_RATIO`) or the form refresh
+        (:data:`FORM_REFRESH_RATIO`) of the lagged Jacobian at this iterate, its point kept for
+        :meth:`continuation` (the refreshed matrix stays until the next Jacobian)."""
         if self.alpha is not None:
             Ydot = self._alpha_rate(Y, Ydot)
         Y.copy(self._refresh_state)
@@ -791,10 +878,16 @@ class Integrator:
         self._refresh_at_point()
 
     def _refresh_at_point(self) -> None:
-        """The column refresh at the kept point (``_refresh_state``, ``_refresh_rate``, time, shift)."""
+        """The column or form refresh at the kept point (``_refresh_state``, ``_refresh_rate``, time,
+        shift)."""
         self._load_state(self._refresh_state, self._refresh_rate)
         if not self._set_time_in_callback(self._refresh_time):
             return  # the residual at this time stops Newton
+        if self._form_refresh:
+            self.system.assemble_jacobian(self._refresh_shift, self._newton_matrix, chain_of=self._parts)
+            self.form_refreshes += 1
+            self._factor_tip_block(self._newton_matrix)
+            return
         columns = self._refreshed_columns
         self.schur.refresh_columns(columns, *self.system.fresh_columns(self.schur.parts, columns, self._refresh_shift))
         self.column_refreshes += 1
@@ -842,6 +935,7 @@ class Integrator:
         """Make the next step (or part of one) ``dt`` long: a new size needs a new Jacobian (its shift)."""
         if dt != self._dt:  # after a failed attempt the last Jacobian is also at its last (failed) iterate
             self._jacobian_calls = 0  # the next Jacobian callback assembles
+            self._n_previous = 0  # the predictor's states are of the other size
             self._use_step_size(dt)
 
     def _use_step_size(self, dt: float) -> None:
@@ -883,6 +977,7 @@ class Integrator:
         self._failure, self._nonfinite_time = None, None
         self._start_attempt(backing_off=self._tip_wait > 0)
         self._tip_wait = max(self._tip_wait - 1, 0)
+        self._form_wait = max(self._form_wait - 1, 0)
         ts.step()
         snes = ts.getSNES()
         reason = snes.getConvergedReason()
@@ -912,7 +1007,28 @@ class Integrator:
             raise SolverError(f"step at t = {self._step_time:.6g} s produced a non-finite state")
         if self.alpha is not None:
             self._advance_rate(X)
+        if self._extrapolate:  # the step's start becomes the predictor's newest earlier state
+            self._previous.insert(0, self._previous.pop())
+            saved.copy(self._previous[0])
+            self._n_previous = min(self._n_previous + 1, len(self._previous))
         return None
+
+    def _initial_guess(self, snes, x) -> None:
+        """SNES's initial guess of a step (``solver.predictor = "extrapolate"``, :data:`PREDICTOR_STATES`):
+        the polynomial through the step's start ``self._saved`` and the :attr:`_n_previous` states before
+        it at the next end, or for the midpoint rule at its stage (half-way there)."""
+        n = self._n_previous
+        if n == 0:
+            return
+        start = self._saved
+        x.waxpy(-1.0, self._previous[0], start)  # X_0 - X_-1
+        if n == 1:  # 2 X_0 - X_-1
+            x.axpy(1.0, start)
+        else:  # 3 X_0 - 3 X_-1 + X_-2
+            x.scale(3.0)
+            x.axpy(1.0, self._previous[1])
+        if self.alpha is None:  # the stage (X_0 + X_1) / 2
+            x.axpby(0.5, 0.5, start)
 
     def _back_to(self, t0: float) -> None:
         """The TS back at the start ``t0`` of a failed attempt (state ``self._saved``)."""
@@ -940,10 +1056,13 @@ class Integrator:
 
     def _start_attempt(self, backing_off: bool) -> None:
         """Reset the per-step state of Newton's pre-check before an attempt at a step: no kept update
-        norm, the tip correction watching (or off while it backs off)."""
+        norm, the tip correction watching (or off while it backs off); a form refresh at the first
+        iteration if the last one paid (:data:`FORM_REFRESH_RATIO`), unless they back off."""
         self._precheck_norm = self._last_update_norm = None
         self._tip_mode = "off" if backing_off else "watch"
-        self._slow_update = self._just_refreshed = False
+        self._form_off = self._form_wait > 0
+        self._slow_update = self._form_start and not self._form_off
+        self._just_refreshed = self._form_judge = False
 
     def _advance_rate(self, X) -> None:
         """V1 = (X1 - X0)/(gamma dt) + (1 - 1/gamma) V0 after a step of generalized-alpha (TSALPHA's
@@ -975,11 +1094,16 @@ class Integrator:
         correction (:data:`TIP_CORRECTION_BACKOFF`); ``refresh_time`` and ``refresh_shift`` (NaN if none)
         of the column refresh made since that Jacobian (:data:`COLUMN_REFRESH_RATIO`), and then its
         vectors ``refresh_state`` and ``refresh_rate``; ``halving_level`` and ``halving_wait`` (steps) of
-        the step halving (:data:`STEP_HALVING_HOLD`: the next steps are made of 2^halving_level parts)."""
+        the step halving (:data:`STEP_HALVING_HOLD`: the next steps are made of 2^halving_level parts);
+        the predictor's earlier states (:data:`PREDICTOR_STATES`), the vectors ``previous_state`` and
+        ``previous_state_2`` as far as it holds them; ``form_start`` (the next step starts with a form
+        refresh), ``form_backoff`` and ``form_wait`` (steps) of the form refresh
+        (:data:`FORM_REFRESH_RATIO`)."""
         vectors = {"state": self.ts.getSolution(), "jacobian_state": self._jacobian_state,
                    "jacobian_rate": self._jacobian_rate}
         if math.isfinite(self._refresh_time):
             vectors.update(refresh_state=self._refresh_state, refresh_rate=self._refresh_rate)
+        vectors.update(zip(PREVIOUS_STATES, self._previous[:self._n_previous]))
         if self.alpha is not None:
             if self._rate is None:
                 raise ValueError("generalized-alpha is continued only after its first step")
@@ -988,16 +1112,19 @@ class Integrator:
                 "jacobian_time": self._jacobian_time, "jacobian_shift": self._jacobian_shift,
                 "tip_backoff": self._tip_backoff, "tip_wait": self._tip_wait,
                 "refresh_time": self._refresh_time, "refresh_shift": self._refresh_shift,
-                "halving_level": self._halving_level, "halving_wait": self._halving_wait, "vectors": vectors}
+                "halving_level": self._halving_level, "halving_wait": self._halving_wait,
+                "form_start": int(self._form_start), "form_backoff": self._form_backoff,
+                "form_wait": self._form_wait, "vectors": vectors}
 
     def resume(self, time: float, step: int, jacobian_calls: int, jacobian_time: float, jacobian_shift: float,
                vectors: dict, tip_backoff: int = 0, tip_wait: int = 0, refresh_time: float = math.nan,
-               refresh_shift: float = math.nan, halving_level: int = 0, halving_wait: int = 0) -> None:
+               refresh_shift: float = math.nan, halving_level: int = 0, halving_wait: int = 0,
+               form_start: int = 0, form_backoff: int = 0, form_wait: int = 0) -> None:
         """Continue from a :meth:`continuation` of another Integrator of the same scene (``vectors``:
         PETSc vectors of this Integrator's layout): the state, time and step, the lag's phase, the
         Jacobian assembled again where that run assembled it (so the same LU factors) and its columns
         refreshed again where that run refreshed them, V, the tip correction's backoff, the step
-        halving's level."""
+        halving's level, the predictor's earlier states, the form refresh's state."""
         check_halving_state(halving_level, halving_wait, self.solver.max_step_halvings)
         self._halving_level, self._halving_wait = halving_level, halving_wait
         self._use_step_size(self.solver.dt / 2**halving_level)
@@ -1011,12 +1138,19 @@ class Integrator:
             self._rate = vectors["alpha_rate"].copy()
         self._jacobian_calls = jacobian_calls
         self._tip_backoff, self._tip_wait = tip_backoff, tip_wait
+        self._form_start, self._form_backoff, self._form_wait = bool(form_start), form_backoff, form_wait
+        self._n_previous = 0
+        for name, previous in zip(PREVIOUS_STATES, self._previous):
+            if name not in vectors:
+                break
+            vectors[name].copy(previous)
+            self._n_previous += 1
         vectors["jacobian_state"].copy(self._jacobian_state)
         vectors["jacobian_rate"].copy(self._jacobian_rate)
         self._jacobian_time, self._jacobian_shift = jacobian_time, jacobian_shift
         self._ijacobian(self.ts, jacobian_time, self._jacobian_state, self._jacobian_rate, jacobian_shift,
                         self._operator, self._newton_matrix)
-        if math.isfinite(refresh_time) and self._refreshed_columns.size and "refresh_state" in vectors:
+        if math.isfinite(refresh_time) and self._refresh_state is not None and "refresh_state" in vectors:
             ksp = self.ts.getSNES().getKSP()  # factored now (as at the next solve), so that the refresh has factors
             ksp.setOperators(self._operator, self._newton_matrix)
             ksp.setUp()

@@ -58,6 +58,9 @@ INITIAL_STATES = ("given", "static")  # solver.initial_state: the scene's initia
 #: solver.linear_solver: Newton's linear solve (dolfmb.integrate.linear_solver): chosen by size, the LU of the
 #: whole Jacobian, or the Schur complement of the globals (body-local system: dolfmb.schur)
 LINEAR_SOLVERS = ("auto", "lu", "schur")
+#: solver.predictor: Newton's starting point of a step (dolfmb.integrate.PREDICTOR_STATES): extrapolated from
+#: the last steps' states, or the state at the step's start
+PREDICTORS = ("extrapolate", "none")
 _DOF = {"revolute": 1, "universal": 2, "spherical": 3, "fixed": 0}
 _TOL = 1e-9
 _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
@@ -233,6 +236,9 @@ class Solver:
     iteration fails (also with a fresh Jacobian in every iteration) is taken as two half steps, each of
     which may be halved again, down to dt / 2^max_step_halvings; the next steps keep that size for a
     while (:data:`dolfmb.integrate.STEP_HALVING_HOLD`); 0: the run stops at the first such step.
+    predictor: Newton's starting point of a step, "extrapolate" (the quadratic through the states at the
+    end of the last three steps of this size, :data:`dolfmb.integrate.PREDICTOR_STATES`; the same
+    solution to Newton's tolerance, fewer iterations) or "none" (the state at the step's start).
     """
 
     t_end: float = 1.0
@@ -252,6 +258,7 @@ class Solver:
     tip_correction: bool = True
     linear_solver: str = "auto"
     max_step_halvings: int = 4
+    predictor: str = "extrapolate"
 
     def __post_init__(self) -> None:
         _precheck(self)
@@ -260,6 +267,7 @@ class Solver:
         self.kind = check_choice(self.kind, "kind", SOLVER_KINDS)
         self.initial_state = check_choice(self.initial_state, "initial_state", INITIAL_STATES)
         self.linear_solver = check_choice(self.linear_solver, "linear_solver", LINEAR_SOLVERS)
+        self.predictor = check_choice(self.predictor, "predictor", PREDICTORS)
         self.load_steps = check_int(self.load_steps, "load_steps", ge=1, unit="increments")
         self.t_end = check_real(self.t_end, "t_end", gt=0, unit="s")
         self.dt = check_real(self.dt, "dt", gt=0, unit="s")

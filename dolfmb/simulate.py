@@ -252,7 +252,9 @@ def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, p
                           float(entries["jacobian_time"]), float(entries["jacobian_shift"]), vectors,
                           int(entries.get("tip_backoff", 0)), int(entries.get("tip_wait", 0)),
                           float(entries.get("refresh_time", math.nan)), float(entries.get("refresh_shift", math.nan)),
-                          int(entries.get("halving_level", 0)), int(entries.get("halving_wait", 0)))
+                          int(entries.get("halving_level", 0)), int(entries.get("halving_wait", 0)),
+                          int(entries.get("form_start", 0)), int(entries.get("form_backoff", 0)),
+                          int(entries.get("form_wait", 0)))
     finally:
         for vec in vectors.values():
             vec.destroy()
@@ -274,7 +276,8 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
                **{key: np.array(state[key]) for key in ("time", "step", "jacobian_calls", "jacobian_time",
                                                         "jacobian_shift", "tip_backoff", "tip_wait",
                                                         "refresh_time", "refresh_shift", "halving_level",
-                                                        "halving_wait")},
+                                                        "halving_wait", "form_start", "form_backoff",
+                                                        "form_wait")},
                **recorder.continuation(), **cost.arrays()}
     for name, vec in state["vectors"].items():
         blocks = layout.gather(vec)

@@ -177,3 +177,21 @@ def fork(dt: float, t_end: float, method: str = "alpha", full: bool = True) -> S
     loads = [DistributedLoad(body="left", force=(0.0, parse_expression("0.2*sin(5*t)*x"), 0.05))]
     return Scene(name="fork", model=Model(tip_frames="paper"), solver=Solver(t_end=t_end, dt=dt, method=method),
                  base=base, bodies=[trunk, left, right, hub, twig] if full else [trunk, left, right], loads=loads)
+
+
+def stiffened_arm(dt: float, t_end: float, method: str = "alpha", cells: int = 4) -> Scene:
+    """The planar two-link arm of benchmarks/peer_exudyn.py (demos/two_link_arm.toml's aluminium flat
+    bars, 1 m x 25 x 3 mm and 0.8 m x 20 x 2 mm, revolute shoulder and elbow about z) with geometric
+    stiffening and the axial field, driven by sinusoidal hinge torques (0.4 Hz, 3 and 0.66 N m):
+    the membrane coupling E A u' of its bending and axial fields turns with the deflection, so its
+    lagged Newton matrix goes stale in the body forms (dolfmb.integrate.FORM_REFRESH_RATIO)."""
+    alu = dict(rho=2700.0, E=7.0e10, G=2.6e10, degree=2, cells=cells)
+    bodies = [FlexibleBody(name="upper_arm", length=1.0, A=7.5e-5, Iy=3.90625e-9, Iz=5.625e-11, J=2.0799e-10, **alu),
+              FlexibleBody(name="forearm", length=0.8, A=4.0e-5, Iy=1.3333333e-9, Iz=1.3333333e-11, J=4.9973e-11,
+                           **alu)]
+    z = ((0, 0, 1),)
+    base = Base(kind="revolute", joint=Joint(kind="revolute", axes=z,
+                                             torques=(TimeLaw(law="sinusoid", amplitude=3.0, frequency=0.4),)))
+    hinges = [Joint(kind="revolute", axes=z, torques=(TimeLaw(law="sinusoid", amplitude=0.66, frequency=0.4),))]
+    return Scene(name="stiffened arm", model=Model(geometric_stiffening=True, axial=True),
+                 solver=Solver(t_end=t_end, dt=dt, method=method), base=base, bodies=bodies, hinges=hinges)

@@ -21,6 +21,7 @@ not.
 from __future__ import annotations
 
 import dataclasses
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -309,8 +310,13 @@ def test_runs_equal_the_whole_chain_system(name, monkeypatch):
     relative to each channel's largest value: free_chain 1.8e-10 (hinge rates), hub 1.1e-12,
     all_terms 4.9e-13, stiff_chain 2.4e-15, spin 9.7e-16; tolerance 1e-9, as for the golden file
     (tests/test_switches.py). Without the body-local system's tip correction
-    (solver.tip_correction, tested in test_tip_correction_*), which the whole-chain one has not."""
+    (solver.tip_correction, tested in test_tip_correction_*) and form refresh
+    (dolfmb.integrate.FORM_REFRESH_RATIO, tested in tests/test_form_refresh.py), which the whole-chain
+    one has not."""
+    import dolfmb.integrate
     from dolfmb.simulate import simulate
+
+    monkeypatch.setattr(dolfmb.integrate, "FORM_REFRESH_RATIO", math.inf)
 
     def run():
         scene = RUN_CASES[name]()
@@ -535,16 +541,22 @@ def serial_and_parallel_runs(script: Path, tmp_path: Path) -> tuple:
     return serial, parallel
 
 
+def scene_runs_serial_and_parallel(scene: str, tmp_path: Path) -> tuple:
+    """The results of ``simulate(scenes.<scene>)`` (a call of ``tests/scenes.py``, as text) under
+    mpirun -n 1 and -n 2 (:func:`serial_and_parallel_runs`)."""
+    script = tmp_path / "run.py"
+    script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\nsys.path.insert(0, {str(ROOT / 'tests')!r})\n"
+                      "from dolfmb.simulate import simulate\nimport scenes\n"
+                      f"simulate(scenes.{scene}, sys.argv[1], progress=False)\n")
+    return serial_and_parallel_runs(script, tmp_path)
+
+
 @pytest.mark.mpi
 def test_body_local_run_under_mpirun_equals_serial(tmp_path):
     """A four-body run (simulate builds the body-local system on every rank count) under mpirun -n 2
     gives the serial channels to 1e-10, as the whole-chain system does (tests/test_dynamics.py).
     Measured: 9.2e-12 of the channel's scale (base angular velocity), the same Newton iterations."""
-    script = tmp_path / "run.py"
-    script.write_text(f"import sys\nsys.path.insert(0, {str(ROOT)!r})\nsys.path.insert(0, {str(ROOT / 'tests')!r})\n"
-                      "from dolfmb.simulate import simulate\nimport scenes\n"
-                      "simulate(scenes.four_link_arm(5e-4, 0.01), sys.argv[1], progress=False)\n")
-    serial, parallel = serial_and_parallel_runs(script, tmp_path)
+    serial, parallel = scene_runs_serial_and_parallel("four_link_arm(5e-4, 0.01)", tmp_path)
     assert int(serial["cost_newton_iterations"]) == int(parallel["cost_newton_iterations"])
     assert_channels_equal(serial, parallel, 1e-10)
 

@@ -359,6 +359,26 @@ def test_bad_checkpoint_every_is_a_usage_error_naming_it(tmp_path, capsys, value
     assert not list(tmp_path.iterdir())
 
 
+def interrupted_and_resumed(scene, tmp_path, monkeypatch, checkpoint_every: float) -> tuple[dict, float]:
+    """``scene()`` run whole, and run to its checkpoint before step InterruptedIntegrator.STOP, then
+    resumed from it: the checkpoint's entries and the largest difference of a time channel between
+    the two runs, relative to the channel's largest value."""
+    from dolfmb.simulate import simulate
+
+    full = simulate(scene(), tmp_path / "full.npz", progress=False)
+    out = tmp_path / "run.npz"
+    with monkeypatch.context() as patch:
+        patch.setattr(simulate_module, "Integrator", InterruptedIntegrator)
+        with pytest.raises(KeyboardInterrupt):
+            simulate(scene(), out, progress=False, checkpoint_every=checkpoint_every)
+    checkpoint = load(checkpoint_path(out))
+    simulate(scene(), out, progress=False, resume=checkpoint_path(out))
+    resumed = load(out)
+    difference = max(float(np.abs(resumed[key] - full[key]).max() / max(np.abs(full[key]).max(), 1e-300))
+                     for key in TIME_CHANNELS if key in full)
+    return checkpoint, difference
+
+
 def test_interrupted_run_with_column_refreshes_resumes_to_the_uninterrupted_results(tmp_path, monkeypatch):
     """The ten tubes of benchmarks/step_cost.py (Schur complement, generalized-alpha, dt = 1 ms) with
     the column refresh of the lagged Newton iteration (dolfmb.integrate.COLUMN_REFRESH_RATIO), whose
@@ -367,25 +387,38 @@ def test_interrupted_run_with_column_refreshes_resumes_to_the_uninterrupted_resu
     round-off. Measured: 0 (the same iterates); resumed without refreshing there (the lagged Jacobian
     as assembled) the runs differ by 1.1e-11 of a channel, above the tolerance SAME_RANKS = 1e-12."""
     from benchmarks.step_cost import chain_scene
-    from dolfmb.simulate import simulate
 
     def scene():
         chain = chain_scene(10, 4, 2, t_end=0.02)
         chain.solver.output_every = 1
         return chain
 
-    full = simulate(scene(), tmp_path / "full.npz", progress=False)
-    out = tmp_path / "tubes.npz"
-    with monkeypatch.context() as patch:
-        patch.setattr(simulate_module, "Integrator", InterruptedIntegrator)
-        with pytest.raises(KeyboardInterrupt):
-            simulate(scene(), out, progress=False, checkpoint_every=5e-3)
-    checkpoint = load(checkpoint_path(out))
+    checkpoint, difference = interrupted_and_resumed(scene, tmp_path, monkeypatch, 5e-3)
     assert int(checkpoint["step"]) == 10 and np.isfinite(float(checkpoint["refresh_time"]))
     assert "refresh_state_gq" in checkpoint
-    simulate(scene(), out, progress=False, resume=checkpoint_path(out))
-    resumed = load(out)
-    difference = max(float(np.abs(resumed[key] - full[key]).max() / max(np.abs(full[key]).max(), 1e-300))
-                     for key in TIME_CHANNELS if key in full)
     print(f"column refresh: interrupted and resumed vs uninterrupted, max relative difference {difference:.1e}")
+    assert difference <= SAME_RANKS
+
+
+def test_interrupted_run_with_form_refreshes_resumes_to_the_uninterrupted_results(tmp_path, monkeypatch):
+    """The stiffened arm of tests/scenes.py (geometric stiffening, dt = 5 ms), whose lagged Newton
+    iteration makes form refreshes (dolfmb.integrate.FORM_REFRESH_RATIO) and starts each step with one
+    while they pay (their verdicts change from step to step): the checkpoint at step 10 holds the last
+    refresh's point, the verdict (form_start) and the backoff, and the predictor's earlier states; the
+    resumed run equals the uninterrupted one to round-off. Measured: 0 (the same iterates). Resumed
+    without form_start (the next step then starts without a refresh) the runs differ by 1.2e-8 of a
+    channel; without the predictor's earlier states by 6.4e-9 (the column refresh's run above by
+    5.3e-11): above the tolerance SAME_RANKS = 1e-12."""
+    from tests.scenes import stiffened_arm
+
+    def scene():
+        arm = stiffened_arm(5e-3, 0.25)
+        arm.solver.output_every = 1
+        return arm
+
+    checkpoint, difference = interrupted_and_resumed(scene, tmp_path, monkeypatch, 0.05)
+    assert int(checkpoint["step"]) == 10 and int(checkpoint["form_start"]) == 1
+    assert np.isfinite(float(checkpoint["refresh_time"])) and "refresh_state_gq" in checkpoint
+    assert "previous_state_gq" in checkpoint and "previous_state_2_gq" in checkpoint
+    print(f"form refresh: interrupted and resumed vs uninterrupted, max relative difference {difference:.1e}")
     assert difference <= SAME_RANKS

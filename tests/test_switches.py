@@ -29,7 +29,12 @@ that tolerance times the state's scale. The tolerance, ``ROUNDOFF = 1e-9``
 of each channel's largest magnitude, sits above both and far below any
 physical term: the smallest term a switch adds, a gravity of 1e-3 m/s^2,
 moves the largest channel by 5e-5 (``free_chain``) to 4e-3 (``loaded_arm``)
-of its scale (measured).
+of its scale (measured). The runs start each step's Newton iteration from the
+state at the step's start (``solver.predictor = "none"``), as the code of the
+golden file did: the predictor's starting point gives the same solution only
+to Newton's tolerance (the golden scenes move by up to 4.2e-9 of a channel's
+scale with it, ``loaded_arm`` joint rates), which ``tests/test_predictor.py``
+checks against tight solves.
 """
 
 from __future__ import annotations
@@ -51,7 +56,17 @@ sys.path.insert(0, str(REFERENCE))
 from make_golden import CHANNELS, golden_scenes  # noqa: E402
 
 GOLDEN = np.load(REFERENCE / "paper_model_golden.npz")
-SCENES = golden_scenes()
+
+
+def golden_scenes_as_made() -> dict:
+    """The golden scenes with Newton started from the state at each step's start (see above)."""
+    scenes = golden_scenes()
+    for scene in scenes.values():
+        scene.solver = dataclasses.replace(scene.solver, predictor="none")
+    return scenes
+
+
+SCENES = golden_scenes_as_made()
 ROUNDOFF = 1e-9  # relative to each channel's largest magnitude: see the module docstring
 
 
@@ -102,9 +117,9 @@ def test_switches_off_reproduce_the_paper_model(name):
 
 @pytest.mark.parametrize("name", ["loaded_arm", "hub"])
 def test_explicit_zero_coefficients_leave_the_forms_unchanged(name):
-    default = signatures(golden_scenes()[name])
-    assert signatures(explicit_zeros(golden_scenes()[name])) == default
-    result = simulate(explicit_zeros(golden_scenes()[name]), progress=False)
+    default = signatures(golden_scenes_as_made()[name])
+    assert signatures(explicit_zeros(golden_scenes_as_made()[name])) == default
+    result = simulate(explicit_zeros(golden_scenes_as_made()[name]), progress=False)
     assert_matches_golden(name, result)
 
 
