@@ -18,4 +18,8 @@ try:  # the PyPI wheel `dolfinx-solver-real` must load its PETSc before dolfinx
 except ImportError:  # conda, Spack or Docker DOLFINx: nothing to do
     pass
 
+from .compat import drop_singledispatch_caches  # noqa: E402
+
+drop_singledispatch_caches()  # before UFL makes its traversers (dolfmb.compat)
+
 __version__ = "0.1.0"

@@ -14,18 +14,19 @@ needs to go on exactly as if it had not stopped:
   ``time`` (s), ``step``, ``jacobian_calls``, ``jacobian_time`` (s),
   ``jacobian_shift`` (1/s), ``tip_backoff`` and ``tip_wait`` (steps; 0 when
   absent, as in checkpoints written before them), ``refresh_time`` (s) and
-  ``refresh_shift`` (1/s) of the Newton iteration's column or form refresh since the
-  last Jacobian (NaN: none, also when absent), ``halving_level`` and
-  ``halving_wait`` (steps) of the step halving (0 when absent), ``form_start``,
-  ``form_backoff`` and ``form_wait`` (steps) of the form refresh (0 when absent)
-  and the monolithic vectors
-  ``state``, ``jacobian_state``, ``jacobian_rate``, (generalized-alpha)
-  ``alpha_rate``, (after a column or form refresh) ``refresh_state`` and
-  ``refresh_rate`` and (:data:`dolfmb.integrate.PREVIOUS_STATES`) the
-  predictor's earlier states ``previous_state`` and ``previous_state_2``, as ``<vector>_<block>`` for the blocks ``fq``, ``fw``,
-  ``gq``, ``gw``, in an order that does not depend on the number of MPI
-  ranks (:class:`StateLayout`; ``key_<block>`` the dof coordinates, m, or
-  global indices it is sorted by);
+  ``refresh_shift`` (1/s) of the Newton iteration's column or form refresh
+  since the last Jacobian (NaN: none, also when absent), ``halving_level``
+  and ``halving_wait`` (steps) of the step halving (0 when absent),
+  ``form_start``, ``form_backoff`` and ``form_wait`` (steps) of the form
+  refresh (0 when absent) and the monolithic vectors ``state``,
+  ``jacobian_state``, ``jacobian_rate``, (generalized-alpha) ``alpha_rate``,
+  (after a column or form refresh) ``refresh_state`` and ``refresh_rate``
+  and (:data:`dolfmb.integrate.PREVIOUS_STATES`) the predictor's earlier
+  states ``previous_state`` and ``previous_state_2``, as
+  ``<vector>_<block>`` for the blocks ``fq``, ``fw``, ``gq``, ``gw``, in an
+  order that does not depend on the number of MPI ranks
+  (:class:`StateLayout`; ``key_<block>`` the dof coordinates, m, or global
+  indices it is sorted by);
 * the recorder (:meth:`dolfmb.results.Recorder.continuation`): the channels
   so far as ``channel_<name>`` and its accumulators ``recorder_<name>``;
 * ``cost_<field>`` (:class:`dolfmb.simulate.RunCost`) so far, and

@@ -1240,7 +1240,7 @@ class Integrator:
         for obj in (self.ts, self._J, self.F, self.x, self._saved, self._mid, self._jacobian_state,
                     self._refresh_state, self._refresh_rate,
                     self._jacobian_rate, self._rate, self._last_rate, self._stage_rate, self._update_weights,
-                    self._scaled_update, self._tip_point, self._tip_residual):
+                    self._scaled_update, self._tip_point, self._tip_residual, self._form_probe, *self._previous):
             if obj is not None:
                 obj.destroy()
         if self.schur is not None:

@@ -47,8 +47,8 @@ def test_either_start_gives_the_solution_to_newton_tol(method):
     ``tests/test_newton_tolerance.py``). Measured: hinge angles 3.7e-12 (alpha) and 7.8e-12 rad
     (midpoint) from the tight run with the predictor, 2.3e-12 and 7.9e-12 without; tip deflections
     2.5e-12 and 5.2e-12 m, 1.5e-12 and 3.1e-12 m; 6.49 and 6.42 Newton iterations per step against
-    6.75 and 6.42 (this scene's first update is not in the extrapolated motion: the spin-up below is
-    one whose is)."""
+    6.75 and 6.42 (the predictor saves little on this scene; the spin-up below is one where it saves
+    more)."""
     scene = scenes.loaded_arm(1e-3, 0.1, method)
     tight = _run(scene, newton_tol=1e-12, predictor="none")
     for predictor in ("extrapolate", "none"):
