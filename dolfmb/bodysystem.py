@@ -198,6 +198,7 @@ class BodySystem:
         self._body_cells = np.flatnonzero(self.body_of_cell >= 0)  # cells of the bodies, and their body
         self._cell_bodies = self.body_of_cell[self._body_cells]
         self._views = {}  # cellwise (cells, port size) views of the port functions' arrays
+        self._ports_key = None  # what the port data on the cells were set from (set_ports), None: unknown
         # driven base: (V_o1, omega_1, C_1, R_o1) at t, its rate, and at t -+ dt/2 (set by the integrator)
         self.prescribed = self.prescribed_rate = self.prescribed_minus = self.prescribed_plus = np.zeros(18)
         self._set_section()
@@ -757,7 +758,7 @@ class BodySystem:
     def _ports_at(self, q, w, q_rate, w_rate) -> bool:
         """The port data on the body cells are those of these globals (:meth:`set_ports`, at the same
         step size and base motion)."""
-        key, now = getattr(self, "_ports_key", None), self._port_key(q, w, q_rate, w_rate)
+        key, now = self._ports_key, self._port_key(q, w, q_rate, w_rate)
         return (key is not None and np.array_equal(key[0], now[0]) and key[1] == now[1]
                 and all(a is b for a, b in zip(key[2:], now[2:])))
 

@@ -53,6 +53,20 @@ BLOCKS = ("fq", "fw", "gq", "gw")
 #: ones as far as the predictor holds them)
 VECTORS = ("state", "jacobian_state", "jacobian_rate", "alpha_rate", "refresh_state", "refresh_rate",
            "previous_state", "previous_state_2")
+#: the Integrator's numbers that a checkpoint holds (:meth:`dolfmb.integrate.Integrator.continuation`,
+#: the keyword arguments of its ``resume``): their type and the value that stands for one absent from a
+#: checkpoint written before it (None: always there)
+SCALARS = {"time": (float, None), "step": (int, None), "jacobian_calls": (int, None),
+           "jacobian_time": (float, None), "jacobian_shift": (float, None), "tip_backoff": (int, 0),
+           "tip_wait": (int, 0), "refresh_time": (float, math.nan), "refresh_shift": (float, math.nan),
+           "halving_level": (int, 0), "halving_wait": (int, 0), "form_start": (int, 0),
+           "form_backoff": (int, 0), "form_wait": (int, 0)}
+
+
+def scalars(entries: dict) -> dict:
+    """The Integrator's numbers of a checkpoint's (or a continuation's) ``entries`` (:data:`SCALARS`)."""
+    return {name: kind(entries[name] if default is None or name in entries else default)
+            for name, (kind, default) in SCALARS.items()}
 
 
 class CheckpointError(ValueError):
@@ -321,8 +335,8 @@ def _check_halving(entries: dict, scene, path: Path) -> None:
     from .integrate import check_halving_state  # integrate imports the scene and the systems: not at import
 
     try:
-        check_halving_state(int(entries.get("halving_level", 0)), int(entries.get("halving_wait", 0)),
-                            scene.solver.max_step_halvings)
+        numbers = scalars(entries)
+        check_halving_state(numbers["halving_level"], numbers["halving_wait"], scene.solver.max_step_halvings)
     except ValueError as exc:
         raise CheckpointError(f"{path}: {exc}") from None
 

@@ -132,6 +132,12 @@ PREVIOUS_STATES = ("previous_state", "previous_state_2")
 STEP_HALVING_HOLD = 16
 
 
+def next_backoff(backoff: int, longest: int) -> int:
+    """The steps a device that did not pay now waits (the tip correction, TIP_CORRECTION_BACKOFF; the
+    form refresh, FORM_REFRESH_BACKOFF): 1, 2, 4, ... up to ``longest``, doubling while it does not pay."""
+    return min(max(2 * backoff, 1), longest)
+
+
 def check_halving_state(level: int, wait: int, max_step_halvings: int) -> None:
     """ValueError unless ``level`` and ``wait`` (steps) are a state the step halving leaves: the steps are
     made of 2^level parts, ``level`` from 0 to ``max_step_halvings``, for ``wait`` more steps, 1 to
@@ -707,16 +713,15 @@ class Integrator:
         Otherwise it notes whether the update shrank slowly (the column refresh,
         :data:`COLUMN_REFRESH_RATIO`), and the tip correction (:data:`TIP_CORRECTION_RATIO`) may change ``Y``."""
         applies = self._update_test_applies()
-        self._precheck_norm = self._scaled_update_norm(Y) if applies else None
+        self._precheck_norm = norm = self._scaled_update_norm(Y) if applies else None
         if self._form_judge:  # how far the refresh moved Newton's update
             self._form_probe.axpy(-1.0, Y)
-            self._form_probe.pointwiseMult(self._form_probe, self._update_weights)
-            self._scaled_update.pointwiseMult(Y, self._update_weights)
-            moved = self._form_probe.norm(PETSc.NormType.INFINITY)
-            self._judge_form_refresh(moved > FORM_REFRESH_MOVE * self._scaled_update.norm(PETSc.NormType.INFINITY))
+            moved = self._scaled_update_norm(self._form_probe)
+            norm = self._scaled_update_norm(Y) if norm is None else norm
+            self._judge_form_refresh(moved > FORM_REFRESH_MOVE * norm)
         if self._converged_by_update or not (self._tips_on or self._refreshed_columns.size or self._form_refresh):
             return
-        norm = self._precheck_norm if applies else self._scaled_update_norm(Y)
+        norm = self._scaled_update_norm(Y) if norm is None else norm
         previous, self._last_update_norm = self._last_update_norm, norm
         ratio = FORM_REFRESH_RATIO if self._form_refresh else COLUMN_REFRESH_RATIO
         self._slow_update = previous is not None and norm > ratio * previous
@@ -725,7 +730,7 @@ class Integrator:
         if self._tip_mode == "judge":  # did the step's first correction shrink the residual enough?
             paid = self.ts.getSNES().getFunctionNorm() <= TIP_CORRECTION_GAIN * self._tip_fnorm
             self._tip_mode = "on" if paid else "off"
-            self._tip_backoff = 0 if paid else min(max(2 * self._tip_backoff, 1), TIP_CORRECTION_BACKOFF)
+            self._tip_backoff = 0 if paid else next_backoff(self._tip_backoff, TIP_CORRECTION_BACKOFF)
             self._tip_wait = self._tip_backoff
         elif self._tip_mode == "watch" and previous is not None and norm > TIP_CORRECTION_RATIO * previous:
             self._tip_mode = "first"
@@ -743,7 +748,7 @@ class Integrator:
         if paid and at_start:
             self._form_backoff = 0
         elif not paid:
-            self._form_backoff = self._form_wait = min(max(2 * self._form_backoff, 1), FORM_REFRESH_BACKOFF)
+            self._form_backoff = self._form_wait = next_backoff(self._form_backoff, FORM_REFRESH_BACKOFF)
 
     def _correct_tips(self, X, Y) -> None:
         """The tip correction of Newton's update ``Y`` (:data:`TIP_CORRECTION_RATIO`): at W = X - Y the

@@ -248,13 +248,7 @@ def _resume(entries: dict, integrator: Integrator, recorder: Recorder, layout, p
             vectors[name] = integrator.x.duplicate()
             layout.scatter([entries[f"{name}_{b}"] for b in ckpt.BLOCKS], vectors[name])
     try:
-        integrator.resume(float(entries["time"]), step, int(entries["jacobian_calls"]),
-                          float(entries["jacobian_time"]), float(entries["jacobian_shift"]), vectors,
-                          int(entries.get("tip_backoff", 0)), int(entries.get("tip_wait", 0)),
-                          float(entries.get("refresh_time", math.nan)), float(entries.get("refresh_shift", math.nan)),
-                          int(entries.get("halving_level", 0)), int(entries.get("halving_wait", 0)),
-                          int(entries.get("form_start", 0)), int(entries.get("form_backoff", 0)),
-                          int(entries.get("form_wait", 0)))
+        integrator.resume(vectors=vectors, **ckpt.scalars(entries))
     finally:
         for vec in vectors.values():
             vec.destroy()
@@ -273,11 +267,7 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
                "scene_t_end": np.array(scene.solver.t_end), "scene_sha256": np.array(digest or ""),
                "scene_file": np.array(str(Path(scene_file).resolve()) if scene_file is not None else ""),
                "checkpoint_every": np.array(float(checkpoint_every)),
-               **{key: np.array(state[key]) for key in ("time", "step", "jacobian_calls", "jacobian_time",
-                                                        "jacobian_shift", "tip_backoff", "tip_wait",
-                                                        "refresh_time", "refresh_shift", "halving_level",
-                                                        "halving_wait", "form_start", "form_backoff",
-                                                        "form_wait")},
+               **{key: np.array(state[key]) for key in ckpt.SCALARS},
                **recorder.continuation(), **cost.arrays()}
     for name, vec in state["vectors"].items():
         blocks = layout.gather(vec)

@@ -148,7 +148,7 @@ def test_form_refresh_same_solution_fewer_newton_iterations(monkeypatch):
           f"state difference {difference:.2g} update scales")
     assert off["refreshes"] == 0 and on["refreshes"] > 0
     assert on["newton"] <= 0.7 * off["newton"]
-    assert difference <= on["steps"] * 1e-9
+    assert difference <= on["steps"] * scene.solver.newton_tol
 
 
 @pytest.mark.parametrize("name", ["loaded_arm", "free_chain"])
@@ -183,4 +183,4 @@ def test_form_refreshes_under_mpirun_give_the_serial_solution(tmp_path):
     iterations = int(serial["cost_newton_iterations"]), int(parallel["cost_newton_iterations"])
     print(f"Newton iterations serial {iterations[0]}, on 2 ranks {iterations[1]}")
     assert abs(iterations[1] - iterations[0]) <= 0.05 * iterations[0]
-    assert_channels_equal(serial, parallel, 50 * 1e-9)
+    assert_channels_equal(serial, parallel, 50 * scenes.stiffened_arm(5e-3, 0.25).solver.newton_tol)

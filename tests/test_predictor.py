@@ -28,9 +28,9 @@ def _run(scene, **solver):
     return simulate(scene, progress=False)
 
 
-def _stays_near(run, tight, scene, tol: float) -> tuple[float, float]:
-    """Hinge angle (rad) and tip deflection (m) differences, within steps x tol (and x L)."""
-    steps, L = int(run["cost_steps"]), reference_length(scene)
+def _stays_near(run, tight, scene) -> tuple[float, float]:
+    """Hinge angle (rad) and tip deflection (m) differences, within steps x newton_tol (and x L)."""
+    steps, L, tol = int(run["cost_steps"]), reference_length(scene), scene.solver.newton_tol
     angles = float(np.max(np.abs(run["joint_angles"] - tight["joint_angles"]))) if run["joint_angles"].size else 0.0
     tips = float(np.max(np.abs(run["tip_u"] - tight["tip_u"])))
     assert angles < steps * tol and tips < steps * tol * L
@@ -52,7 +52,7 @@ def test_either_start_gives_the_solution_to_newton_tol(method):
     scene = scenes.loaded_arm(1e-3, 0.1, method)
     tight = _run(scene, newton_tol=1e-12, predictor="none")
     for predictor in ("extrapolate", "none"):
-        angles, tips = _stays_near(_run(scene, predictor=predictor), tight, scene, 1e-9)
+        angles, tips = _stays_near(_run(scene, predictor=predictor), tight, scene)
         print(f"{method}, {predictor}: angles {angles:.2e} rad, tips {tips:.2e} m")
 
 
@@ -67,7 +67,7 @@ def test_the_extrapolated_start_takes_fewer_iterations_on_the_spin_up():
     iterations = {}
     for predictor in ("extrapolate", "none"):
         run = _run(scene, predictor=predictor)
-        _stays_near(run, tight, scene, 1e-9)
+        _stays_near(run, tight, scene)
         iterations[predictor] = float(run["cost_newton_iterations"] / run["cost_steps"])
     print(f"spin-up: {iterations['extrapolate']:.2f} vs {iterations['none']:.2f} Newton iterations per step")
     assert iterations["extrapolate"] < 0.85 * iterations["none"]

@@ -24,7 +24,7 @@ from mpi4py import MPI
 import dolfmb.integrate as integrate_module
 import dolfmb.simulate as simulate_module
 from dolfmb import cli
-from dolfmb.checkpoint import checkpoint_path
+from dolfmb.checkpoint import checkpoint_path, scalars
 from dolfmb.integrate import Integrator, SolverError
 from dolfmb.scene import SceneError, Solver
 from dolfmb.simulate import build_system, simulate
@@ -129,9 +129,7 @@ def test_a_run_continued_inside_a_stretch_of_half_steps_continues_exactly():
             uninterrupted.step()
         c = uninterrupted.continuation()
         assert c["halving_level"] == 1 and 0 < c["halving_wait"] < integrate_module.STEP_HALVING_HOLD
-        resumed.resume(c["time"], c["step"], c["jacobian_calls"], c["jacobian_time"], c["jacobian_shift"],
-                       c["vectors"], c["tip_backoff"], c["tip_wait"], c["refresh_time"], c["refresh_shift"],
-                       c["halving_level"], c["halving_wait"], c["form_start"], c["form_backoff"], c["form_wait"])
+        resumed.resume(vectors=c["vectors"], **scalars(c))
         for _ in range(20):  # past the end of the stretch and the next halving
             assert resumed.step() == uninterrupted.step()
             assert np.array_equal(state(resumed), state(uninterrupted))
