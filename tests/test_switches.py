@@ -32,9 +32,10 @@ moves the largest channel by 5e-5 (``free_chain``) to 4e-3 (``loaded_arm``)
 of its scale (measured). The runs start each step's Newton iteration from the
 state at the step's start (``solver.predictor = "none"``), as the code of the
 golden file did: the predictor's starting point gives the same solution only
-to Newton's tolerance (the golden scenes move by up to 4.2e-9 of a channel's
-scale with it, ``loaded_arm`` joint rates), which ``tests/test_predictor.py``
-checks against tight solves.
+to Newton's tolerance (the golden scenes move by up to 3.0e-8 of a channel's
+scale with it: ``free_chain`` joint rates; ``stiff_chain`` 1.6e-8,
+``loaded_arm`` 4.2e-9), which ``tests/test_predictor.py`` checks against
+tight solves.
 """
 
 from __future__ import annotations
