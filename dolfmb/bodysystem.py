@@ -69,7 +69,7 @@ from . import chain, forms
 from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
+from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions, nonvanishing
 
 #: Complex-step columns of the Jacobian's speeds evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
@@ -865,8 +865,6 @@ class BodySystem:
         """dF/dU + shift dF/d(dU/dt) of the field rows and of the stacked resultants: by the fields
         (UFL), and by all port data at once (a stacked DG0 trial function: one matrix per row block),
         dropping what vanishes identically."""
-        from ufl.algorithms import expand_derivatives
-
         self.shift = fem.Constant(self.bm.mesh, 1.0)
         fq, fw, _, _ = self.state
         fq_rate, fw_rate, _, _ = self.rates
@@ -878,14 +876,14 @@ class BodySystem:
         for name in ("field_kinematics", "field_dynamics", "resultants"):
             form = self.ufl_forms[name]
             for field, f, rate in (("fq", fq, fq_rate), ("fw", fw, fw_rate)):
-                block = expand_derivatives(ufl.derivative(form, f, trials[field])
-                                           + self.shift * ufl.derivative(form, rate, trials[field]))
-                if not block.empty():
+                block = nonvanishing(ufl.derivative(form, f, trials[field])
+                                     + self.shift * ufl.derivative(form, rate, trials[field]))
+                if block is not None:
                     self.jacobian_forms[name, field] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
-            block = expand_derivatives(sum(
+            block = nonvanishing(sum(
                 ufl.derivative(form, function, ufl.as_vector([stacked_trial[j * P + i] for i in range(P)]))
                 for j, function in enumerate(ports)))
-            if not block.empty():
+            if block is not None:
                 self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
         # the FE x FE blocks DOLFINx assembles into the monolithic Jacobian; a zero diagonal block still
         # carries the Dirichlet diagonal (and names the spaces). The globals' zero blocks integrate over no

@@ -49,8 +49,26 @@ from . import forms
 from .bodies import ROOT, U_X, BodyMesh, NodalAverage, build_body_mesh, end_dofs
 from .chain import exact_frames_matter
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
+from .jitcache import remember_loaded_modules
 from .rotations import quaternion_rate
 from .scene import RigidBody, Scene
+
+remember_loaded_modules()  # a JIT module found once is not looked for again in this process (dolfmb.jitcache)
+
+#: whether a form with derivatives vanishes identically, by its UFL signature, in this process
+_VANISHES: dict[str, bool] = {}
+
+
+def nonvanishing(form: ufl.Form) -> ufl.Form | None:
+    """``form``, whose derivatives are left for FFCx to expand when it compiles (as any derivative
+    form), or None if it vanishes identically. Expanding the derivatives to find that out costs more
+    than the rest of a warm build (~0.2 s of a run's Jacobian forms): the answer is kept by the form's
+    signature, which a form of the same structure shares (the next run's, another body's)."""
+    key = form.signature()
+    vanishes = _VANISHES.get(key)
+    if vanishes is None:
+        vanishes = _VANISHES[key] = ufl.algorithms.expand_derivatives(form).empty()
+    return None if vanishes else form
 
 
 # These forms are large and evaluated at a handful of quadrature points: the C
@@ -444,9 +462,7 @@ class System:
     def _jacobian_block(self, F, j: int, trial):
         """dF/dU_j + shift dF/d(dU_j/dt), or None when it vanishes identically."""
         u = self.u
-        block = ufl.derivative(F, u.state[j], trial) + self.shift * ufl.derivative(F, u.rates[j], trial)
-        expanded = ufl.algorithms.expand_derivatives(block)
-        return None if expanded.empty() else expanded
+        return nonvanishing(ufl.derivative(F, u.state[j], trial) + self.shift * ufl.derivative(F, u.rates[j], trial))
 
     def _boundary_conditions(self) -> list[fem.DirichletBC]:
         bcs, self.bc_blocks = interior_conditions(self.spaces, self.bm, self.scene)
