@@ -49,26 +49,11 @@ from . import forms
 from .bodies import ROOT, U_X, BodyMesh, NodalAverage, build_body_mesh, end_dofs
 from .chain import exact_frames_matter
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
-from .jitcache import remember_loaded_modules
+from .jitcache import nonvanishing, remember_loaded_modules
 from .rotations import quaternion_rate
 from .scene import RigidBody, Scene
 
 remember_loaded_modules()  # a JIT module found once is not looked for again in this process (dolfmb.jitcache)
-
-#: whether a form with derivatives vanishes identically, by its UFL signature, in this process
-_VANISHES: dict[str, bool] = {}
-
-
-def nonvanishing(form: ufl.Form) -> ufl.Form | None:
-    """``form``, whose derivatives are left for FFCx to expand when it compiles (as any derivative
-    form), or None if it vanishes identically. Expanding the derivatives to find that out costs more
-    than the rest of a warm build (~0.2 s of a run's Jacobian forms): the answer is kept by the form's
-    signature, which a form of the same structure shares (the next run's, another body's)."""
-    key = form.signature()
-    vanishes = _VANISHES.get(key)
-    if vanishes is None:
-        vanishes = _VANISHES[key] = ufl.algorithms.expand_derivatives(form).empty()
-    return None if vanishes else form
 
 
 # These forms are large and evaluated at a handful of quadrature points: the C

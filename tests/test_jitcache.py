@@ -7,6 +7,7 @@ import ffcx.codegeneration.jit as ffcx_jit
 import numpy as np
 import ufl
 from dolfinx import fem, mesh
+from dolfmb import jitcache
 from dolfmb.jitcache import remember_loaded_modules
 from mpi4py import MPI
 
@@ -44,3 +45,48 @@ def test_an_ffcx_of_another_lookup_is_left_alone(monkeypatch):
     monkeypatch.setattr(ffcx_jit, "get_cached_module", other)
     assert not remember_loaded_modules()
     assert ffcx_jit.get_cached_module is other
+
+
+def _derivative_forms():
+    """dF/du of F = u^2 v dx (nonvanishing) and dF/dc of a coefficient c that F does not hold (vanishes)."""
+    msh = mesh.create_interval(MPI.COMM_SELF, 4, [0.0, 1.0])
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, c, v = fem.Function(V), fem.Function(V), ufl.TestFunction(V)
+    F = u**2 * v * ufl.dx
+    return ufl.derivative(F, u, ufl.TrialFunction(V)), ufl.derivative(F, c, ufl.TrialFunction(V))
+
+
+def test_which_derivative_forms_vanish_is_kept_on_disk(tmp_path, monkeypatch):
+    """The answer of the first expansion is written beside the JIT cache; a new process (memory cleared) reads
+    it without expanding again; a damaged record is expanded and written again."""
+    monkeypatch.setattr(jitcache, "_vanishing_directory", lambda: tmp_path)
+    monkeypatch.setattr(jitcache, "_VANISHES", {})
+    nonzero, zero = _derivative_forms()
+    assert jitcache.nonvanishing(nonzero) is nonzero and jitcache.nonvanishing(zero) is None
+    assert (tmp_path / nonzero.signature()).read_text() == "nonvanishing"
+    assert (tmp_path / zero.signature()).read_text() == "vanishes"
+    assert not list(tmp_path.glob(".tmp-*"))
+
+    def no_expansion(form):
+        raise AssertionError("expanded again")
+
+    monkeypatch.setattr(jitcache, "_VANISHES", {})
+    monkeypatch.setattr(jitcache.ufl.algorithms, "expand_derivatives", no_expansion)
+    nonzero, zero = _derivative_forms()  # a new run's forms: the same signatures
+    assert jitcache.nonvanishing(nonzero) is nonzero and jitcache.nonvanishing(zero) is None
+    monkeypatch.undo()
+
+    monkeypatch.setattr(jitcache, "_vanishing_directory", lambda: tmp_path)
+    monkeypatch.setattr(jitcache, "_VANISHES", {})
+    (tmp_path / zero.signature()).write_text("vanish")  # cut short
+    assert jitcache.nonvanishing(zero) is None
+    assert (tmp_path / zero.signature()).read_text() == "vanishes"
+
+
+def test_an_unwritable_record_directory_is_only_not_used(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setattr(jitcache, "_vanishing_directory", lambda: blocker / "records")  # cannot be made
+    monkeypatch.setattr(jitcache, "_VANISHES", {})
+    nonzero, zero = _derivative_forms()
+    assert jitcache.nonvanishing(nonzero) is nonzero and jitcache.nonvanishing(zero) is None
