@@ -23,8 +23,8 @@ STAMP   := $(VENV)/.installed
 EXTRAS  ?= wheel,viz,test
 VENV_ARGS ?=
 PYTEST_ARGS ?=
-# pytest-xdist workers: the suite is mostly JIT compiles and small serial solves, two
-# processes use both cores (3.7 min instead of 6.5 warm); TEST_JOBS=0 runs in one process
+# pytest-xdist workers: the suite is mostly form builds and small serial solves, two
+# processes use both cores (~10 min of pytest warm at 9c94a53); TEST_JOBS=0 runs in one process
 TEST_JOBS ?= 2
 CONSTRAINTS ?= constraints.txt
 
