@@ -138,6 +138,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import types
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the Makefile: small dense algebra, 2 cores shared
@@ -283,23 +284,24 @@ def _install_step_timer():
     from dolfmb.integrate import Integrator
 
     class TimedIntegrator(Integrator):
+        #: the last run's timings (t_first, t_last, newton, steps, unknowns): a record of its own, not the
+        #: integrator (holding that until the next run kept UFL objects of every run alive: +2100 per run)
         last = None
 
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
-            self.t_first = self.t_last = None
-            self.newton = 0
-            self.steps = 0
-            self.unknowns = int(self.x.getSize())
-            TimedIntegrator.last = self
+            self.timing = types.SimpleNamespace(t_first=None, t_last=None, newton=0, steps=0,
+                                                unknowns=int(self.x.getSize()))
+            TimedIntegrator.last = self.timing
 
         def step(self):
-            if self.t_first is None:
-                self.t_first = time.perf_counter()
+            timing = self.timing
+            if timing.t_first is None:
+                timing.t_first = time.perf_counter()
             t = super().step()
-            self.t_last = time.perf_counter()
-            self.newton += self.newton_iterations()
-            self.steps += 1
+            timing.t_last = time.perf_counter()
+            timing.newton += self.newton_iterations()
+            timing.steps += 1
             return t
 
     dsim.Integrator = TimedIntegrator
