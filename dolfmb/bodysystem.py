@@ -68,8 +68,9 @@ from petsc4py import PETSc
 from . import chain, forms
 from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
+from .jitcache import nonvanishing
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions, nonvanishing
+from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
 
 #: Complex-step columns of the Jacobian's speeds evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64

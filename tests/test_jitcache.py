@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.machinery
+
 import dolfmb.system  # noqa: F401  (puts the memory in place, as every run does)
 import ffcx.codegeneration.jit as ffcx_jit
 import numpy as np
@@ -22,15 +24,33 @@ def _mass_form(cells: int, density: float):
     return fem.form(rho * u**3 * ufl.sin(u) * ufl.dx)
 
 
-def test_a_module_found_once_comes_from_memory():
-    """Two forms of one signature on two meshes: the second gets the module object the first loaded (FFCx
-    alone loads the extension again: another module object), and each assembles its own value."""
+def _finders_made(monkeypatch) -> list:
+    """Every importlib FileFinder made from now on (FFCx makes one per cached-module lookup)."""
+    made = []
+
+    class CountingFinder(importlib.machinery.FileFinder):
+        def __init__(self, *args, **kwargs):
+            made.append(args[0])
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(importlib.machinery, "FileFinder", CountingFinder)
+    return made
+
+
+def test_a_module_found_once_is_not_looked_for_again(monkeypatch):
+    """Forms of one signature on three meshes: the first may compile or load its module, the later ones
+    take it from memory, without a finder over the cache directory (FFCx alone makes one per form, whose
+    listing of the directory is what cost); each form assembles its own value."""
     assert remember_loaded_modules()
-    first, second = _mass_form(8, 2.0), _mass_form(16, 3.0)  # the first may compile, the second finds it
+    first = _mass_form(8, 2.0)
+    second = _mass_form(16, 3.0)  # found by FFCx once (the first one compiled or loaded it)
+    made = _finders_made(monkeypatch)
     third = _mass_form(4, 1.0)
-    assert second.module is third.module
-    memory = ffcx_jit.get_cached_module._dolfmb_memory
-    assert any(found[1] is third.module for found in memory.values())
+    assert made == []
+    assert third.module is second.module
+    monkeypatch.setattr(ffcx_jit, "get_cached_module", ffcx_jit.get_cached_module.__wrapped__)  # FFCx's own
+    _mass_form(4, 1.0)
+    assert len(made) == 1  # the check can fail: without the memory, a finder again
     x = np.linspace(0.0, 1.0, 20001)
     exact = np.trapezoid(x**6 * np.sin(x**2), x)  # u = x^2 is exact in P2
     for form, density in ((first, 2.0), (second, 3.0), (third, 1.0)):
