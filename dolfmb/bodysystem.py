@@ -66,7 +66,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import chain, forms
-from .bodies import U_X, BodyMesh, NodalAverage, build_body_mesh
+from .bodies import BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .jitcache import nonvanishing
 from .scene import FlexibleBody, RigidBody, Scene
@@ -1427,22 +1427,11 @@ class BodyOutputs:
         self.forms = {name: None if form is None else fem.form((2.0 if name == "dissipation" else 1.0) * form,
                                                                jit_options=RESIDUAL_JIT_OPTIONS)
                       for name, form in system.energy_forms.items()}
-        # centreline R_o + A^T (x + u_x, u_y, u_z) with each body's frame as cellwise data
-        self.frame = fem.Function(_dg0(msh, 12), name="frame")
-        self.centre = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (3,))))
-        lay, nf = system.port, system.bm.n_fields
-        port = system.port_values
-        f, _ = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
-        x = ufl.SpatialCoordinate(msh)[0] - system.section[SECTION.index("origin")]
-        along = x + f[U_X] if nf > U_X else x
-        R = ufl.as_vector([self.frame[k] for k in range(3)])
-        A = ufl.as_matrix([[self.frame[3 + 3 * i + j] for j in range(3)] for i in range(3)])
-        self._centre_expr = fem.Expression(R + ufl.dot(A.T, ufl.as_vector([along, f[0], f[1]])),
-                                           self.centre.function_space.element.interpolation_points)
         self._flex_cells = np.flatnonzero(system.body_of_cell >= 0).astype(np.int32)
-        # section forces and moments (forms.section_resultants), at the same nodes as the centreline
+        # section forces and moments (forms.section_resultants), at the fields' nodes (the centreline's)
         self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
-        _, df = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
+        lay, port = system.port, system.port_values
+        f, df = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
         forces, moments = forms.section_resultants(system._sec(), f, df, system.scene.model.geometric_stiffening)
         self._loads_expr = fem.Expression(ufl.as_vector([*forces, *moments]),
                                           self.loads.function_space.element.interpolation_points)
@@ -1452,15 +1441,20 @@ class BodyOutputs:
                                        for i in range(slot.w.start, slot.w.stop)], dtype=int)
         self._state_id = None
 
-    def _refresh(self):
-        """Sweep at the state (once per state: a record asks for several channels) and set the port
-        data (always: residual evaluations in between overwrite it); the frames of the sweep."""
+    def _sweep(self):
+        """Sweep at the state, once per state (a record asks for several channels): (frames, q, w)."""
         system = self.system
         q, w, _, _ = system._globals()
         key = (q.tobytes(), w.tobytes(), system.prescribed.tobytes())
         if key != self._state_id:
             self._frames, self._state_id = chain.sweep(system.topology, q, w, system.prescribed), key
-        frames = self._frames
+        return self._frames, q, w
+
+    def _refresh(self):
+        """:meth:`_sweep` and the port data of the state (always: residual evaluations in between
+        overwrite it); the frames of the sweep."""
+        system = self.system
+        frames, q, w = self._sweep()
         system._set_port(system.port_values, system._port_rows(frames, q, w))
         system._ports_key = None  # the port rates are not set: not the ports of a state (set_ports)
         return frames, q, w
@@ -1574,14 +1568,15 @@ class BodyOutputs:
         return subtree[:, :3].copy(), subtree[:, 3:].copy(), generalized[self._joint_speeds]
 
     def points(self):
-        """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, C_1, V_o1, omega_1)."""
-        system = self.system
-        frames, q, w = self._refresh()
-        top = system.topology
+        """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, C_1, V_o1, omega_1, the
+        direction cosines A (N, 3, 3) of every body)."""
+        frames, q, _ = self._sweep()
+        top = self.system.topology
         offsets = np.array([chain._tip(top, b, q) if top.tip_select[b] is not None else top.next_hinge[b]
                             for b in range(len(top.parent))])
         ends = frames.R + np.einsum("nji,nj->ni", frames.A, offsets)
-        return frames.R.copy(), ends, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
+        return (frames.R.copy(), ends, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy(),
+                frames.A.copy())
 
     def section_loads(self) -> fem.Function:
         """Section forces (N, Q_y, Q_z) and moments (T, M_y, M_z) at the flexible bodies' nodes (body axes;
@@ -1593,18 +1588,6 @@ class BodyOutputs:
 
     def frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Origins ``R_o`` (N, 3, inertial axes) and direction cosines ``A`` (N, 3, 3) of the body frames."""
-        frames, _, _ = self._refresh()
+        frames, _, _ = self._sweep()
         return frames.R.copy(), frames.A.copy()
-
-    def centreline(self) -> fem.Function:
-        """Inertial positions of the flexible bodies' nodes (a vector Lagrange function)."""
-        system = self.system
-        frames, _, _ = self._refresh()
-        values = self.frame.x.array.reshape(-1, 12)
-        inside = system.body_of_cell >= 0
-        rows = np.hstack([frames.R, frames.A.reshape(-1, 9)])
-        values[inside] = rows[system.body_of_cell[inside]]
-        if self._flex_cells.size:
-            self.centre.interpolate(self._centre_expr, cells0=self._flex_cells)
-        return self.centre
 

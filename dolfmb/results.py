@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from dolfinx import fem
 
 from .bodies import U_X
 from .coupling import slot_names
@@ -228,18 +229,23 @@ class Recorder:
         self._stages: list[tuple] = []  # (t, joint force, moment, torque) of the last stages (stage)
         scene = system.scene
         self.outputs = system.outputs()
-        Vx = self.outputs.centre.function_space
+        # the centreline's nodes: those of the fields' space (the same degree on the same mesh)
+        Vx = fem.functionspace(system.bm.mesh, ("Lagrange", system.bm.degree))
         n_owned = Vx.dofmap.index_map.size_local
         X = Vx.tabulate_dof_coordinates()[:n_owned, 0]
         body_of = np.full(n_owned, -1)
+        along = np.zeros(n_owned)  # x along the body's axis from its root (m)
         for b, x0 in system.bm.offsets.items():
-            body_of[(X >= x0 - 1e-12) & (X <= x0 + scene.bodies[b].length + 1e-12)] = b
+            inside = (X >= x0 - 1e-12) & (X <= x0 + scene.bodies[b].length + 1e-12)
+            body_of[inside], along[inside] = b, X[inside] - x0
         self._n_owned, self._body_of = n_owned, body_of
+        #: per flexible body, its owned nodes (for the tip values in _elastic_fields)
+        self._nodes_of = [(int(b), np.flatnonzero(body_of == b)) for b in np.unique(body_of[body_of >= 0])]
         #: the tip coordinates of the flexible bodies in gq (zeroed for the rigid chain)
         self._tip_q = np.array([i for b, body in enumerate(scene.bodies) if isinstance(body, FlexibleBody)
                                 for i in range(system.layout.get(f"tip{b + 1}").q.start,
                                                system.layout.get(f"tip{b + 1}").q.stop)], dtype=int)
-        gathered = self.comm.gather((X, body_of), root=0)
+        gathered = self.comm.gather((X, body_of, along), root=0)
         #: sub-structuring (dolfmb.segments): the map from the simulated segments to the scene's bodies
         self.segments = getattr(system, "segments", None)
         self.meta["body_names"] = np.array([body.name for body in scene.bodies])
@@ -250,25 +256,32 @@ class Recorder:
         self.meta["joint_names"], self.meta["joint_rate_names"], self.meta["joint_body"] = (
             np.array(n) for n in self._joint_names())
         if self.comm.rank == 0:
-            Xall = np.concatenate([x for x, _ in gathered])
-            Ball = np.concatenate([bb for _, bb in gathered])
-            self._order = np.lexsort((Xall, Ball))
-            body_sorted = Ball[self._order]
+            Xall = np.concatenate([x for x, _, _ in gathered])
+            Ball = np.concatenate([bb for _, bb, _ in gathered])
+            order = np.lexsort((Xall, Ball))
+            body_sorted = Ball[order]
             # rigid bodies: two points each, placed in chain order
-            self._centre_layout = []
-            cb = []
+            flexible, cb, rigid_rows = [], [], []
             for b, body in enumerate(scene.bodies):
                 if isinstance(body, RigidBody):
-                    self._centre_layout.append(("rigid", b))
+                    rigid_rows += [len(cb), len(cb) + 1]
                     cb += [b, b]
                 else:
-                    self._centre_layout.append(("flex", b))
+                    flexible.append(b)
                     cb += [b] * int(np.sum(body_sorted == b))
             self.meta["centreline_body"] = np.array(cb)
             if self.segments is not None:
                 self.meta["centreline_segment"] = self.meta["centreline_body"]
                 self.meta["centreline_body"] = self.segments.body_of_segment()[np.array(cb, dtype=int)]
-            self._body_sorted = body_sorted
+            # the centreline's rows: a rigid body's origin and far end; a flexible body's nodes (their places
+            # among the gathered nodes, in order of x), body and x from its root
+            self._rigid_rows = np.array(rigid_rows, dtype=int).reshape(-1, 2)
+            self._rigid_body = np.array(cb, dtype=int)[self._rigid_rows[:, 0]]
+            self._flex_rows = np.setdiff1d(np.arange(len(cb)), self._rigid_rows)
+            self._flex_body = np.array(cb, dtype=int)[self._flex_rows]
+            self._flex_source = np.concatenate([order[body_sorted == b] for b in flexible]
+                                               + [np.zeros(0, dtype=int)])
+            self._flex_along = np.concatenate([x for _, _, x in gathered])[self._flex_source]
 
     def _joint_names(self) -> tuple[list[str], list[str], list[str]]:
         """Names of the hinge coordinates and of the hinge speeds, and the body each coordinate turns
@@ -350,29 +363,26 @@ class Recorder:
         system, scene = self.system, self.system.scene
         u, lay = system.u, system.layout
         out = self.outputs
-        rigid_centre, rigid_gvals = self._rigid_chain()  # first: what follows evaluates the restored state
+        rigid_gvals = self._rigid_chain()  # first: what follows evaluates the restored state
         kinetic, strain, potential = out.energies()
         momenta = out.momenta()
         gvals = out.points()
         segment_frames = out.frames() if self.segments is not None else None  # every rank: the sweep
-        owned = out.centreline().x.array.reshape(-1, 3)[: self._n_owned]
-        centre_parts = self.comm.gather(owned, root=0)
         loads_parts = self.comm.gather(out.section_loads().x.array.reshape(-1, 6)[: self._n_owned], root=0)
         fields_parts = self.comm.gather(self._elastic_fields(), root=0)
         gvals_all = self.comm.gather(gvals, root=0)
-        rigid_parts = self.comm.gather(rigid_centre, root=0)
         rigid_gvals_all = self.comm.gather(rigid_gvals, root=0)
         joint_loads = self._joint_loads(t) if scene.solver.joint_loads else None  # last: it may set the rates
         if self.comm.rank != 0:
             if self.path is not None:
                 self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
             return
-        origins, ends, A1, V1, W1 = next(v for v in gvals_all if v is not None)
-        rigid_origins, rigid_ends = next(v for v in rigid_gvals_all if v is not None)
-        pts = self._along(np.concatenate(centre_parts), lambda b: np.array([origins[b], ends[b]]))
-        loads = self._along(np.concatenate(loads_parts), lambda b: np.zeros((2, 6)))  # no sections
-        fields = self._along(np.concatenate(fields_parts), lambda b: np.zeros((2, 6)))
-        rigid = self._along(np.concatenate(rigid_parts), lambda b: np.array([rigid_origins[b], rigid_ends[b]]))
+        origins, ends, A1, V1, W1, A = next(v for v in gvals_all if v is not None)
+        rigid_origins, rigid_ends, rigid_A = next(v for v in rigid_gvals_all if v is not None)
+        loads = self._along(np.concatenate(loads_parts))  # no sections in rigid bodies
+        fields = self._along(np.concatenate(fields_parts))
+        pts = self._centreline(origins, ends, A, fields[self._flex_rows, :3])
+        rigid = self._centreline(rigid_origins, rigid_ends, rigid_A, None)
         N = len(scene.bodies)
         tip_u, tip_psi = np.zeros((N, 3)), np.zeros((N, 3))
         for b, body in enumerate(scene.bodies):
@@ -422,12 +432,26 @@ class Recorder:
         weight = (t - t2) / (t2 - t1)
         return tuple(b + (1.0 + weight) * (a - b) for a, b in zip(last, before))
 
-    def _along(self, gathered: np.ndarray, rigid_rows) -> np.ndarray:
+    def _along(self, gathered: np.ndarray) -> np.ndarray:
         """Rows of the centreline channels from the gathered owned node values (rank 0): each flexible
-        body's nodes in order of x, ``rigid_rows(b)`` (2 rows) for a rigid body."""
-        values = gathered[self._order]
-        return np.concatenate([rigid_rows(b) if kind == "rigid" else values[self._body_sorted == b]
-                               for kind, b in self._centre_layout])
+        body's nodes in order of x, zero in a rigid body's two rows."""
+        out = np.zeros((self._flex_rows.size + self._rigid_rows.size,) + gathered.shape[1:])
+        out[self._flex_rows] = gathered[self._flex_source]
+        return out
+
+    def _centreline(self, origins: np.ndarray, ends: np.ndarray, A: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+        """The centreline rows (rank 0): a flexible body's nodes at ``R_o + A^T (x + u_x, u_y, u_z)`` (x from
+        its root; ``u`` (nodes, 3) body axes, None: zero), a rigid body's origin and far end; ``origins``,
+        ``ends`` (N, 3) and ``A`` (N, 3, 3) of the bodies' frames."""
+        pts = np.empty((self._flex_rows.size + self._rigid_rows.size, 3))
+        pts[self._rigid_rows[:, 0]], pts[self._rigid_rows[:, 1]] = origins[self._rigid_body], ends[self._rigid_body]
+        b = self._flex_body
+        local = np.zeros((b.size, 3))
+        local[:, 0] = self._flex_along
+        if u is not None:
+            local += u
+        pts[self._flex_rows] = origins[b] + np.einsum("nji,nj->ni", A[b], local)
+        return pts
 
     def _tip_values(self, b: int) -> np.ndarray:
         """The tip values of flexible body ``b`` in the field order of :mod:`dolfmb.bodies` (U_X + 1 entries,
@@ -445,25 +469,24 @@ class Recorder:
         interior = self.system.u.fq.x.array.reshape(-1, nf)[: self._n_owned]
         phi = self.system.bm.tip_basis.x.array[: self._n_owned]
         tips = np.zeros((self._n_owned, U_X + 1))
-        for b in np.unique(self._body_of[self._body_of >= 0]):
-            tips[self._body_of == b] = self._tip_values(int(b))
+        for b, nodes in self._nodes_of:
+            tips[nodes] = self._tip_values(b)
         f = np.zeros((self._n_owned, U_X + 1))
         f[:, :nf] = interior
         f += phi[:, None] * tips
         return np.column_stack([f[:, U_X], f[:, :U_X]])
 
     def _rigid_chain(self):
-        """The owned centreline nodes and the bodies' origins and far ends (or None) of the rigid chain: the
-        state with every elastic coordinate (interior fields, tip values) set to zero, the hinge and base
-        coordinates kept; the state is restored before this returns."""
+        """The bodies' origins, far ends and direction cosines (or None on a rank without them) of the rigid
+        chain: the state with every elastic coordinate (interior fields, tip values) set to zero, the hinge
+        and base coordinates kept; the state is restored before this returns."""
         fq, gq = self.system.u.fq.x.array, self.system.u.gq.x.array
         saved_fq, saved_tips = fq.copy(), gq[self._tip_q].copy()
         try:
             fq[:] = 0.0
             gq[self._tip_q] = 0.0
-            centre = self.outputs.centreline().x.array.reshape(-1, 3)[: self._n_owned].copy()
             points = self.outputs.points()
-            return centre, None if points is None else (points[0].copy(), points[1].copy())
+            return None if points is None else (points[0].copy(), points[1].copy(), points[5].copy())
         finally:
             fq[:] = saved_fq
             gq[self._tip_q] = saved_tips

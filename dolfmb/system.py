@@ -46,7 +46,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import forms
-from .bodies import ROOT, U_X, BodyMesh, NodalAverage, build_body_mesh, end_dofs
+from .bodies import ROOT, BodyMesh, NodalAverage, build_body_mesh, end_dofs
 from .chain import exact_frames_matter
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
 from .jitcache import nonvanishing, remember_loaded_modules
@@ -558,27 +558,21 @@ class WholeChainOutputs:
         points = [fr.R_o for fr in frames]
         points += [fr.R_o + ufl.dot(fr.A.T, tip_offset(body, system.globals, b))
                    for b, (fr, body) in enumerate(zip(frames, scene.bodies))]
-        A1 = frames[0].A
         items = [p[k] for p in points for k in range(3)]
-        items += [A1[i, j] for i in range(3) for j in range(3)]
+        items += [fr.A[i, j] for fr in frames for i in range(3) for j in range(3)]
         items += [frames[0].V_o[k] for k in range(3)] + [frames[0].Omega_r[k] for k in range(3)]
         self._n_points = len(points)
         self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]))
         n_local = msh.topology.index_map(1).size_local
         self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
-        # centreline of the flexible bodies: R_oi + A_i^T (r + u(x))
-        # and the section forces and moments (forms.section_resultants) at the same nodes
-        self.centre = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (3,))))
+        # the section forces and moments (forms.section_resultants) at the fields' nodes (the centreline's)
         self.loads = fem.Function(fem.functionspace(msh, ("Lagrange", system.bm.degree, (6,))))
-        self.centre_exprs, self.loads_exprs = [], []
-        nodes = self.centre.function_space.element.interpolation_points  # the same for both spaces
+        self.loads_exprs = []
+        nodes = self.loads.function_space.element.interpolation_points
         g = system.globals
         for b, body in enumerate(scene.bodies):
             if not isinstance(body, RigidBody):
                 f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
-                along = system.axial(b) + f[U_X] if len(f) > U_X else system.axial(b)
-                pos = frames[b].R_o + ufl.dot(frames[b].A.T, ufl.as_vector([along, f[0], f[1]]))
-                self.centre_exprs.append((fem.Expression(pos, nodes), system.bm.cells[b]))
                 sec = system.constant_section(forms.section(body, scene.model))
                 forces, moments = forms.section_resultants(sec, f, df, scene.model.geometric_stiffening)
                 self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes),
@@ -604,19 +598,16 @@ class WholeChainOutputs:
         return np.array([self._scalar(f) for f in self.momentum_forms])
 
     def points(self):
-        """(origins (N, 3), far ends (N, 3), C_1, V_o1, omega_1), or None on a rank without cells."""
+        """(origins (N, 3), far ends (N, 3), C_1, V_o1, omega_1, the direction cosines A (N, 3, 3) of every
+        body), or None on a rank without cells."""
         if not len(self._eval_cells):
             return None
         values = self.global_expr.eval(self.system.bm.mesh, self._eval_cells).ravel()
         n = self._n_points
         points = values[:3 * n].reshape(n, 3)
-        return (points[:n // 2], points[n // 2:], values[3 * n:3 * n + 9].reshape(3, 3),
-                values[3 * n + 9:3 * n + 12], values[3 * n + 12:3 * n + 15])
-
-    def centreline(self) -> fem.Function:
-        for expr, cells in self.centre_exprs:
-            self.centre.interpolate(expr, cells0=cells)
-        return self.centre
+        A = values[3 * n:3 * n + 9 * (n // 2)].reshape(n // 2, 3, 3)
+        rest = values[3 * n + 9 * (n // 2):]
+        return points[:n // 2], points[n // 2:], A[0].copy(), rest[:3], rest[3:6], A
 
     def section_loads(self) -> fem.Function:
         """Section forces and moments at the flexible bodies' nodes (see BodyOutputs.section_loads)."""
