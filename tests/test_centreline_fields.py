@@ -7,7 +7,8 @@ FE fields' nodal values) and ``centreline_rigid`` (the chain with every elastic 
   the straight beam (x, 0, 0). Both systems (paper frames: whole chain, exact frames: body-local).
 * A moving two-link arm: the rows of each body's tip are ``tip_u`` / ``tip_psi`` exactly; body 1's frame
   does not depend on the elastic coordinates, so ``centreline - centreline_rigid`` = C1^T ``centreline_u``
-  there; the rigid chain keeps every body straight and of its length and joined at the hinge; and the
+  there; the rigid chain keeps every body straight and of its length and joined at the hinge, pointing
+  where the hinge angles alone say (the centreline is R_o + A^T (x + u_x, u_y, u_z) in numpy); and the
   recording (which sets the elastic state to zero for the rigid chain and restores it) leaves the motion
   bit for bit as it is: a run recording every step and one recording every third agree exactly.
 """
@@ -80,6 +81,16 @@ def test_moving_arm_fields_and_rigid_chain(arm_runs):
         assert np.abs(rigid - (rigid[:, :1] + s[None, :, None] * chord[:, None, :])).max() < 1e-12
     i0, i1 = np.flatnonzero(body == 0), np.flatnonzero(body == 1)
     assert np.abs(r["centreline_rigid"][:, i0[-1]] - r["centreline_rigid"][:, i1[0]]).max() < 1e-15
+    # the rigid chain's directions from the hinge angles alone: the base turns body 1 by theta about z,
+    # the hinge body 2 by phi about body 1's y (right-handed: x goes to (cos phi, 0, -sin phi))
+    theta, phi = r["joint_angles"][:, 0], r["joint_angles"][:, 1]
+    # the base turns by 0.03 rad in 0.09 s (a transposed A would miss by 2 sin theta), the hinge stays near 0.3
+    assert np.abs(theta).max() > 0.02 and np.abs(phi).min() > 0.2
+    directions = {0: np.column_stack([np.cos(theta), np.sin(theta), 0.0 * theta]),
+                  1: np.column_stack([np.cos(theta) * np.cos(phi), np.sin(theta) * np.cos(phi), -np.sin(phi)])}
+    for b, idx in ((0, i0), (1, i1)):
+        chord = r["centreline_rigid"][:, idx[-1]] - r["centreline_rigid"][:, idx[0]]
+        assert np.abs(chord / [1.0, 0.7][b] - directions[b]).max() < 1e-12, b
     elastic = r["centreline"][:, i0] - r["centreline_rigid"][:, i0]
     assert np.abs(elastic).max() > 1e-2  # it bends
     assert np.abs(elastic - np.einsum("tji,tpj->tpi", r["C1"], r["centreline_u"][:, i0])).max() < 1e-15
