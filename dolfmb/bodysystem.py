@@ -1479,10 +1479,20 @@ class BodyOutputs:
         potential += 0.5 * float(stiffness @ (q[index] - neutral) ** 2)
         return kinetic, self._scalar("strain"), potential
 
+    def _speeds(self, needs_frames: bool) -> tuple[chain.Frames | None, np.ndarray]:
+        """(frames, w) of the state: the sweep and its port data (:meth:`_refresh`) only if
+        ``needs_frames`` (a body form or a base load), else (None, the speeds): without distributed loads,
+        actuators, structural damping and base loads the work and dissipation that a run accumulates
+        after every step (:meth:`dolfmb.results.Recorder.accumulate_work`) need no sweep."""
+        if needs_frames:
+            frames, _, w = self._refresh()
+            return frames, w
+        return None, self.system._globals()[1]
+
     def power(self) -> float:
         """Power of the applied loads (W): distributed loads and actuators, hinge torques, base loads."""
         system = self.system
-        frames, _, w = self._refresh()
+        frames, w = self._speeds(self.forms["power"] is not None or system.base_load is not None)
         out = self._scalar("power") + float(system._torques @ w[system._torque_rows])
         if system.base_load is not None:
             out += float(system.base_load @ frames.s[0])
@@ -1491,7 +1501,7 @@ class BodyOutputs:
     def dissipation_rate(self) -> float:
         """2 R: the power taken by structural damping and hinge dampers (W)."""
         system = self.system
-        _, _, w = self._refresh()
+        _, w = self._speeds(self.forms["dissipation"] is not None)
         index, damping = system._dampers
         return self._scalar("dissipation") + float(damping @ w[index] ** 2)
 
