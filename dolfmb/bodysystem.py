@@ -1578,15 +1578,14 @@ class BodyOutputs:
         return subtree[:, :3].copy(), subtree[:, 3:].copy(), generalized[self._joint_speeds]
 
     def points(self):
-        """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, C_1, V_o1, omega_1, the
-        direction cosines A (N, 3, 3) of every body)."""
+        """(origins (N, 3), far ends (N, 3): tips, or next hinges of rigid bodies, the direction cosines A
+        (N, 3, 3) of every body (C_1 = A[0]), V_o1, omega_1)."""
         frames, q, _ = self._sweep()
         top = self.system.topology
         offsets = np.array([chain._tip(top, b, q) if top.tip_select[b] is not None else top.next_hinge[b]
                             for b in range(len(top.parent))])
         ends = frames.R + np.einsum("nji,nj->ni", frames.A, offsets)
-        return (frames.R.copy(), ends, frames.A[0].copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy(),
-                frames.A.copy())
+        return frames.R.copy(), ends, frames.A.copy(), frames.s[0, :3].copy(), frames.s[0, 3:].copy()
 
     def section_loads(self) -> fem.Function:
         """Section forces (N, Q_y, Q_z) and moments (T, M_y, M_z) at the flexible bodies' nodes (body axes;

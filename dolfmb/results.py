@@ -48,7 +48,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from dolfinx import fem
 
 from .bodies import U_X
 from .coupling import slot_names
@@ -229,23 +228,21 @@ class Recorder:
         self._stages: list[tuple] = []  # (t, joint force, moment, torque) of the last stages (stage)
         scene = system.scene
         self.outputs = system.outputs()
-        # the centreline's nodes: those of the fields' space (the same degree on the same mesh)
-        Vx = fem.functionspace(system.bm.mesh, ("Lagrange", system.bm.degree))
+        # the centreline's nodes: those of the fields (the scalar space of their tip basis)
+        Vx = system.bm.tip_basis.function_space
         n_owned = Vx.dofmap.index_map.size_local
         X = Vx.tabulate_dof_coordinates()[:n_owned, 0]
         body_of = np.full(n_owned, -1)
-        along = np.zeros(n_owned)  # x along the body's axis from its root (m)
         for b, x0 in system.bm.offsets.items():
-            inside = (X >= x0 - 1e-12) & (X <= x0 + scene.bodies[b].length + 1e-12)
-            body_of[inside], along[inside] = b, X[inside] - x0
-        self._n_owned, self._body_of = n_owned, body_of
+            body_of[(X >= x0 - 1e-12) & (X <= x0 + scene.bodies[b].length + 1e-12)] = b
+        self._n_owned = n_owned
         #: per flexible body, its owned nodes (for the tip values in _elastic_fields)
         self._nodes_of = [(int(b), np.flatnonzero(body_of == b)) for b in np.unique(body_of[body_of >= 0])]
         #: the tip coordinates of the flexible bodies in gq (zeroed for the rigid chain)
         self._tip_q = np.array([i for b, body in enumerate(scene.bodies) if isinstance(body, FlexibleBody)
                                 for i in range(system.layout.get(f"tip{b + 1}").q.start,
                                                system.layout.get(f"tip{b + 1}").q.stop)], dtype=int)
-        gathered = self.comm.gather((X, body_of, along), root=0)
+        gathered = self.comm.gather((X, body_of), root=0)
         #: sub-structuring (dolfmb.segments): the map from the simulated segments to the scene's bodies
         self.segments = getattr(system, "segments", None)
         self.meta["body_names"] = np.array([body.name for body in scene.bodies])
@@ -256,8 +253,8 @@ class Recorder:
         self.meta["joint_names"], self.meta["joint_rate_names"], self.meta["joint_body"] = (
             np.array(n) for n in self._joint_names())
         if self.comm.rank == 0:
-            Xall = np.concatenate([x for x, _, _ in gathered])
-            Ball = np.concatenate([bb for _, bb, _ in gathered])
+            Xall = np.concatenate([x for x, _ in gathered])
+            Ball = np.concatenate([bb for _, bb in gathered])
             order = np.lexsort((Xall, Ball))
             body_sorted = Ball[order]
             # rigid bodies: two points each, placed in chain order
@@ -281,7 +278,7 @@ class Recorder:
             self._flex_body = np.array(cb, dtype=int)[self._flex_rows]
             self._flex_source = np.concatenate([order[body_sorted == b] for b in flexible]
                                                + [np.zeros(0, dtype=int)])
-            self._flex_along = np.concatenate([x for _, _, x in gathered])[self._flex_source]
+            self._flex_along = Xall[self._flex_source] - np.array([system.bm.offsets[b] for b in self._flex_body])
 
     def _joint_names(self) -> tuple[list[str], list[str], list[str]]:
         """Names of the hinge coordinates and of the hinge speeds, and the body each coordinate turns
@@ -377,7 +374,7 @@ class Recorder:
             if self.path is not None:
                 self.flush(write=False)  # learn the outcome of rank 0's write, if it made one
             return
-        origins, ends, A1, V1, W1, A = next(v for v in gvals_all if v is not None)
+        origins, ends, A, V1, W1 = next(v for v in gvals_all if v is not None)
         rigid_origins, rigid_ends, rigid_A = next(v for v in rigid_gvals_all if v is not None)
         loads = self._along(np.concatenate(loads_parts))  # no sections in rigid bodies
         fields = self._along(np.concatenate(fields_parts))
@@ -398,7 +395,7 @@ class Recorder:
         channels = {
             "t": t, "tip_u": tip_u, "tip_psi": tip_psi, "tip_position": ends,
             "joint_angles": np.array(angles), "joint_rates": np.array(rates),
-            "base_position": origins[0], "base_velocity": V1, "base_angular_velocity": W1, "C1": A1,
+            "base_position": origins[0], "base_velocity": V1, "base_angular_velocity": W1, "C1": A[0],
             "kinetic": kinetic, "strain": strain, "potential": potential, "work": self.work,
             "dissipated": self.dissipated,
             "linear_momentum": momenta[:3], "angular_momentum": momenta[3:],
@@ -486,7 +483,7 @@ class Recorder:
             fq[:] = 0.0
             gq[self._tip_q] = 0.0
             points = self.outputs.points()
-            return None if points is None else (points[0].copy(), points[1].copy(), points[5].copy())
+            return None if points is None else (points[0].copy(), points[1].copy(), points[2].copy())
         finally:
             fq[:] = saved_fq
             gq[self._tip_q] = saved_tips

@@ -598,8 +598,8 @@ class WholeChainOutputs:
         return np.array([self._scalar(f) for f in self.momentum_forms])
 
     def points(self):
-        """(origins (N, 3), far ends (N, 3), C_1, V_o1, omega_1, the direction cosines A (N, 3, 3) of every
-        body), or None on a rank without cells."""
+        """(origins (N, 3), far ends (N, 3), the direction cosines A (N, 3, 3) of every body (C_1 = A[0]),
+        V_o1, omega_1), or None on a rank without cells."""
         if not len(self._eval_cells):
             return None
         values = self.global_expr.eval(self.system.bm.mesh, self._eval_cells).ravel()
@@ -607,7 +607,7 @@ class WholeChainOutputs:
         points = values[:3 * n].reshape(n, 3)
         A = values[3 * n:3 * n + 9 * (n // 2)].reshape(n // 2, 3, 3)
         rest = values[3 * n + 9 * (n // 2):]
-        return points[:n // 2], points[n // 2:], A[0].copy(), rest[:3], rest[3:6], A
+        return points[:n // 2], points[n // 2:], A, rest[:3], rest[3:6]
 
     def section_loads(self) -> fem.Function:
         """Section forces and moments at the flexible bodies' nodes (see BodyOutputs.section_loads)."""
