@@ -1374,12 +1374,26 @@ class _Entry:
         self.array[self.index] = value
 
 
+def _quaternion_rate_table() -> np.ndarray:
+    """``W`` (12, 4) with ``1/2 q (x) (0, omega) = (q omega^T).flat @ W`` (entries 0, +-1/2: exact)."""
+    W = np.zeros((4, 3, 4))
+    for c in range(3):
+        e = np.eye(3)[c]
+        W[0, c, 1:] = 0.5 * e  # q0 omega / 2
+        for b in range(3):  # (qv x omega) / 2 and -(qv . omega) / 2
+            W[b + 1, c, 1:] = 0.5 * np.cross(np.eye(3)[b], e)
+            W[b + 1, c, 0] = -0.5 * (b == c)
+    return W.reshape(12, 4)
+
+
+_QUATERNION_RATE = _quaternion_rate_table()
+
+
 def _quaternion_rate(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """``dq/dt = 1/2 q (x) (0, omega)``, omega in body axes (:func:`dolfmb.rotations.quaternion_rate`);
-    q (..., 4), omega (..., 3)."""
-    q0, qv = q[..., :1], q[..., 1:]
-    return np.concatenate([-0.5 * np.sum(qv * omega, axis=-1, keepdims=True),
-                           0.5 * (q0 * omega + chain.cross(qv, omega))], axis=-1)
+    q (..., 4), omega (..., 3): bilinear, one product of ``q omega^T`` with a constant table."""
+    batch = np.broadcast_shapes(q.shape[:-1], omega.shape[:-1])
+    return (q[..., :, None] * omega[..., None, :]).reshape(batch + (12,)) @ _QUATERNION_RATE
 
 
 def _constant_value(expr) -> float:

@@ -146,22 +146,34 @@ def revolute_dcm(angle, K: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.nd
     return c * I3 - s * K + (1 - c) * P, -s * I3 - c * K + s * P
 
 
+def _quaternion_coefficients() -> np.ndarray:
+    """``Q`` (4, 4, 3, 3), symmetric in its first two axes, with ``C(q) = sum_ab q_a q_b Q_ab`` for
+    ``C = R(q)^T = (q0^2 - qv.qv) I + 2 qv qv^T - 2 q0 skew(qv)``: entries 0, +-1, +-2 (exact)."""
+    Q = np.zeros((4, 4, 3, 3))
+    Q[0, 0] = I3
+    for k in range(1, 4):
+        e = I3[k - 1]
+        Q[0, k] = Q[k, 0] = -skew(e)
+        for m in range(1, 4):
+            Q[k, m] = np.outer(e, I3[m - 1]) + np.outer(I3[m - 1], e)
+        Q[k, k] -= I3
+    return Q
+
+
+_QUATERNION = _quaternion_coefficients()
+_QUATERNION_QUADRATIC = _QUATERNION.reshape(16, 9)  # C = (q q^T) . Q, row-major
+_QUATERNION_GRADIENT = 2 * np.moveaxis(_QUATERNION, 0, -1).reshape(4, 36)  # [b, (i, j, c)] = 2 Q_cb,ij
+
+
 def quaternion_dcm(q: np.ndarray, derivative: bool = True):
     """``C = R(q)^T`` of Euler parameters ``q`` (..., 4) (not normalised, as in the UFL) and ``dC/dq``
-    (..., 3, 3, 4); with ``derivative=False`` only C."""
-    q0, qv = q[..., 0], q[..., 1:]
-    if q.ndim == 1:
-        R = (q0 * q0 - qv @ qv) * I3 + 2 * np.outer(qv, qv) + 2 * q0 * skew(qv)
-    else:
-        R = _scale(q0 * q0 - np.sum(qv * qv, axis=-1)) * I3 + 2 * outer(qv, qv) + 2 * _scale(q0) * hat(qv)
+    (..., 3, 3, 4); with ``derivative=False`` only C. ``C`` is quadratic in ``q``: ``dC/dq_c =
+    2 sum_b Q_cb q_b`` is one product with a constant table and ``C = dC/dq q / 2`` (Euler's theorem)."""
+    batch = q.shape[:-1]
     if not derivative:
-        return tr(R)
-    dR = np.empty(q.shape[:-1] + (3, 3, 4), dtype=np.result_type(q, float))
-    dR[..., 0] = 2 * _scale(q0) * I3 + 2 * hat(qv)
-    for k in range(3):
-        e = I3[k]
-        dR[..., k + 1] = -2 * _scale(qv[..., k]) * I3 + 2 * (outer(e, qv) + outer(qv, e)) + 2 * _scale(q0) * _SKEW_E[k]
-    return tr(R), np.swapaxes(dR, -3, -2)
+        return ((q[..., :, None] * q[..., None, :]).reshape(batch + (16,)) @ _QUATERNION_QUADRATIC).reshape(batch + (3, 3))
+    dC = (q @ _QUATERNION_GRADIENT).reshape(batch + (3, 3, 4))
+    return 0.5 * (dC @ q[..., None, :, None])[..., 0], dC
 
 
 _SKEW_E = [skew(e) for e in I3]

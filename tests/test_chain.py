@@ -292,3 +292,32 @@ def test_move_axis_is_numpys_moveaxis():
                 got = _move_axis(x, source, destination)
                 assert got.shape == expected.shape and np.array_equal(got, expected), (shape, source, destination)
                 assert np.shares_memory(got, x)
+
+
+def test_quaternion_dcm_is_the_transposed_rodrigues_rotation_and_its_complex_step_derivative():
+    """chain.quaternion_dcm (a product with a constant table) against the rotation by angle theta about
+    the unit axis a, R = cos I + sin skew(a) + (1 - cos) a a^T, of q = lam (cos theta/2, sin theta/2 a):
+    C = lam^2 R^T (the parameters are not normalised); dC/dq against complex-step derivatives of C
+    (exact: C is a polynomial); batches of any shape and complex states alike. Tolerances: round-off of
+    entries of size ~lam^2 <= 4 (1e-14)."""
+    from dolfmb.chain import quaternion_dcm, skew
+
+    rng = np.random.default_rng(11)
+    for batch in [(), (5,), (2, 3)]:
+        axis = rng.standard_normal(batch + (3,))
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+        theta, lam = rng.uniform(-np.pi, np.pi, batch), rng.uniform(0.5, 2.0, batch)
+        q = lam[..., None] * np.concatenate([np.cos(theta / 2)[..., None], np.sin(theta / 2)[..., None] * axis], -1)
+        C, dC = quaternion_dcm(q)
+        assert C.shape == batch + (3, 3) and dC.shape == batch + (3, 3, 4)
+        for index in np.ndindex(*batch):
+            a, t = axis[index], theta[index]
+            R = np.cos(t) * np.eye(3) + np.sin(t) * skew(a) + (1 - np.cos(t)) * np.outer(a, a)
+            assert np.abs(C[index] - lam[index] ** 2 * R.T).max() < 1e-14
+        assert np.abs(quaternion_dcm(q, derivative=False) - C).max() < 1e-14
+        h = 1e-30
+        for c in range(4):
+            step = q + 1j * h * np.eye(4)[c]
+            assert np.abs(quaternion_dcm(step, derivative=False).imag / h - dC[..., c]).max() < 1e-14
+            Cc, dCc = quaternion_dcm(step)  # complex states: the same values, and derivatives of derivatives
+            assert np.abs(Cc.real - C).max() < 1e-14 and np.abs(dCc.real - dC).max() < 1e-14
