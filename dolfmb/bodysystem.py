@@ -1392,7 +1392,7 @@ _QUATERNION_RATE = _quaternion_rate_table()
 def _quaternion_rate(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """``dq/dt = 1/2 q (x) (0, omega)``, omega in body axes (:func:`dolfmb.rotations.quaternion_rate`);
     q (..., 4), omega (..., 3): bilinear, one product of ``q omega^T`` with a constant table."""
-    batch = np.broadcast_shapes(q.shape[:-1], omega.shape[:-1])
+    batch = chain.batch_shape(q.shape[:-1], omega.shape[:-1])
     return (q[..., :, None] * omega[..., None, :]).reshape(batch + (12,)) @ _QUATERNION_RATE
 
 
