@@ -68,7 +68,7 @@ from petsc4py import PETSc
 from . import chain, forms
 from .bodies import BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
-from .jitcache import nonvanishing
+from .jitcache import compiled_derivative, expression
 from .scene import FlexibleBody, RigidBody, Scene
 from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
 
@@ -324,7 +324,6 @@ class BodySystem:
         t_fq = ufl.TestFunction(self.spaces[0])
         t_fw = ufl.TestFunction(self.spaces[1])
         t_fw_vec = ufl.as_vector([t_fw[k] for k in range(nf)])
-        zeta = ufl.TestFunction(self.port_space)
         T, V, potential, dissipation = self._energies(fq, fw, port)
         L = T - V if potential is None else T - V - potential
         forcing = None if dissipation is None else -dissipation
@@ -333,39 +332,45 @@ class BodySystem:
                              "power": loads}  # of the flexible bodies, for the results (BodyOutputs)
         forcing = loads if forcing is None else (forcing if loads is None else forcing + loads)
 
+        # d/dt of the momenta dT/d(fw), dT/d(port): midpoint's exact step difference between the ends
+        # y -+ dt/2 ydot, where T is taken and then differentiated (the same form as the derivative's
+        # own ends, without UFL expanding derivatives to replace in them), or alpha's directional derivative
+        half = 0.5 * self.dt
+        ends = {key: (ufl.replace(T, {fq: fq + sign * half * fq_rate, fw: fw + sign * half * fw_rate, port: function}),
+                      function) for key, sign, function in (("plus", 1, self.port_plus), ("minus", -1, self.port_minus))
+                if self.conservative}
+
         def rate(form):
-            if self.conservative:
-                half = 0.5 * self.dt
-                plus = {fq: fq + half * fq_rate, fw: fw + half * fw_rate, port: self.port_plus}
-                minus = {fq: fq - half * fq_rate, fw: fw - half * fw_rate, port: self.port_minus}
-                return self.inv_dt * (ufl.replace(form, plus) - ufl.replace(form, minus))
             return (ufl.derivative(form, fq, fq_rate) + ufl.derivative(form, fw, fw_rate)
                     + ufl.derivative(form, port, self.port_rate))
 
         field_kinematics = ufl.inner(t_fq, fq_rate - fw) * ufl.dx(domain=self.bm.mesh)
-        field_dynamics = rate(ufl.derivative(T, fw, t_fw)) - ufl.derivative(L, fq, t_fw_vec)
+        if self.conservative:
+            field_momentum_rate = self.inv_dt * (ufl.derivative(ends["plus"][0], fw, t_fw)
+                                                 - ufl.derivative(ends["minus"][0], fw, t_fw))
+        else:
+            field_momentum_rate = rate(ufl.derivative(T, fw, t_fw))
+        field_dynamics = field_momentum_rate - ufl.derivative(L, fq, t_fw_vec)
         if forcing is not None:
             field_dynamics -= ufl.derivative(forcing, fw, t_fw)
-        # the port resultants (dL/dport, the forcing, dT/dport and its rate or its values at the ends
-        # y +- dt/2 ydot) in one form over a stacked DG0 test space: one assembly per residual
-        half = 0.5 * self.dt
-        momentum = ufl.derivative(T, port, zeta)
-        pieces = {"lagrangian": ufl.derivative(L, port, zeta)}
-        if forcing is not None:
-            pieces["forcing"] = ufl.derivative(forcing, port, zeta)
-        pieces["momentum"] = momentum
-        if self.conservative:
-            for key, sign, function in (("momentum_plus", 1, self.port_plus), ("momentum_minus", -1, self.port_minus)):
-                pieces[key] = ufl.replace(momentum, {fq: fq + sign * half * fq_rate, fw: fw + sign * half * fw_rate,
-                                                     port: function})
-        else:
-            pieces["momentum_rate"] = rate(momentum)
-        self.resultant_names = list(pieces)
+        # the port resultants (dL/dport, the forcing, dT/dport and its rate or its values at the ends)
+        # in one form over a stacked DG0 test space: one assembly per residual. Each is a derivative in
+        # the direction of its slice of the stacked test function, taken there directly: replacing a
+        # test function afterwards would make UFL expand the derivatives at build time
+        self.resultant_names = ["lagrangian", *(["forcing"] if forcing is not None else []), "momentum",
+                                *(["momentum_plus", "momentum_minus"] if self.conservative else ["momentum_rate"])]
         P = self.port.size
-        self.resultant_space = _dg0(self.bm.mesh, len(pieces) * P)
+        self.resultant_space = _dg0(self.bm.mesh, len(self.resultant_names) * P)
         test = ufl.TestFunction(self.resultant_space)
-        resultants = sum(ufl.replace(form, {zeta: ufl.as_vector([test[k * P + i] for i in range(P)])})
-                         for k, form in enumerate(pieces.values()))
+        slices = {name: ufl.as_vector([test[k * P + i] for i in range(P)]) for k, name in enumerate(self.resultant_names)}
+        resultants = ufl.derivative(L, port, slices["lagrangian"]) + ufl.derivative(T, port, slices["momentum"])
+        if forcing is not None:
+            resultants += ufl.derivative(forcing, port, slices["forcing"])
+        if self.conservative:
+            for key, (energy, function) in ends.items():
+                resultants += ufl.derivative(energy, function, slices[f"momentum_{key}"])
+        else:
+            resultants += rate(ufl.derivative(T, port, slices["momentum_rate"]))
         self.ufl_forms = {"field_kinematics": field_kinematics, "field_dynamics": field_dynamics,
                           "resultants": resultants}
         self.forms = {name: fem.form(form, jit_options=RESIDUAL_JIT_OPTIONS) for name, form in self.ufl_forms.items()}
@@ -862,30 +867,40 @@ class BodySystem:
             return {"port": self.port_values, "port_plus": self.port_plus, "port_minus": self.port_minus}
         return {"port": self.port_values, "port_rate": self.port_rate}
 
+    def jacobian_block(self, row: str, column: str) -> ufl.Form:
+        """The Jacobian block of residual form ``row`` (``field_kinematics``, ``field_dynamics`` or
+        ``resultants``) by ``column``: a field (``fq``, ``fw``: dF/dU + shift dF/d(dU/dt)), or ``ports``,
+        all port data at once (a stacked DG0 trial function: one matrix per row block). Derivatives not
+        expanded; it may vanish identically. A run compiles each once per layout in a process
+        (:func:`dolfmb.jitcache.compiled_derivative`) and leaves out the blocks that vanish."""
+        form = self.ufl_forms[row]
+        trial = self._trials[column]
+        if column == "ports":
+            P = self.port.size
+            return sum(ufl.derivative(form, function, ufl.as_vector([trial[j * P + i] for i in range(P)]))
+                       for j, function in enumerate(self.port_functions().values()))
+        k = ("fq", "fw").index(column)
+        return ufl.derivative(form, self.state[k], trial) + self.shift * ufl.derivative(form, self.rates[k], trial)
+
     def _build_jacobian_forms(self) -> None:
-        """dF/dU + shift dF/d(dU/dt) of the field rows and of the stacked resultants: by the fields
-        (UFL), and by all port data at once (a stacked DG0 trial function: one matrix per row block),
-        dropping what vanishes identically."""
+        """The compiled Jacobian blocks (:meth:`jacobian_block`) that do not vanish, and the FE x FE
+        blocks of the monolithic Jacobian."""
         self.shift = fem.Constant(self.bm.mesh, 1.0)
-        fq, fw, _, _ = self.state
-        fq_rate, fw_rate, _, _ = self.rates
-        trials = {"fq": ufl.TrialFunction(self.spaces[0]), "fw": ufl.TrialFunction(self.spaces[1])}
         ports = list(self.port_functions().values())
-        P = self.port.size
-        stacked_trial = ufl.TrialFunction(_dg0(self.bm.mesh, len(ports) * P))
+        self._trials = {"fq": ufl.TrialFunction(self.spaces[0]), "fw": ufl.TrialFunction(self.spaces[1]),
+                        "ports": ufl.TrialFunction(_dg0(self.bm.mesh, len(ports) * self.port.size))}
+        variables = {"fq": (self.state[0], self.rates[0]), "fw": (self.state[1], self.rates[1]), "ports": ports}
+        kinds = {"fq": "BodySystem: field + shift x rate", "fw": "BodySystem: field + shift x rate",
+                 "ports": "BodySystem: stacked ports"}
         self.jacobian_forms = {}
-        for name in ("field_kinematics", "field_dynamics", "resultants"):
-            form = self.ufl_forms[name]
-            for field, f, rate in (("fq", fq, fq_rate), ("fw", fw, fw_rate)):
-                block = nonvanishing(ufl.derivative(form, f, trials[field])
-                                     + self.shift * ufl.derivative(form, rate, trials[field]))
+        for row, form in self.ufl_forms.items():
+            for column, trial in self._trials.items():
+                block = compiled_derivative(
+                    form, variables[column], kinds[column], lambda row=row, column=column: self.jacobian_block(row, column),
+                    (form.arguments()[0].ufl_function_space(), trial.ufl_function_space()),
+                    (self.shift,) if column != "ports" else (), JACOBIAN_JIT_OPTIONS)
                 if block is not None:
-                    self.jacobian_forms[name, field] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
-            block = nonvanishing(sum(
-                ufl.derivative(form, function, ufl.as_vector([stacked_trial[j * P + i] for i in range(P)]))
-                for j, function in enumerate(ports)))
-            if block is not None:
-                self.jacobian_forms[name, "ports"] = fem.form(block, jit_options=JACOBIAN_JIT_OPTIONS)
+                    self.jacobian_forms[row, column] = block
         # the FE x FE blocks DOLFINx assembles into the monolithic Jacobian; a zero diagonal block still
         # carries the Dirichlet diagonal (and names the spaces). The globals' zero blocks integrate over no
         # cell: over every cell, each would add a dense nq x nq (nw x nw) block per cell for nothing (at 30
@@ -1447,8 +1462,8 @@ class BodyOutputs:
         lay, port = system.port, system.port_values
         f, df = system._fields(system.u.fq, [port[k] for k in range(lay.tip_q.start, lay.tip_q.stop)])
         forces, moments = forms.section_resultants(system._sec(), f, df, system.scene.model.geometric_stiffening)
-        self._loads_expr = fem.Expression(ufl.as_vector([*forces, *moments]),
-                                          self.loads.function_space.element.interpolation_points)
+        self._loads_expr = expression(ufl.as_vector([*forces, *moments]),
+                                      self.loads.function_space.element.interpolation_points)
         self._loads_average = NodalAverage(self.loads, self._flex_cells)  # one rule at the nodes cells share
         #: the joints' speeds in gw, in the order of the joint_rates channel (joint_loads)
         self._joint_speeds = np.array([i for slot in system.layout.slots if slot.kind in ("hinge", "spherical")

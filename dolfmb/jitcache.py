@@ -30,6 +30,30 @@ signature, which fixes the form and thus the answer: in this process, and in a d
 JIT cache (``dolfmb-vanishing-<UFL version>`` in DOLFINx's ``cache_dir``, one small file per
 signature, written atomically; a directory that cannot be written is only not used), so that the next
 process finds it too.
+
+Derivative forms bound again
+----------------------------
+A run's Jacobian blocks are derivatives of its residual forms. :func:`compiled_derivative` keeps each
+block compiled (``dolfinx.fem.compile_form``) by what fixes it: the residual form's signature, the
+positions among the residual's coefficients of the variables it is differentiated by, the kind of
+derivative (the caller's name for how it is built from them) and the JIT options. The next run of
+the same layout in this process (another scene's data, another mesh: the forms carry data as
+coefficients and constants) binds the compiled block to its own functions and constants by their
+positions in UFL's count order, which is the order the signature numbers them in (the C++ form that
+``dolfinx.fem.create_form`` makes, without its walk through the UFL form for that order). It builds
+no derivative and computes no signature of one (the loaded arm's nine blocks: 15 ms instead of
+~0.1 s).
+
+Expressions
+-----------
+FFCx (0.11) names an expression's module by a signature that numbers the expression's coefficients,
+constants and meshes, but not the labels of its variables (``ufl.variable``, as in the section
+resultants' ``ufl.diff`` by the strains, or the base speeds of the momenta): their process-wide
+counts entered the name. A process's first build finds its modules again (the counts repeat), but a
+later one whose variables had other counts than any run before compiled its expressions again
+(~0.1-0.3 s each with the C compiler; a whole-chain run has two to four) and left more modules in
+the cache (16k files in the one of this machine, which has run the test suite many times). :func:`expression` hands FFCx the expression with its variable derivatives
+applied and its variables replaced by what they stand for: the same values, a stable name.
 """
 
 from __future__ import annotations
@@ -38,6 +62,8 @@ import functools
 import inspect
 import os
 import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import ufl
@@ -123,3 +149,90 @@ def nonvanishing(form: ufl.Form) -> ufl.Form | None:
             _record(signature, vanishes)
         _VANISHES[signature] = vanishes
     return None if vanishes else form
+
+
+@dataclass(frozen=True)
+class _Derived:
+    """A compiled derivative form, and for each coefficient and constant its kernel takes (in the
+    kernel's order) the position of the one it stands for among the residual's coefficients then the
+    variables, or among the residual's constants then the extra ones."""
+
+    compiled: object  # dolfinx.fem.CompiledForm
+    coefficients: tuple[int, ...]
+    constants: tuple[int, ...]
+
+
+#: compiled derivative forms (None: vanishes identically) by residual signature, kind, variables, options
+_DERIVED: dict[tuple, _Derived | None] = {}
+
+
+def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient], kind: str,
+                        derive: Callable[[], ufl.Form], spaces: Sequence, extra_constants: Sequence = (),
+                        jit_options: dict | None = None):
+    """The ``dolfinx.fem.Form`` of ``derive()``, a derivative of ``residual`` by ``variables`` (coefficients
+    of ``residual``, or not in it) built in the way ``kind`` names, whose constants are the residual's and
+    ``extra_constants``; None if it vanishes identically. ``spaces`` are its arguments' function spaces
+    (test, trial). ``derive`` is called only when no run of this process has compiled the same
+    derivative yet (see the module docstring)."""
+    import dolfinx.fem
+
+    coefficients, constants = (*residual.coefficients(), *variables), (*residual.constants(), *extra_constants)
+    position = {}
+    for k, c in enumerate(coefficients):
+        position.setdefault(c, k)
+    options = tuple(sorted((k, repr(v)) for k, v in (jit_options or {}).items()))
+    key = (residual.signature(), kind, tuple(position[v] for v in variables), len(extra_constants), options)
+    if key not in _DERIVED:
+        form = nonvanishing(derive())
+        derived = None
+        if form is not None:
+            compiled = dolfinx.fem.compile_form(spaces[0].mesh.comm, form, jit_options=jit_options)
+            ufcx_form, originals = compiled.ufcx_form, form.coefficients()  # UFL's count order, as FFCx's
+            places = {c: k for k, c in enumerate(constants)}
+            derived = _Derived(compiled, tuple(position[originals[ufcx_form.original_coefficient_positions[i]]]
+                                               for i in range(ufcx_form.num_coefficients)),
+                               tuple(places[c] for c in form.constants()))
+        _DERIVED[key] = derived
+    derived = _DERIVED[key]
+    return None if derived is None else _bind(derived, residual, spaces, coefficients, constants)
+
+
+def _bind(derived: _Derived, residual: ufl.Form, spaces: Sequence, coefficients: Sequence, constants: Sequence):
+    """The compiled form of ``derived`` over ``spaces`` with these coefficients and constants: what
+    ``dolfinx.fem.create_form`` (DOLFINx 0.11) builds, without its walk through the UFL form for the
+    coefficients' order, which ``derived`` keeps."""
+    import dolfinx.fem
+    from dolfinx.fem.forms import form_cpp_creator
+
+    compiled = derived.compiled
+    module, ufcx_form = compiled.module, compiled.ufcx_form
+    cpp_form = form_cpp_creator(compiled.dtype)(
+        module.ffi.cast("uintptr_t", module.ffi.addressof(ufcx_form)), [V._cpp_object for V in spaces],
+        {f"w{i}": coefficients[k]._cpp_object for i, k in enumerate(derived.coefficients)},
+        {f"c{i}": constants[k]._cpp_object for i, k in enumerate(derived.constants)},
+        _integration_domains(residual, ufcx_form), [], spaces[0].mesh._cpp_object)
+    return dolfinx.fem.Form(cpp_form, ufcx_form, compiled.code, module)
+
+
+def _integration_domains(residual: ufl.Form, ufcx_form) -> dict:
+    """The entities each integral of a compiled derivative of ``residual`` runs over: the residual's
+    subdomain data for the integrals' ids, as ``dolfinx.fem.form`` finds them."""
+    from dolfinx.fem import IntegralType
+    from dolfinx.fem.forms import get_integration_domains
+
+    (data,) = residual.subdomain_data().values()
+    offsets = ufcx_form.form_integral_offsets
+    domains = {}
+    for name, subdomains in data.items():
+        kind = IntegralType[name]
+        ids = [ufcx_form.form_integral_ids[j] for j in range(offsets[kind.value], offsets[kind.value + 1])]
+        domains[kind] = get_integration_domains(kind, subdomains[0], ids)
+    return domains
+
+
+def expression(expr: ufl.core.expr.Expr, points):
+    """``dolfinx.fem.Expression(expr, points)`` with ``expr``'s variables resolved, so that its module's
+    name does not depend on how many variables the process has made (see the module docstring)."""
+    import dolfinx.fem
+
+    return dolfinx.fem.Expression(ufl.algorithms.strip_variables(ufl.algorithms.expand_derivatives(expr)), points)

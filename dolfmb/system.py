@@ -49,7 +49,7 @@ from . import forms
 from .bodies import ROOT, BodyMesh, NodalAverage, build_body_mesh, end_dofs
 from .chain import exact_frames_matter
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
-from .jitcache import nonvanishing, remember_loaded_modules
+from .jitcache import compiled_derivative, expression, remember_loaded_modules
 from .rotations import quaternion_rate
 from .scene import RigidBody, Scene
 
@@ -402,15 +402,20 @@ class System:
                 glob += ufl.dot(tq, qd - w)
         return rows, glob * self.ds_root
 
-    def _rate(self, form):
-        """d/dt of a form: exact step difference (midpoint) or directional derivative."""
+    def _momentum_rate(self, energy, variable, direction):
+        """d/dt of the derivative of ``energy`` by ``variable`` in ``direction`` (a state's momentum):
+        the exact step difference (midpoint) or the directional derivative. At the ends y -+ dt/2 ydot
+        the energy and the direction are taken there, then differentiated: the same form as the
+        derivative's own ends, without UFL expanding derivatives to replace in them."""
         u = self.u
         if self.conservative:
             half = 0.5 * self.dt
             plus = {f: f + half * r for f, r in zip(u.state, u.rates)}
             minus = {f: f - half * r for f, r in zip(u.state, u.rates)}
             plus[u.gp], minus[u.gp] = u.gp_plus, u.gp_minus
-            return self.inv_dt * (ufl.replace(form, plus) - ufl.replace(form, minus))
+            return self.inv_dt * (ufl.derivative(ufl.replace(energy, plus), variable, ufl.replace(direction, plus))
+                                  - ufl.derivative(ufl.replace(energy, minus), variable, ufl.replace(direction, minus)))
+        form = ufl.derivative(energy, variable, direction)
         out = sum(ufl.derivative(form, f, r) for f, r in zip(u.state, u.rates))
         return out + ufl.derivative(form, u.gp, u.gp_rate)
 
@@ -433,21 +438,26 @@ class System:
         # dissipation function (its speed derivative is the damping force)
         forcing = self.power if self.dissipation is None else self.power - self.dissipation
         field_kinematics, global_kinematics = self._kinematic_rows(tests)
-        field_dynamics = (self._rate(ufl.derivative(self.T, u.fw, t_fw))
+        field_dynamics = (self._momentum_rate(self.T, u.fw, t_fw)
                           - ufl.derivative(L, u.fq, t_fw_vec) - ufl.derivative(forcing, u.fw, t_fw))
-        global_dynamics = (self._rate(ufl.derivative(self.T, u.gw, D)) + ufl.derivative(self.T, u.gw, Dh)
+        global_dynamics = (self._momentum_rate(self.T, u.gw, D) + ufl.derivative(self.T, u.gw, Dh)
                            - ufl.derivative(L, u.gq, Dq) - ufl.derivative(L, u.pert, Dpi)
                            - ufl.derivative(forcing, u.gw, D))
         rows = [field_kinematics, field_dynamics, global_kinematics, global_dynamics]
         self.F_ufl = rows
-        self.J_ufl = [[self._jacobian_block(F, j, trials[j]) for j in range(4)] for F in rows]
+        self._trials = trials
         self.F_form = fem.form(self.F_ufl, jit_options=RESIDUAL_JIT_OPTIONS)
-        self.J_form = fem.form(self.J_ufl, jit_options=JIT_OPTIONS)
-
-    def _jacobian_block(self, F, j: int, trial):
-        """dF/dU_j + shift dF/d(dU_j/dt), or None when it vanishes identically."""
         u = self.u
-        return nonvanishing(ufl.derivative(F, u.state[j], trial) + self.shift * ufl.derivative(F, u.rates[j], trial))
+        self.J_form = [[compiled_derivative(F, (u.state[j], u.rates[j]), "System: state + shift x rate",
+                                            lambda i=i, j=j: self.jacobian_block(i, j), (self.spaces[i], self.spaces[j]),
+                                            (self.shift,), JIT_OPTIONS) for j in range(4)] for i, F in enumerate(rows)]
+
+    def jacobian_block(self, i: int, j: int) -> ufl.Form:
+        """dF_i/dU_j + shift dF_i/d(dU_j/dt) of residual row ``i`` (derivatives not expanded; it may
+        vanish identically). The run compiles it once per layout in a process
+        (:func:`dolfmb.jitcache.compiled_derivative`) and leaves out the blocks that vanish."""
+        u, trial = self.u, self._trials[j]
+        return ufl.derivative(self.F_ufl[i], u.state[j], trial) + self.shift * ufl.derivative(self.F_ufl[i], u.rates[j], trial)
 
     def _boundary_conditions(self) -> list[fem.DirichletBC]:
         bcs, self.bc_blocks = interior_conditions(self.spaces, self.bm, self.scene)
@@ -562,7 +572,7 @@ class WholeChainOutputs:
         items += [fr.A[i, j] for fr in frames for i in range(3) for j in range(3)]
         items += [frames[0].V_o[k] for k in range(3)] + [frames[0].Omega_r[k] for k in range(3)]
         self._n_points = len(points)
-        self.global_expr = fem.Expression(ufl.as_vector(items), np.array([[0.5]]))
+        self.global_expr = expression(ufl.as_vector(items), np.array([[0.5]]))
         n_local = msh.topology.index_map(1).size_local
         self._eval_cells = np.array([0], dtype=np.int32) if n_local > 0 else np.array([], dtype=np.int32)
         # the section forces and moments (forms.section_resultants) at the fields' nodes (the centreline's)
@@ -575,7 +585,7 @@ class WholeChainOutputs:
                 f, df = system.body_fields(b, system.u.fq, g.tip_fields(b, g.gq))
                 sec = system.constant_section(forms.section(body, scene.model))
                 forces, moments = forms.section_resultants(sec, f, df, scene.model.geometric_stiffening)
-                self.loads_exprs.append((fem.Expression(ufl.as_vector([*forces, *moments]), nodes),
+                self.loads_exprs.append((expression(ufl.as_vector([*forces, *moments]), nodes),
                                          system.bm.cells[b]))
         flexible = [cells for _, cells in self.loads_exprs]
         self._loads_average = NodalAverage(self.loads, np.concatenate(flexible).astype(np.int32) if flexible

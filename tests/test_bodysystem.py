@@ -33,10 +33,11 @@ import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
 from dolfinx import fem
 from dolfinx.fem import petsc as fem_petsc
 
+from dolfmb import jitcache
 from dolfmb.bodies import end_dofs
-from dolfmb.bodysystem import BodySystem
+from dolfmb.bodysystem import JACOBIAN_JIT_OPTIONS, BodySystem
 from dolfmb.scene import Base, Joint, Scene, Solver
-from dolfmb.system import System
+from dolfmb.system import JIT_OPTIONS, System
 
 import scenes
 from test_chain import mixed_chain
@@ -79,8 +80,13 @@ _PAIRS: dict[str, tuple[System, BodySystem]] = {}
 
 def loaded_pair(name: str) -> tuple[System, BodySystem]:
     """Old and new system of a case at one random state, rates and time data (built once per module)."""
-    if name in _PAIRS:
-        return _PAIRS[name]
+    if name not in _PAIRS:
+        _PAIRS[name] = random_pair(name)
+    return _PAIRS[name]
+
+
+def random_pair(name: str) -> tuple[System, BodySystem]:
+    """Old and new system of a case, built now, at the random state, rates and time data of the case."""
     make, midpoint = CASES[name]
     scene = make()
     old, new = System(scene, conservative=midpoint), BodySystem(scene, conservative=midpoint)
@@ -100,7 +106,6 @@ def loaded_pair(name: str) -> tuple[System, BodySystem]:
     for values, f in zip(data, (old.u.gp, old.u.gp_rate, old.u.gp_minus, old.u.gp_plus)):
         f.x.array[:] = values
     new.prescribed, new.prescribed_rate, new.prescribed_minus, new.prescribed_plus = data
-    _PAIRS[name] = old, new
     return old, new
 
 
@@ -175,6 +180,49 @@ def test_jacobian_equals_the_whole_chain_lagrangian(name):
             a, b = a[np.ix_(rows, cols)], np.asarray(b)[:sizes[i], :sizes[j]][np.ix_(rows, cols)]
             scale = np.max(np.abs(a)) if a.size else 0.0
             assert np.max(np.abs(a - b), initial=0.0) <= 1e-13 * max(scale, 1e-300), f"block {i}{j}"
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_a_later_build_binds_the_compiled_jacobian_to_its_own_data(name, monkeypatch):
+    """A run compiles its Jacobian blocks once per layout in a process; a later build of the layout
+    derives nothing and binds them to its own functions and constants by their places in UFL's count
+    order (:func:`dolfmb.jitcache.compiled_derivative`). Against the same blocks made by DOLFINx from
+    that build's own UFL derivatives (``dolfinx.fem.form``, which finds each coefficient of the form
+    itself), at the random state of the case (every coefficient its own values, so a coefficient bound
+    in another's place would show): both systems' Jacobian blocks are identical, the same kernels on
+    the same data. (Binding the first two coefficients of a space in each other's place fails it.)"""
+    random_pair(name)[1].jacobian_blocks(1.0)  # compiled or bound: in memory now
+    derived = []
+    monkeypatch.setattr(jitcache, "nonvanishing", lambda form: derived.append(form))
+    bound = random_pair(name)
+    shift = 2.0 / float(bound[0].dt.value)
+    got = _jacobians(bound, shift)
+    assert derived == []
+    monkeypatch.undo()
+    reference = random_pair(name)
+    old, new = reference
+    old.J_form = [[None if bound[0].J_form[i][j] is None else fem.form(old.jacobian_block(i, j), jit_options=JIT_OPTIONS)
+                   for j in range(4)] for i in range(4)]
+    new._build_jacobian_forms()
+    new.jacobian_forms = {key: fem.form(new.jacobian_block(*key), jit_options=JACOBIAN_JIT_OPTIONS)
+                          for key in bound[1].jacobian_forms}
+    expected = _jacobians(reference, shift)
+    for which, (a, b) in enumerate(zip(expected, got)):
+        for i in range(4):
+            for j in range(4):
+                assert (a[i][j] is None) == (b[i][j] is None), (which, i, j)
+                if a[i][j] is not None:
+                    assert np.array_equal(a[i][j], b[i][j]), f"{('System', 'BodySystem')[which]} block {i}{j}"
+
+
+def _jacobians(pair: tuple[System, BodySystem], shift: float) -> list[list[list[np.ndarray | None]]]:
+    """The dense Jacobian blocks of both systems of a pair at their loaded state."""
+    old, new = pair
+    old.shift.value = shift
+    dense = [[None if form is None else _dense(form) for form in row] for row in old.J_form]
+    blocks = [[None if b is None else (b.toarray() if hasattr(b, "toarray") else np.asarray(b)) for b in row]
+              for row in new.jacobian_blocks(shift)]
+    return [dense, blocks]
 
 
 @pytest.mark.parametrize("name", list(CASES) + ["exact_arm"])
@@ -490,7 +538,7 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {tests!r})
 import dolfmb
 from mpi4py import MPI
-from dolfmb.bodysystem import BodySystem
+from dolfmb.bodysystem import JACOBIAN_JIT_OPTIONS, BodySystem
 from test_bodysystem import jacobian_error
 import scenes
 for make, conservative in ((scenes.four_link_arm, False), (scenes.free_chain, True)):

@@ -110,3 +110,101 @@ def test_an_unwritable_record_directory_is_only_not_used(tmp_path, monkeypatch):
     monkeypatch.setattr(jitcache, "_VANISHES", {})
     nonzero, zero = _derivative_forms()
     assert jitcache.nonvanishing(nonzero) is nonzero and jitcache.nonvanishing(zero) is None
+
+
+def _residual(cells: int, scale: float, order: str):
+    """F = (rho u^3 v + sin(w) u) phi dx on P2 over ``cells`` cells, coefficients made in ``order`` (UFL
+    numbers them in that order), each its own function of x, and rho; with the constant shift."""
+    msh = mesh.create_interval(MPI.COMM_SELF, cells, [0.0, 1.0])
+    V = fem.functionspace(msh, ("Lagrange", 2))
+    made = {name: fem.Function(V, name=name) for name in order}
+    for k, name in enumerate("uvw"):
+        made[name].interpolate(lambda x, k=k: scale * (1.0 + k + x[0]) ** (k + 1))
+    rho, shift = fem.Constant(msh, 2.0 * scale), fem.Constant(msh, 7.0 + scale)
+    u, v, w = (made[name] for name in "uvw")
+    F = (rho * u**3 * v + ufl.sin(w) * u) * ufl.TestFunction(V) * ufl.dx
+    return F, V, (u, v, w), shift
+
+
+def test_a_compiled_derivative_is_bound_to_each_forms_own_coefficients(monkeypatch):
+    """dF/du + shift dF/dv (and dF/dv alone) through compiled_derivative against DOLFINx's own form of
+    the same derivative: on a later form of the same signature (another mesh and data) nothing is
+    derived again and the compiled kernel takes that form's coefficients and constants; a form whose
+    coefficients were made in another order has another signature, and a derivative by another
+    variable another key: both are derived afresh. Every matrix equals DOLFINx's to round-off."""
+    monkeypatch.setattr(jitcache, "_DERIVED", {})
+    derived = []
+
+    def check(cells, scale, order, by_v_alone=False):
+        F, V, (u, v, w), shift = _residual(cells, scale, order)
+        trial = ufl.TrialFunction(V)
+
+        def derive():
+            derived.append(order)
+            if by_v_alone:
+                return ufl.derivative(F, v, trial)
+            return ufl.derivative(F, u, trial) + shift * ufl.derivative(F, v, trial)
+
+        variables, extra = ((v,), ()) if by_v_alone else ((u, v), (shift,))
+        got = jitcache.compiled_derivative(F, variables, "test: d/du + shift d/dv", derive, (V, V), extra)
+        expected = fem.form(derive())
+        derived.pop()  # the reference's own derive() call
+        a, b = (fem.assemble_matrix(form).to_dense() for form in (got, expected))
+        assert np.max(np.abs(a - b)) <= 1e-13 * np.max(np.abs(b))
+
+    check(4, 1.0, "uvw")
+    assert derived == ["uvw"]
+    check(7, 0.5, "uvw")  # the same signature: bound, not derived
+    assert derived == ["uvw"]
+    check(7, 0.5, "wvu")  # another count order: another signature
+    assert derived == ["uvw", "wvu"]
+    check(5, 0.3, "uvw", by_v_alone=True)  # by another variable
+    assert derived == ["uvw", "wvu", "uvw"]
+
+
+def test_a_vanishing_derivative_is_none_and_remembered(monkeypatch):
+    """A derivative by a coefficient the form does not hold vanishes: None, and not derived again."""
+    monkeypatch.setattr(jitcache, "_DERIVED", {})
+    derived = []
+    for cells in (3, 6):
+        F, V, (u, v, w), shift = _residual(cells, 1.0, "uvw")
+        other = fem.Function(V)
+        block = jitcache.compiled_derivative(F, (other,), "test: d/dother", lambda: derived.append(1) or
+                                             ufl.derivative(F, other, ufl.TrialFunction(V)), (V, V))
+        assert block is None
+    assert derived == [1]
+
+
+def _strain_force(cells: int):
+    """d/de (1/2 k e^2) at e = u' (a ufl.variable, as forms.section_resultants differentiates), P2
+    nodes of an interval of ``cells`` cells, u = x^2 (exact in P2)."""
+    msh = mesh.create_interval(MPI.COMM_SELF, cells, [0.0, 1.0])
+    V = fem.functionspace(msh, ("Lagrange", 2))
+    u = fem.Function(V)
+    u.interpolate(lambda x: x[0] ** 2)
+    stiffness = fem.Constant(msh, 3.0)
+    strain = ufl.variable(u.dx(0))
+    return ufl.diff(0.5 * stiffness * strain**2, strain), V, msh
+
+
+def test_an_expression_with_variables_has_one_name_in_every_build():
+    """FFCx names an expression's module with its variables' process-wide labels, so every build of
+    an expression with a ufl.variable compiled anew. Two builds of the same expression: its name
+    through jitcache.expression is the same both times (FFCx's own, of the expression as given, is
+    not), and its values are the exact 2 k x at the nodes."""
+    import ffcx.naming
+
+    names, raw = [], []
+    for cells in (3, 5):
+        expr, V, msh = _strain_force(cells)
+        points = V.element.interpolation_points
+        compiled = jitcache.expression(expr, points)
+        names.append(ffcx.naming.expression_name((compiled.ufl_expression, points), "dolfmb"))
+        raw.append(ffcx.naming.expression_name((expr, points), "dolfmb"))
+        values = compiled.eval(msh, np.arange(cells, dtype=np.int32)).ravel()
+        x = fem.Function(V)
+        x.interpolate(lambda x: x[0])
+        nodes = x.x.array[V.dofmap.list].ravel()
+        assert np.max(np.abs(values - 6.0 * nodes)) <= 1e-12 * 6.0
+    assert names[0] == names[1]
+    assert raw[0] != raw[1]  # the check can fail: without resolving the variables, another name

@@ -91,10 +91,10 @@ def explicit_zeros(scene):
 
 
 def signatures(scene) -> list[str]:
-    """UFL signatures of every residual row and every non-vanishing Jacobian block."""
+    """UFL signatures of every residual row and every Jacobian block."""
     system = System(scene, conservative=scene.solver.method == "midpoint")
     rows = [form.signature() for form in system.F_ufl]
-    blocks = [block.signature() if block is not None else "-" for row in system.J_ufl for block in row]
+    blocks = [system.jacobian_block(i, j).signature() for i in range(4) for j in range(4)]
     return rows + blocks
 
 
