@@ -13,11 +13,13 @@ its ~0.5 s build finding modules it had loaded already.
 
 :func:`remember_loaded_modules` wraps FFCx's lookup so that a module found once in this process
 is returned from memory (keyed by the cache directory, the module's name, which is its
-signature, and the names of the objects asked for); a module that is not loaded yet goes through
-FFCx as before, and so does everything when FFCx's lookup is not the one this was written for
-(``ffcx.codegeneration.jit.get_cached_module(module_name, object_names, cache_dir, timeout)``,
-as in FFCx 0.11, DOLFINx 0.11's). The forms are compiled and identified exactly as before: only the repeated
-finding and loading is skipped.
+signature, and the names of the objects asked for), and a module compiled before (FFCx's ready
+marker beside it) is loaded from its file by name, without listing the directory (11 ms a module
+for the 16k files of this machine's cache, ~0.3 s of a whole-chain run's first build). A module
+that is not compiled yet, or under way, goes through FFCx as before, and so does everything when
+FFCx's lookup is not the one this was written for (``ffcx.codegeneration.jit.get_cached_module(
+module_name, object_names, cache_dir, timeout)``, as in FFCx 0.11, DOLFINx 0.11's). The forms are
+compiled and identified exactly as before: only the finding and loading is shorter.
 
 Forms that vanish
 -----------------
@@ -93,15 +95,38 @@ def remember_loaded_modules() -> bool:
         key = (str(cache_dir), module_name, tuple(object_names))
         found = loaded.get(key)
         if found is None:
+            found = _compiled_module(module_name, object_names, Path(cache_dir))
+        if found is None:
             found = lookup(module_name, object_names, cache_dir, timeout)
             if found[0] is None:  # not compiled yet: FFCx compiles it (and loads it itself)
                 return found
-            loaded[key] = found
+        loaded[key] = found
         return found
 
     get_cached_module._dolfmb_memory = loaded
     ffcx_jit.get_cached_module = get_cached_module
     return True
+
+
+def _compiled_module(module_name: str, object_names, cache_dir: Path) -> tuple | None:
+    """The objects and the module of a compiled JIT module, loaded from its file in FFCx's cache
+    directory, or None unless FFCx has marked it ready there (``<module>.c.cached``, written after the
+    compiler has finished) and its extension file is there: FFCx's own lookup then, which waits for a
+    compilation under way and compiles what is not there."""
+    import importlib.machinery
+    import importlib.util
+
+    if not (cache_dir / f"{module_name}.c.cached").exists():
+        return None
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:  # in the order FFCx's finder tries them
+        path = cache_dir / f"{module_name}{suffix}"
+        if path.is_file():
+            loader = importlib.machinery.ExtensionFileLoader(module_name, str(path))
+            module = importlib.util.module_from_spec(importlib.util.spec_from_file_location(module_name, path,
+                                                                                            loader=loader))
+            loader.exec_module(module)
+            return [getattr(module.lib, name) for name in object_names], module
+    return None
 
 
 #: whether a form with derivatives vanishes identically, by its UFL signature (this process)

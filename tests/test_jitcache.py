@@ -57,6 +57,30 @@ def test_a_module_found_once_is_not_looked_for_again(monkeypatch):
         assert abs(fem.assemble_scalar(form) - density * exact) < 1e-6 * density * exact
 
 
+def test_a_module_compiled_before_is_loaded_by_its_file_name(monkeypatch):
+    """A module compiled before (in another process, or here and forgotten) is loaded from its file
+    by name, without a finder over the cache directory (whose listing is what cost); the form
+    assembles its value. Without that, FFCx's lookup makes a finder for it (the check can fail)."""
+    assert remember_loaded_modules()
+    _mass_form(8, 2.0)  # compiled or loaded: on disk now, with FFCx's ready marker
+    memory = ffcx_jit.get_cached_module._dolfmb_memory
+    kept = dict(memory)
+    try:
+        memory.clear()  # as in a new process
+        made = _finders_made(monkeypatch)
+        form = _mass_form(4, 1.0)
+        assert made == []
+        x = np.linspace(0.0, 1.0, 20001)
+        exact = np.trapezoid(x**6 * np.sin(x**2), x)  # u = x^2 is exact in P2
+        assert abs(fem.assemble_scalar(form) - exact) < 1e-6 * exact
+        memory.clear()
+        monkeypatch.setattr(jitcache, "_compiled_module", lambda *args: None)
+        _mass_form(4, 1.0)
+        assert len(made) == 1
+    finally:
+        memory.update(kept)
+
+
 def test_an_ffcx_of_another_lookup_is_left_alone(monkeypatch):
     """A lookup of another signature (another FFCx) is not wrapped: the memory is off, FFCx as it is."""
     def other(module_name, object_names, cache_dir):
