@@ -68,7 +68,7 @@ from petsc4py import PETSc
 from . import chain, forms
 from .bodies import BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
-from .jitcache import compiled_derivative, expression
+from .jitcache import compiled_derivative, derivation, expression
 from .scene import FlexibleBody, RigidBody, Scene
 from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
 
@@ -890,8 +890,8 @@ class BodySystem:
         self._trials = {"fq": ufl.TrialFunction(self.spaces[0]), "fw": ufl.TrialFunction(self.spaces[1]),
                         "ports": ufl.TrialFunction(_dg0(self.bm.mesh, len(ports) * self.port.size))}
         variables = {"fq": (self.state[0], self.rates[0]), "fw": (self.state[1], self.rates[1]), "ports": ports}
-        kinds = {"fq": "BodySystem: field + shift x rate", "fw": "BodySystem: field + shift x rate",
-                 "ports": "BodySystem: stacked ports"}
+        kinds = {column: derivation(type(self).jacobian_block, "ports" if column == "ports" else "field")
+                 for column in self._trials}
         self.jacobian_forms = {}
         for row, form in self.ufl_forms.items():
             for column, trial in self._trials.items():

@@ -38,13 +38,22 @@ Derivative forms bound again
 A run's Jacobian blocks are derivatives of its residual forms. :func:`compiled_derivative` keeps each
 block compiled (``dolfinx.fem.compile_form``) by what fixes it: the residual form's signature, the
 positions among the residual's coefficients of the variables it is differentiated by, the kind of
-derivative (the caller's name for how it is built from them) and the JIT options. The next run of
-the same layout in this process (another scene's data, another mesh: the forms carry data as
-coefficients and constants) binds the compiled block to its own functions and constants by their
-positions in UFL's count order, which is the order the signature numbers them in (the C++ form that
-``dolfinx.fem.create_form`` makes, without its walk through the UFL form for that order). It builds
-no derivative and computes no signature of one (the loaded arm's nine blocks: 15 ms instead of
-~0.1 s).
+derivative (:func:`derivation`: the name of the method that builds it and a hash of its source) and
+the JIT options. The next run of the same layout in this process (another scene's data, another
+mesh: the forms carry data as coefficients and constants) binds the compiled block to its own
+functions and constants by their positions in UFL's count order, which is the order the signature
+numbers them in (the C++ form that ``dolfinx.fem.create_form`` makes, without its walk through the
+UFL form for that order). It builds no derivative and computes no signature of one (the loaded
+arm's nine blocks: 15 ms instead of ~0.1 s).
+
+A new process finds the same in a record beside the JIT cache (``dolfmb-derivatives-<record format,
+UFL, FFCx and DOLFINx versions, scalar type>`` in DOLFINx's ``cache_dir``, a small JSON file per key, written
+atomically; an unwritable directory is only not used): the compiled module's and form object's
+names, the places of the coefficients and constants, or that the block vanishes. The module is
+loaded from the JIT cache by its name; a record that cannot be read, or whose module is not there,
+is derived and written again. Under MPI the ranks take the records only if every rank has them
+(the JIT compilation the others would go to is collective). That was most of a process's first
+build (the golden hub 0.37 -> 0.13 s, the free chain 0.9 -> 0.3 s).
 
 Expressions
 -----------
@@ -61,13 +70,16 @@ applied and its variables replaced by what they stand for: the same values, a st
 from __future__ import annotations
 
 import functools
+import hashlib
 import inspect
+import json
 import os
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import ufl
 import ufl.algorithms
 
@@ -148,16 +160,21 @@ def _recorded(signature: str) -> bool | None:
 
 
 def _record(signature: str, vanishes: bool) -> None:
-    directory = _vanishing_directory()
+    _write_record(_vanishing_directory(), signature, "vanishes" if vanishes else "nonvanishing")
+
+
+def _write_record(directory: Path, name: str, text: str) -> None:
+    """``text`` into ``directory / name``, whole or not at all for a process reading it; nothing where
+    the directory cannot be written (a read-only cache: the answer is kept for this process only)."""
     try:
         directory.mkdir(parents=True, exist_ok=True)
         handle, temporary = tempfile.mkstemp(dir=directory, prefix=".tmp-")
-    except OSError:  # a read-only cache: the answer is kept for this process only
+    except OSError:
         return
     try:
         with os.fdopen(handle, "w") as file:
-            file.write("vanishes" if vanishes else "nonvanishing")
-        os.replace(temporary, directory / signature)  # whole or not at all, for a process reading it
+            file.write(text)
+        os.replace(temporary, directory / name)
     except OSError:
         Path(temporary).unlink(missing_ok=True)
 
@@ -191,15 +208,28 @@ class _Derived:
 _DERIVED: dict[tuple, _Derived | None] = {}
 
 
-def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient], kind: str,
+def derivation(method: Callable, label: str = "") -> tuple[str, str | None]:
+    """The kind of a derivative built by ``method`` (a system's ``jacobian_block``; ``label`` tells
+    its kinds apart) for :func:`compiled_derivative`: its name and a hash of its source, so that a
+    record on disk made by other code is not taken for it (None where the source cannot be read:
+    then the derivative is kept in this process only)."""
+    try:
+        source = hashlib.sha1(inspect.getsource(method).encode()).hexdigest()
+    except (OSError, TypeError):
+        source = None
+    return f"{method.__module__}.{method.__qualname__} {label}".strip(), source
+
+
+def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient], kind: tuple[str, str | None],
                         derive: Callable[[], ufl.Form], spaces: Sequence, extra_constants: Sequence = (),
                         jit_options: dict | None = None):
     """The ``dolfinx.fem.Form`` of ``derive()``, a derivative of ``residual`` by ``variables`` (coefficients
-    of ``residual``, or not in it) built in the way ``kind`` names, whose constants are the residual's and
-    ``extra_constants``; None if it vanishes identically. ``spaces`` are its arguments' function spaces
-    (test, trial). ``derive`` is called only when no run of this process has compiled the same
-    derivative yet (see the module docstring)."""
+    of ``residual``, or not in it) built in the way ``kind`` (:func:`derivation`) names, whose constants
+    are the residual's and ``extra_constants``; None if it vanishes identically. ``spaces`` are its
+    arguments' function spaces (test, trial). ``derive`` is called only when no run of this process,
+    and no record beside the JIT cache, has compiled the same derivative (see the module docstring)."""
     import dolfinx.fem
+    from mpi4py import MPI
 
     coefficients, constants = (*residual.coefficients(), *variables), (*residual.constants(), *extra_constants)
     position = {}
@@ -208,18 +238,86 @@ def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient]
     options = tuple(sorted((k, repr(v)) for k, v in (jit_options or {}).items()))
     key = (residual.signature(), kind, tuple(position[v] for v in variables), len(extra_constants), options)
     if key not in _DERIVED:
-        form = nonvanishing(derive())
-        derived = None
-        if form is not None:
-            compiled = dolfinx.fem.compile_form(spaces[0].mesh.comm, form, jit_options=jit_options)
-            ufcx_form, originals = compiled.ufcx_form, form.coefficients()  # UFL's count order, as FFCx's
-            places = {c: k for k, c in enumerate(constants)}
-            derived = _Derived(compiled, tuple(position[originals[ufcx_form.original_coefficient_positions[i]]]
-                                               for i in range(ufcx_form.num_coefficients)),
-                               tuple(places[c] for c in form.constants()))
+        record = None if kind[1] is None else _derivative_record(key, jit_options)
+        derived = _recorded_derivative(record, jit_options)
+        comm = spaces[0].mesh.comm
+        if comm.size > 1 and not comm.allreduce(derived is not _NO_RECORD, op=MPI.LAND):
+            derived = _NO_RECORD  # every rank compiles alike (DOLFINx's JIT is collective)
+        if derived is _NO_RECORD:
+            form = nonvanishing(derive())
+            derived = None
+            if form is not None:
+                compiled = dolfinx.fem.compile_form(comm, form, jit_options=jit_options)
+                ufcx_form, originals = compiled.ufcx_form, form.coefficients()  # UFL's count order, as FFCx's
+                places = {c: k for k, c in enumerate(constants)}
+                derived = _Derived(compiled, tuple(position[originals[ufcx_form.original_coefficient_positions[i]]]
+                                                   for i in range(ufcx_form.num_coefficients)),
+                                   tuple(places[c] for c in form.constants()))
+            if record is not None:
+                _write_record(*record, _describe(derived))
         _DERIVED[key] = derived
     derived = _DERIVED[key]
     return None if derived is None else _bind(derived, residual, spaces, coefficients, constants)
+
+
+#: "no record to go by" (a record may say that the derivative vanishes: None)
+_NO_RECORD = object()
+#: the meaning of a derivative record's fields (:func:`_describe`): a new number whenever it changes
+RECORD_FORMAT = 1
+
+
+def _derivative_record(key: tuple, jit_options: dict | None) -> tuple[Path, str]:
+    """Where the record of a compiled derivative is: its directory beside the JIT cache (named by the
+    versions of UFL, FFCx and DOLFINx and the scalar type) and its file name (a hash of the key)."""
+    import dolfinx
+    import dolfinx.jit
+    import ffcx
+
+    versions = f"ufl{ufl.__version__}-ffcx{ffcx.__version__}-dolfinx{dolfinx.__version__}-{dolfinx.default_scalar_type.__name__}"
+    directory = Path(dolfinx.jit.get_options(jit_options)["cache_dir"]) / f"dolfmb-derivatives-{RECORD_FORMAT}-{versions}"
+    return directory, hashlib.sha1(repr(key).encode()).hexdigest()
+
+
+def _describe(derived: _Derived | None) -> str:
+    """The record of a compiled derivative: its module and form object, where its coefficients and
+    constants sit, its scalar type; or that it vanishes."""
+    if derived is None:
+        return json.dumps({"vanishes": True})
+    compiled = derived.compiled
+    lib, ffi = compiled.module.lib, compiled.module.ffi
+    address = ffi.addressof(compiled.ufcx_form)
+    (name,) = [n for n in dir(lib) if isinstance(getattr(lib, n), ffi.CData)
+               and ffi.typeof(getattr(lib, n)) == ffi.typeof(compiled.ufcx_form) and ffi.addressof(getattr(lib, n)) == address]
+    return json.dumps({"module": compiled.module.__name__, "form": name, "coefficients": derived.coefficients,
+                       "constants": derived.constants, "scalar_type": np.dtype(compiled.dtype).name})
+
+
+def _recorded_derivative(record: tuple[Path, str] | None, jit_options: dict | None):
+    """The compiled derivative a record describes (None: it vanishes), its module loaded from the JIT
+    cache; _NO_RECORD without a record, with one that cannot be read, or whose module is not there."""
+    import dolfinx.jit
+    from dolfinx.fem.forms import CompiledForm
+
+    if record is None:
+        return _NO_RECORD
+    directory, name = record
+    try:
+        data = json.loads((directory / name).read_text())
+        if data == {"vanishes": True}:
+            return None
+        module_name, form_name = str(data["module"]), str(data["form"])
+        coefficients, constants = tuple(map(int, data["coefficients"])), tuple(map(int, data["constants"]))
+        scalar_type = np.dtype(data["scalar_type"]).type
+    except (OSError, ValueError, KeyError, TypeError):  # none, cut short
+        return _NO_RECORD
+    try:
+        found = _compiled_module(module_name, [form_name], Path(dolfinx.jit.get_options(jit_options)["cache_dir"]))
+    except AttributeError:  # the module holds no such form
+        return _NO_RECORD
+    if found is None:
+        return _NO_RECORD
+    (ufcx_form,), module = found
+    return _Derived(CompiledForm(None, ufcx_form, module, None, scalar_type), coefficients, constants)
 
 
 def _bind(derived: _Derived, residual: ufl.Form, spaces: Sequence, coefficients: Sequence, constants: Sequence):

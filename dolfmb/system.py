@@ -49,7 +49,7 @@ from . import forms
 from .bodies import ROOT, BodyMesh, NodalAverage, build_body_mesh, end_dofs
 from .chain import exact_frames_matter
 from .coupling import Globals, active_fields, build_layout, chain_frames, vec
-from .jitcache import compiled_derivative, expression, remember_loaded_modules
+from .jitcache import compiled_derivative, derivation, expression, remember_loaded_modules
 from .rotations import quaternion_rate
 from .scene import RigidBody, Scene
 
@@ -448,7 +448,8 @@ class System:
         self._trials = trials
         self.F_form = fem.form(self.F_ufl, jit_options=RESIDUAL_JIT_OPTIONS)
         u = self.u
-        self.J_form = [[compiled_derivative(F, (u.state[j], u.rates[j]), "System: state + shift x rate",
+        kind = derivation(type(self).jacobian_block)
+        self.J_form = [[compiled_derivative(F, (u.state[j], u.rates[j]), kind,
                                             lambda i=i, j=j: self.jacobian_block(i, j), (self.spaces[i], self.spaces[j]),
                                             (self.shift,), JIT_OPTIONS) for j in range(4)] for i, F in enumerate(rows)]
 

@@ -182,16 +182,20 @@ def test_jacobian_equals_the_whole_chain_lagrangian(name):
             assert np.max(np.abs(a - b), initial=0.0) <= 1e-13 * max(scale, 1e-300), f"block {i}{j}"
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_a_later_build_binds_the_compiled_jacobian_to_its_own_data(name, monkeypatch):
-    """A run compiles its Jacobian blocks once per layout in a process; a later build of the layout
-    derives nothing and binds them to its own functions and constants by their places in UFL's count
-    order (:func:`dolfmb.jitcache.compiled_derivative`). Against the same blocks made by DOLFINx from
-    that build's own UFL derivatives (``dolfinx.fem.form``, which finds each coefficient of the form
+@pytest.mark.parametrize("name, where", [(name, "memory") for name in CASES]
+                         + [(name, "disk") for name in ("free_chain", "all_terms", "fork")])
+def test_a_later_build_binds_the_compiled_jacobian_to_its_own_data(name, where, monkeypatch):
+    """A run compiles its Jacobian blocks once per layout; a later build of the layout, in this process
+    (``memory``) or in a new one (``disk``: the records beside the JIT cache), derives nothing and
+    binds them to its own functions and constants by their places in UFL's count order
+    (:func:`dolfmb.jitcache.compiled_derivative`). Against the same blocks made by DOLFINx from that
+    build's own UFL derivatives (``dolfinx.fem.form``, which finds each coefficient of the form
     itself), at the random state of the case (every coefficient its own values, so a coefficient bound
     in another's place would show): both systems' Jacobian blocks are identical, the same kernels on
     the same data. (Binding the first two coefficients of a space in each other's place fails it.)"""
-    random_pair(name)[1].jacobian_blocks(1.0)  # compiled or bound: in memory now
+    random_pair(name)[1].jacobian_blocks(1.0)  # compiled or bound: in memory, and recorded, now
+    if where == "disk":
+        monkeypatch.setattr(jitcache, "_DERIVED", {})
     derived = []
     monkeypatch.setattr(jitcache, "nonvanishing", lambda form: derived.append(form))
     bound = random_pair(name)

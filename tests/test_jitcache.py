@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.machinery
+import json
 
 import dolfmb.system  # noqa: F401  (puts the memory in place, as every run does)
 import ffcx.codegeneration.jit as ffcx_jit
@@ -170,7 +171,7 @@ def test_a_compiled_derivative_is_bound_to_each_forms_own_coefficients(monkeypat
             return ufl.derivative(F, u, trial) + shift * ufl.derivative(F, v, trial)
 
         variables, extra = ((v,), ()) if by_v_alone else ((u, v), (shift,))
-        got = jitcache.compiled_derivative(F, variables, "test: d/du + shift d/dv", derive, (V, V), extra)
+        got = jitcache.compiled_derivative(F, variables, ("test: d/du + shift d/dv", None), derive, (V, V), extra)
         expected = fem.form(derive())
         derived.pop()  # the reference's own derive() call
         a, b = (fem.assemble_matrix(form).to_dense() for form in (got, expected))
@@ -193,10 +194,76 @@ def test_a_vanishing_derivative_is_none_and_remembered(monkeypatch):
     for cells in (3, 6):
         F, V, (u, v, w), shift = _residual(cells, 1.0, "uvw")
         other = fem.Function(V)
-        block = jitcache.compiled_derivative(F, (other,), "test: d/dother", lambda: derived.append(1) or
+        block = jitcache.compiled_derivative(F, (other,), ("test: d/dother", None), lambda: derived.append(1) or
                                              ufl.derivative(F, other, ufl.TrialFunction(V)), (V, V))
         assert block is None
     assert derived == [1]
+
+
+def test_a_compiled_derivative_is_found_on_disk_by_a_new_process(tmp_path, monkeypatch):
+    """The record beside the JIT cache (its module, form object, the places of its coefficients and
+    constants) lets a new process (memory cleared) bind the compiled derivative without deriving it;
+    its matrix equals DOLFINx's form of the same derivative. A damaged record, or one whose module
+    is not in the cache or holds no such form, is derived again and written anew; a vanishing one
+    is recorded as such."""
+    real = jitcache._derivative_record
+    monkeypatch.setattr(jitcache, "_derivative_record", lambda key, options: (tmp_path, real(key, options)[1]))
+    derived = []
+
+    def check(cells, scale, by_v_alone=False):
+        monkeypatch.setattr(jitcache, "_DERIVED", {})  # a new process
+        F, V, (u, v, w), shift = _residual(cells, scale, "uvw")
+        trial = ufl.TrialFunction(V)
+
+        def derive():
+            derived.append(cells)
+            return ufl.derivative(F, v, trial) if by_v_alone else (ufl.derivative(F, u, trial)
+                                                                   + shift * ufl.derivative(F, v, trial))
+
+        variables, extra = ((v,), ()) if by_v_alone else ((u, v), (shift,))
+        got = jitcache.compiled_derivative(F, variables, ("test: d/du + shift d/dv", "source"), derive, (V, V), extra)
+        expected = fem.form(derive())
+        derived.pop()
+        a, b = (fem.assemble_matrix(form).to_dense() for form in (got, expected))
+        assert np.max(np.abs(a - b)) <= 1e-13 * np.max(np.abs(b))
+
+    check(4, 1.0)
+    (path,) = [p for p in tmp_path.iterdir() if not p.name.startswith(".tmp")]
+    assert derived == [4] and json.loads(path.read_text())["coefficients"]
+    check(6, 0.7)  # from the record
+    assert derived == [4]
+    path.write_text('{"module": "libffcx_forms_')  # cut short
+    check(6, 0.7)
+    assert derived == [4, 6] and "form" in json.loads(path.read_text())
+    record = json.loads(path.read_text())
+    path.write_text(json.dumps({**record, "module": "libffcx_forms_not_compiled"}))
+    check(5, 0.4)
+    assert derived == [4, 6, 5] and json.loads(path.read_text()) == record
+    path.write_text(json.dumps({**record, "form": "form_not_in_the_module"}))
+    check(5, 0.4)
+    assert derived == [4, 6, 5, 5] and json.loads(path.read_text()) == record
+
+    monkeypatch.setattr(jitcache, "_DERIVED", {})
+    F, V, _, _ = _residual(3, 1.0, "uvw")
+    other = fem.Function(V)
+    assert jitcache.compiled_derivative(F, (other,), ("test: d/dother", "source"),
+                                        lambda: ufl.derivative(F, other, ufl.TrialFunction(V)), (V, V)) is None
+    (vanishing,) = [p for p in tmp_path.iterdir() if p != path and not p.name.startswith(".tmp")]
+    assert json.loads(vanishing.read_text()) == {"vanishes": True}
+    assert not list(tmp_path.glob(".tmp-*"))
+
+
+def test_a_derivation_is_named_by_its_source():
+    """Two derivations of other source have other kinds: a record made by other code is not taken."""
+    def first(form):
+        return 2 * form
+
+    def second(form):
+        return 3 * form
+
+    assert jitcache.derivation(first)[1] != jitcache.derivation(second)[1]
+    assert jitcache.derivation(first, "a")[0] != jitcache.derivation(first, "b")[0]
+    assert jitcache.derivation(len)[1] is None  # no source to read: in memory only
 
 
 def _strain_force(cells: int):
