@@ -37,22 +37,24 @@ Derivative forms bound again
 ----------------------------
 A run's Jacobian blocks are derivatives of its residual forms. :func:`compiled_derivative` keeps each
 block compiled (``dolfinx.fem.compile_form``) by what fixes it: the residual form's signature, the
-positions among the residual's coefficients of the variables it is differentiated by, the kind of
-derivative (:func:`derivation`: the name of the method that builds it and a hash of its source) and
-the JIT options. The next run of the same layout in this process (another scene's data, another
-mesh: the forms carry data as coefficients and constants) binds the compiled block to its own
-functions and constants by their positions in UFL's count order, which is the order the signature
-numbers them in (the C++ form that ``dolfinx.fem.create_form`` makes, without its walk through the
-UFL form for that order). It builds no derivative and computes no signature of one (the loaded
-arm's nine blocks: 15 ms instead of ~0.1 s).
+positions among the residual's coefficients of the variables it is differentiated by, the number of
+constants it adds, the kind of derivative (:func:`derivation`: the name of the method that builds it
+and a hash of its source) and the JIT options. The next run of the same layout in this process
+(another scene's data, another mesh: the forms carry data as coefficients and constants) binds the
+compiled block to its own functions and constants by their positions in UFL's count order, which is
+the order the signature numbers them in (the C++ form that ``dolfinx.fem.create_form`` makes,
+without its walk through the UFL form for that order). It builds no derivative and computes no
+signature of one (the loaded arm's nine blocks: 15 ms instead of ~0.1 s).
 
-A new process finds the same in a record beside the JIT cache (``dolfmb-derivatives-<record format,
-UFL, FFCx and DOLFINx versions, scalar type>`` in DOLFINx's ``cache_dir``, a small JSON file per key, written
-atomically; an unwritable directory is only not used): the compiled module's and form object's
-names, the places of the coefficients and constants, or that the block vanishes. The module is
-loaded from the JIT cache by its name; a record that cannot be read, or whose module is not there,
-is derived and written again. Under MPI the ranks take the records only if every rank has them
-(the JIT compilation the others would go to is collective). That was most of a process's first
+A new process finds the same in a record in the JIT cache directory (``dolfmb-derivatives-<hash of
+the records' code, UFL, FFCx and DOLFINx versions, scalar type>`` in DOLFINx's ``cache_dir``; a
+small JSON file per key, whose name also hashes what else names FFCx's modules: its options, the
+JIT options, the interpreter's ABI and C flags; written atomically; an unwritable directory is only
+not used): the compiled module's and form object's names, the places of the coefficients and
+constants, or that the block vanishes. The module is loaded from the JIT cache by its name; a
+record that cannot be read or does not fit, or whose module is not there or does not load, is
+derived and written again. Under MPI the ranks bind only if every rank has the block (in memory or
+on disk), else all compile it (DOLFINx's JIT is collective). That was most of a process's first
 build (the golden hub 0.37 -> 0.13 s, the free chain 0.9 -> 0.3 s).
 
 Expressions
@@ -69,14 +71,15 @@ applied and its variables replaced by what they stand for: the same values, a st
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import inspect
 import json
 import os
+import sysconfig
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -193,7 +196,7 @@ def nonvanishing(form: ufl.Form) -> ufl.Form | None:
     return None if vanishes else form
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class _Derived:
     """A compiled derivative form, and for each coefficient and constant its kernel takes (in the
     kernel's order) the position of the one it stands for among the residual's coefficients then the
@@ -208,6 +211,7 @@ class _Derived:
 _DERIVED: dict[tuple, _Derived | None] = {}
 
 
+@functools.cache
 def derivation(method: Callable, label: str = "") -> tuple[str, str | None]:
     """The kind of a derivative built by ``method`` (a system's ``jacobian_block``; ``label`` tells
     its kinds apart) for :func:`compiled_derivative`: its name and a hash of its source, so that a
@@ -227,7 +231,8 @@ def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient]
     of ``residual``, or not in it) built in the way ``kind`` (:func:`derivation`) names, whose constants
     are the residual's and ``extra_constants``; None if it vanishes identically. ``spaces`` are its
     arguments' function spaces (test, trial). ``derive`` is called only when no run of this process,
-    and no record beside the JIT cache, has compiled the same derivative (see the module docstring)."""
+    and no record in the JIT cache directory, has compiled the same derivative (see the module
+    docstring)."""
     import dolfinx.fem
     from mpi4py import MPI
 
@@ -237,24 +242,33 @@ def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient]
         position.setdefault(c, k)
     options = tuple(sorted((k, repr(v)) for k, v in (jit_options or {}).items()))
     key = (residual.signature(), kind, tuple(position[v] for v in variables), len(extra_constants), options)
-    if key not in _DERIVED:
-        record = None if kind[1] is None else _derivative_record(key, jit_options)
-        derived = _recorded_derivative(record, jit_options)
-        comm = spaces[0].mesh.comm
-        if comm.size > 1 and not comm.allreduce(derived is not _NO_RECORD, op=MPI.LAND):
-            derived = _NO_RECORD  # every rank compiles alike (DOLFINx's JIT is collective)
-        if derived is _NO_RECORD:
-            form = nonvanishing(derive())
-            derived = None
-            if form is not None:
-                compiled = dolfinx.fem.compile_form(comm, form, jit_options=jit_options)
-                ufcx_form, originals = compiled.ufcx_form, form.coefficients()  # UFL's count order, as FFCx's
-                places = {c: k for k, c in enumerate(constants)}
-                derived = _Derived(compiled, tuple(position[originals[ufcx_form.original_coefficient_positions[i]]]
-                                                   for i in range(ufcx_form.num_coefficients)),
-                                   tuple(places[c] for c in form.constants()))
-            if record is not None:
-                _write_record(*record, _describe(derived))
+    comm = spaces[0].mesh.comm
+    known = key in _DERIVED
+    record = None
+    if not known:
+        record = _derivative_record(key, jit_options) if kind[1] is not None and _record_code() else None
+        found = _recorded_derivative(record, jit_options, len(coefficients), len(constants))
+        if found is not _NO_RECORD:
+            _DERIVED[key], known = found, True
+    # every rank binds, or every rank compiles (DOLFINx's JIT is collective), whatever each has built
+    # before (a rank's build on its own communicator) and found on disk
+    if comm.size > 1:
+        known = comm.allreduce(known, op=MPI.LAND)
+    if not known:
+        form = nonvanishing(derive())
+        derived = None
+        if form is not None:
+            compiled = dolfinx.fem.compile_form(comm, form, jit_options=jit_options)
+            ufcx_form, originals = compiled.ufcx_form, form.coefficients()  # UFL's count order, as FFCx's
+            places = {c: k for k, c in enumerate(constants)}
+            derived = _Derived(dataclasses.replace(compiled, ufl_form=None),  # not the first build's functions
+                               tuple(position[originals[ufcx_form.original_coefficient_positions[i]]]
+                                     for i in range(ufcx_form.num_coefficients)),
+                               tuple(places[c] for c in form.constants()))
+        if record is None and kind[1] is not None and _record_code():
+            record = _derivative_record(key, jit_options)
+        if record is not None:
+            _write_record(*record, _describe(derived))
         _DERIVED[key] = derived
     derived = _DERIVED[key]
     return None if derived is None else _bind(derived, residual, spaces, coefficients, constants)
@@ -262,20 +276,37 @@ def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient]
 
 #: "no record to go by" (a record may say that the derivative vanishes: None)
 _NO_RECORD = object()
-#: the meaning of a derivative record's fields (:func:`_describe`): a new number whenever it changes
-RECORD_FORMAT = 1
+
+
+@functools.cache
+def _record_code() -> str | None:
+    """A hash of the code that writes, reads and binds the derivative records, so that a record of
+    other code is not taken; None where that code cannot be read (then there are no records)."""
+    try:
+        source = "".join(inspect.getsource(f) for f in (compiled_derivative, _describe, _recorded_derivative, _bind,
+                                                        _integration_domains))
+    except (OSError, TypeError):
+        return None
+    return hashlib.sha1(source.encode()).hexdigest()[:16]
 
 
 def _derivative_record(key: tuple, jit_options: dict | None) -> tuple[Path, str]:
-    """Where the record of a compiled derivative is: its directory beside the JIT cache (named by the
-    versions of UFL, FFCx and DOLFINx and the scalar type) and its file name (a hash of the key)."""
+    """Where the record of a compiled derivative is: its directory in DOLFINx's JIT cache directory
+    (named by a hash of the code of the records, the versions of UFL, FFCx and DOLFINx and the scalar
+    type) and its file name (a hash of the key and of what else names FFCx's modules)."""
     import dolfinx
     import dolfinx.jit
     import ffcx
 
     versions = f"ufl{ufl.__version__}-ffcx{ffcx.__version__}-dolfinx{dolfinx.__version__}-{dolfinx.default_scalar_type.__name__}"
-    directory = Path(dolfinx.jit.get_options(jit_options)["cache_dir"]) / f"dolfmb-derivatives-{RECORD_FORMAT}-{versions}"
-    return directory, hashlib.sha1(repr(key).encode()).hexdigest()
+    options = dolfinx.jit.get_options(jit_options)
+    directory = Path(options["cache_dir"]) / f"dolfmb-derivatives-{_record_code()}-{versions}"
+    # what else names FFCx's modules: its options (with those of its configuration files), the JIT
+    # options, the interpreter's ABI and C flags; a record of another set is not taken for this one
+    compiler = (sorted((k, repr(v)) for k, v in ffcx.get_options({"scalar_type": dolfinx.default_scalar_type}).items()),
+                sorted((k, repr(v)) for k, v in options.items()),
+                sysconfig.get_config_var("SOABI"), sysconfig.get_config_var("CFLAGS"))
+    return directory, hashlib.sha1(repr((key, compiler)).encode()).hexdigest()
 
 
 def _describe(derived: _Derived | None) -> str:
@@ -292,9 +323,12 @@ def _describe(derived: _Derived | None) -> str:
                        "constants": derived.constants, "scalar_type": np.dtype(compiled.dtype).name})
 
 
-def _recorded_derivative(record: tuple[Path, str] | None, jit_options: dict | None):
+def _recorded_derivative(record: tuple[Path, str] | None, jit_options: dict | None, n_coefficients: int,
+                         n_constants: int):
     """The compiled derivative a record describes (None: it vanishes), its module loaded from the JIT
-    cache; _NO_RECORD without a record, with one that cannot be read, or whose module is not there."""
+    cache; _NO_RECORD without a record, with one that cannot be read or does not fit (its places
+    beyond the ``n_coefficients`` coefficients and ``n_constants`` constants there are, or not one per
+    coefficient and constant of the kernel), or whose module is not there or cannot be loaded."""
     import dolfinx.jit
     from dolfinx.fem.forms import CompiledForm
 
@@ -310,13 +344,17 @@ def _recorded_derivative(record: tuple[Path, str] | None, jit_options: dict | No
         scalar_type = np.dtype(data["scalar_type"]).type
     except (OSError, ValueError, KeyError, TypeError):  # none, cut short
         return _NO_RECORD
+    if not all(0 <= k < n for places, n in ((coefficients, n_coefficients), (constants, n_constants)) for k in places):
+        return _NO_RECORD
     try:
         found = _compiled_module(module_name, [form_name], Path(dolfinx.jit.get_options(jit_options)["cache_dir"]))
-    except AttributeError:  # the module holds no such form
+    except (AttributeError, ImportError, OSError):  # no such form in it, a module that does not load
         return _NO_RECORD
     if found is None:
         return _NO_RECORD
     (ufcx_form,), module = found
+    if (ufcx_form.num_coefficients, ufcx_form.num_constants) != (len(coefficients), len(constants)):
+        return _NO_RECORD
     return _Derived(CompiledForm(None, ufcx_form, module, None, scalar_type), coefficients, constants)
 
 
@@ -333,7 +371,7 @@ def _bind(derived: _Derived, residual: ufl.Form, spaces: Sequence, coefficients:
         module.ffi.cast("uintptr_t", module.ffi.addressof(ufcx_form)), [V._cpp_object for V in spaces],
         {f"w{i}": coefficients[k]._cpp_object for i, k in enumerate(derived.coefficients)},
         {f"c{i}": constants[k]._cpp_object for i, k in enumerate(derived.constants)},
-        _integration_domains(residual, ufcx_form), [], spaces[0].mesh._cpp_object)
+        _integration_domains(residual, ufcx_form), [], residual.ufl_domain().ufl_cargo())
     return dolfinx.fem.Form(cpp_form, ufcx_form, compiled.code, module)
 
 

@@ -447,7 +447,6 @@ class System:
         self.F_ufl = rows
         self._trials = trials
         self.F_form = fem.form(self.F_ufl, jit_options=RESIDUAL_JIT_OPTIONS)
-        u = self.u
         kind = derivation(type(self).jacobian_block)
         self.J_form = [[compiled_derivative(F, (u.state[j], u.rates[j]), kind,
                                             lambda i=i, j=j: self.jacobian_block(i, j), (self.spaces[i], self.spaces[j]),

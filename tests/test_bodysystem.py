@@ -190,26 +190,33 @@ def test_a_later_build_binds_the_compiled_jacobian_to_its_own_data(name, where, 
     binds them to its own functions and constants by their places in UFL's count order
     (:func:`dolfmb.jitcache.compiled_derivative`). Against the same blocks made by DOLFINx from that
     build's own UFL derivatives (``dolfinx.fem.form``, which finds each coefficient of the form
-    itself), at the random state of the case (every coefficient its own values, so a coefficient bound
-    in another's place would show): both systems' Jacobian blocks are identical, the same kernels on
-    the same data. (Binding the first two coefficients of a space in each other's place fails it.)"""
+    itself; which blocks vanish by :func:`dolfmb.jitcache.nonvanishing`, which knows them by the
+    block's own signature), at the random state of the case (every coefficient its own values, so a
+    coefficient bound in another's place would show): both systems' Jacobian blocks are identical,
+    the same kernels on the same data. (Binding the first two coefficients of a space in each other's
+    place fails it.)"""
     random_pair(name)[1].jacobian_blocks(1.0)  # compiled or bound: in memory, and recorded, now
     if where == "disk":
         monkeypatch.setattr(jitcache, "_DERIVED", {})
-    derived = []
-    monkeypatch.setattr(jitcache, "nonvanishing", lambda form: derived.append(form))
+
+    def derived_again(form):
+        raise AssertionError("a block was derived again")
+
+    monkeypatch.setattr(jitcache, "nonvanishing", derived_again)
     bound = random_pair(name)
     shift = 2.0 / float(bound[0].dt.value)
     got = _jacobians(bound, shift)
-    assert derived == []
     monkeypatch.undo()
     reference = random_pair(name)
     old, new = reference
-    old.J_form = [[None if bound[0].J_form[i][j] is None else fem.form(old.jacobian_block(i, j), jit_options=JIT_OPTIONS)
-                   for j in range(4)] for i in range(4)]
+
+    def own(block, options):  # DOLFINx's form of the block; None where it vanishes, by its own signature
+        return None if jitcache.nonvanishing(block) is None else fem.form(block, jit_options=options)
+
+    old.J_form = [[own(old.jacobian_block(i, j), JIT_OPTIONS) for j in range(4)] for i in range(4)]
     new._build_jacobian_forms()
-    new.jacobian_forms = {key: fem.form(new.jacobian_block(*key), jit_options=JACOBIAN_JIT_OPTIONS)
-                          for key in bound[1].jacobian_forms}
+    new.jacobian_forms = {(row, column): form for row in new.ufl_forms for column in new._trials
+                          if (form := own(new.jacobian_block(row, column), JACOBIAN_JIT_OPTIONS)) is not None}
     expected = _jacobians(reference, shift)
     for which, (a, b) in enumerate(zip(expected, got)):
         for i in range(4):
@@ -542,7 +549,7 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {tests!r})
 import dolfmb
 from mpi4py import MPI
-from dolfmb.bodysystem import JACOBIAN_JIT_OPTIONS, BodySystem
+from dolfmb.bodysystem import BodySystem
 from test_bodysystem import jacobian_error
 import scenes
 for make, conservative in ((scenes.four_link_arm, False), (scenes.free_chain, True)):

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import importlib.machinery
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import dolfmb.system  # noqa: F401  (puts the memory in place, as every run does)
 import ffcx.codegeneration.jit as ffcx_jit
 import numpy as np
+import pytest
 import ufl
 from dolfinx import fem, mesh
 from dolfmb import jitcache
@@ -137,10 +141,10 @@ def test_an_unwritable_record_directory_is_only_not_used(tmp_path, monkeypatch):
     assert jitcache.nonvanishing(nonzero) is nonzero and jitcache.nonvanishing(zero) is None
 
 
-def _residual(cells: int, scale: float, order: str):
+def _residual(cells: int, scale: float, order: str, comm=MPI.COMM_SELF):
     """F = (rho u^3 v + sin(w) u) phi dx on P2 over ``cells`` cells, coefficients made in ``order`` (UFL
     numbers them in that order), each its own function of x, and rho; with the constant shift."""
-    msh = mesh.create_interval(MPI.COMM_SELF, cells, [0.0, 1.0])
+    msh = mesh.create_interval(comm, cells, [0.0, 1.0])
     V = fem.functionspace(msh, ("Lagrange", 2))
     made = {name: fem.Function(V, name=name) for name in order}
     for k, name in enumerate("uvw"):
@@ -299,3 +303,55 @@ def test_an_expression_with_variables_has_one_name_in_every_build():
         assert np.max(np.abs(values - 6.0 * nodes)) <= 1e-12 * 6.0
     assert names[0] == names[1]
     assert raw[0] != raw[1]  # the check can fail: without resolving the variables, another name
+
+
+#: run under mpirun -n 2: rank 1 alone has compiled the derivative (a build on its own communicator),
+#: then both ranks build it on theirs; the matrix against DOLFINx's own form of the derivative
+RANKS_DISAGREE = """\
+import sys
+sys.path.insert(0, {tests!r})
+import dolfmb
+import ufl
+from dolfinx import fem
+from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+from dolfmb import jitcache
+from test_jitcache import _residual
+
+def block(cells, comm):
+    F, V, (u, v, w), shift = _residual(cells, 1.0 + comm.size, "uvw", comm)
+    trial = ufl.TrialFunction(V)
+    derive = lambda: ufl.derivative(F, u, trial) + shift * ufl.derivative(F, v, trial)
+    return jitcache.compiled_derivative(F, (u, v), ("test: ranks", None), derive, (V, V), (shift,)), derive
+
+world = MPI.COMM_WORLD
+if world.rank == 1:
+    block(4, MPI.COMM_SELF)
+got, derive = block(8, world)
+norms = []
+for form in (got, fem.form(derive())):
+    A = fem_petsc.assemble_matrix(form)
+    A.assemble()
+    norms.append(A.norm())
+    A.destroy()
+if world.rank == 0:
+    print("norms", *norms)
+"""
+
+
+@pytest.mark.mpi
+def test_ranks_that_know_a_derivative_and_ranks_that_do_not_compile_it_together(tmp_path):
+    """Under mpirun -n 2, rank 1 alone has the compiled derivative in memory (a build on its own
+    communicator); a build on both ranks then compiles it on both (DOLFINx's JIT is collective: a rank
+    binding while the other compiles would hang) and its matrix is DOLFINx's own (Frobenius norms to
+    round-off)."""
+    mpirun = Path(sys.executable).with_name("mpirun")
+    if not mpirun.exists():
+        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
+    script = tmp_path / "ranks.py"
+    script.write_text(RANKS_DISAGREE.format(tests=str(Path(__file__).parent)))
+    out = subprocess.run([str(mpirun), "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    (line,) = [line.split() for line in out.splitlines() if line.startswith("norms")]
+    got, expected = float(line[1]), float(line[2])
+    assert abs(got - expected) <= 1e-13 * expected, out
