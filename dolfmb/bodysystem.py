@@ -53,6 +53,7 @@ rank assembles its share of the Jacobian).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import basix.ufl
@@ -1411,36 +1412,49 @@ def _quaternion_rate(q: np.ndarray, omega: np.ndarray) -> np.ndarray:
     return (q[..., :, None] * omega[..., None, :]).reshape(batch + (12,)) @ _QUATERNION_RATE
 
 
-def _constant_value(expr) -> float:
-    """The value of a UFL expression of literals (no coefficients)."""
+def _constant_values(expr, shape: tuple[int, ...]) -> np.ndarray:
+    """The values of a UFL tensor expression of literals (no coefficients) of ``shape``: its derivatives
+    expanded once, then each entry evaluated by UFL's own expression evaluator."""
     from ufl.algorithms import expand_derivatives
     from ufl.algorithms.apply_algebra_lowering import apply_algebra_lowering
 
-    return float(expand_derivatives(apply_algebra_lowering(expr)))
+    expanded = expand_derivatives(apply_algebra_lowering(expr))
+    values = np.array([float(expanded[index]) for index in np.ndindex(*shape)]).reshape(shape)
+    values.flags.writeable = False  # kept for every build of the same body (the callers' caches)
+    return values
 
 
 def _rigid_gravity_gradient(body: RigidBody) -> np.ndarray:
     """``dP/d(A g)`` (3) and ``dP/d(g . R_o)`` of :func:`dolfmb.forms.rigid_gravity_potential` (constants)."""
+    return _rigid_gravity_gradient_of(float(body.mass), tuple(float(c) for c in body.com))
+
+
+@functools.lru_cache(maxsize=256)
+def _rigid_gravity_gradient_of(mass: float, com: tuple[float, ...]) -> np.ndarray:
     port = ufl.variable(ufl.as_vector([ufl.constantvalue.FloatValue(0.0)] * 4))
-    P = forms.rigid_gravity_potential(ufl.as_ufl(float(body.mass)), ufl.as_vector([float(c) for c in body.com]),
+    P = forms.rigid_gravity_potential(ufl.as_ufl(mass), ufl.as_vector(com),
                                       ufl.as_vector([port[k] for k in range(3)]), port[3])
-    grad = ufl.diff(P, port)
-    return np.array([_constant_value(grad[k]) for k in range(4)])
+    return _constant_values(ufl.diff(P, port), (4,))
 
 
 def _rigid_mass_matrix(body: RigidBody) -> np.ndarray:
     """The 6 x 6 mass matrix about the hinge point: the Hessian of :func:`dolfmb.forms.rigid_kinetic_energy`.
 
     T is quadratic in (V_o, Omega_r); its Hessian is taken by UFL on constants and
-    evaluated by UFL's own expression evaluator, so the physics stays in forms.py.
+    evaluated by UFL's own expression evaluator, so the physics stays in forms.py
+    (once per body data in a process: ~0.1 s).
     """
+    return _rigid_mass_matrix_of(float(body.mass), tuple(float(c) for c in body.com),
+                                 tuple(tuple(float(v) for v in row) for row in body.inertia))
+
+
+@functools.lru_cache(maxsize=256)
+def _rigid_mass_matrix_of(mass: float, com: tuple[float, ...], inertia: tuple[tuple[float, ...], ...]) -> np.ndarray:
     speeds = ufl.variable(ufl.as_vector([ufl.constantvalue.FloatValue(0.0)] * 6))
-    T = forms.rigid_kinetic_energy(ufl.as_ufl(float(body.mass)), ufl.as_vector([float(c) for c in body.com]),
-                                   ufl.as_matrix([[float(v) for v in row] for row in body.inertia]),
+    T = forms.rigid_kinetic_energy(ufl.as_ufl(mass), ufl.as_vector(com), ufl.as_matrix(inertia),
                                    ufl.as_vector([speeds[k] for k in range(3)]),
                                    ufl.as_vector([speeds[k] for k in range(3, 6)]))
-    H = ufl.diff(ufl.diff(T, speeds), speeds)
-    return np.array([[_constant_value(H[i, j]) for j in range(6)] for i in range(6)])
+    return _constant_values(ufl.diff(ufl.diff(T, speeds), speeds), (6, 6))
 
 
 class BodyOutputs:
