@@ -24,7 +24,7 @@ EXTRAS  ?= wheel,viz,test
 VENV_ARGS ?=
 PYTEST_ARGS ?=
 # pytest-xdist workers: the suite is mostly form builds and small serial solves, two
-# processes use both cores (~6 min of pytest warm at 4e12841 on a noisy machine); TEST_JOBS=0 runs in one process
+# processes use both cores (~4-5 min of pytest warm at b34f483 on a noisy machine); TEST_JOBS=0 runs in one process
 TEST_JOBS ?= 2
 CONSTRAINTS ?= constraints.txt
 

@@ -244,9 +244,8 @@ def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient]
     key = (residual.signature(), kind, tuple(position[v] for v in variables), len(extra_constants), options)
     comm = spaces[0].mesh.comm
     known = key in _DERIVED
-    record = None
+    record = _derivative_record(key, jit_options) if not known and kind[1] is not None and _record_code() else None
     if not known:
-        record = _derivative_record(key, jit_options) if kind[1] is not None and _record_code() else None
         found = _recorded_derivative(record, jit_options, len(coefficients), len(constants))
         if found is not _NO_RECORD:
             _DERIVED[key], known = found, True
@@ -265,9 +264,7 @@ def compiled_derivative(residual: ufl.Form, variables: Sequence[ufl.Coefficient]
                                tuple(position[originals[ufcx_form.original_coefficient_positions[i]]]
                                      for i in range(ufcx_form.num_coefficients)),
                                tuple(places[c] for c in form.constants()))
-        if record is None and kind[1] is not None and _record_code():
-            record = _derivative_record(key, jit_options)
-        if record is not None:
+        if record is not None:  # (a rank that had it in memory wrote it when it compiled it)
             _write_record(*record, _describe(derived))
         _DERIVED[key] = derived
     derived = _DERIVED[key]
