@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
@@ -119,6 +120,38 @@ def test_python_m_dolfmb_help():
     assert "usage: dolfmb" in res.stdout
     for command in ("run", "info"):
         assert command in res.stdout
+
+
+# ------------------------------------------------------------------ declared dependencies
+
+#: what a DOLFINx installation brings (the ``wheel`` extra, or a conda / Spack / Docker DOLFINx)
+DOLFINX_STACK = {"dolfinx", "dolfinx_solver", "basix", "ffcx", "ufl", "petsc4py", "mpi4py"}
+
+
+def test_module_level_imports_are_declared_dependencies():
+    """Every third-party module that a dolfmb module imports at its top is a dependency of
+    pyproject.toml or comes with DOLFINx: ``pip install .[wheel]`` (without the test extra) runs. scipy
+    was only in the test extra while dolfmb.integrate imports it at load."""
+    import ast
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = {re.split(r"[<>=!~ \[;]", requirement)[0].strip().lower().replace("-", "_")
+                for requirement in project["dependencies"]}  # distribution names that are the import names
+    missing = {}
+    for path in sorted((ROOT / "dolfmb").glob("*.py")):
+        for node in ast.parse(path.read_text()).body:  # module level; a try block: optional
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                top = name.split(".")[0]
+                if top not in sys.stdlib_module_names and top != "dolfmb" and top not in DOLFINX_STACK | declared:
+                    missing.setdefault(top, []).append(path.name)
+    assert not missing, f"imported at load but not in pyproject.toml's dependencies: {missing}"
 
 
 # ------------------------------------------------------------------ dolfmb.cli with fakes
