@@ -6,12 +6,22 @@ elastic motion of each Timoshenko body as a PDE discretised with FEniCSx.
 """
 
 import os
+import sys
 
 # One BLAS thread per process unless the environment says otherwise. A process holds three OpenBLAS
 # copies (numpy's, scipy's and PETSc's), each with a pool of one thread per core; a pool that has just
 # worked spins on the cores the next one needs (README, "Speed", "One BLAS thread"). The variable is
-# read when a library loads: it acts on those loaded after dolfmb (import dolfmb first, as for PETSc).
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# read when a library loads: it acts on those loaded after dolfmb. Those loaded before (numpy or scipy
+# imported first) get the one thread through threadpoolctl.
+if "OPENBLAS_NUM_THREADS" not in os.environ:
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    if "numpy" in sys.modules or "scipy" in sys.modules:
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # an environment without it: import dolfmb first, or set the variable
+            pass
+        else:
+            threadpool_limits(limits=1, user_api="blas")
 
 try:  # the PyPI wheel `dolfinx-solver-real` must load its PETSc before dolfinx
     import dolfinx_solver  # noqa: F401

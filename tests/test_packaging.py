@@ -154,6 +154,34 @@ def test_module_level_imports_are_declared_dependencies():
     assert not missing, f"imported at load but not in pyproject.toml's dependencies: {missing}"
 
 
+# ------------------------------------------------------------------ one BLAS thread
+
+BLAS_POOLS = """
+import sys
+{first}
+import dolfmb, scipy.linalg  # scipy's OpenBLAS loads after dolfmb
+from threadpoolctl import threadpool_info
+print(" ".join(f"{{pool['prefix']}}:{{pool['num_threads']}}" for pool in threadpool_info() if pool['user_api'] == 'blas'))
+"""
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS takes one thread by default on one core")
+@pytest.mark.parametrize("first", ["", "import numpy", "import numpy, scipy.linalg"])
+def test_one_blas_thread_whatever_was_imported_first(first):
+    """``import dolfmb`` gives every OpenBLAS pool of the process one thread (README, "Speed", "One BLAS
+    thread"): those loaded after it through OPENBLAS_NUM_THREADS, those of numpy or scipy imported before
+    it through threadpoolctl (without it numpy's pool kept one thread per core: 2 here). A variable the
+    environment sets is left alone."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    code = BLAS_POOLS.format(first=first)
+    pools = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env,
+                           timeout=120, check=True).stdout.split()
+    assert len(pools) >= 2 and all(p.endswith(":1") for p in pools), pools  # numpy's and scipy's at least
+    given = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                           env=dict(env, OPENBLAS_NUM_THREADS="2"), check=True).stdout.split()
+    assert all(p.endswith(":2") for p in given), given
+
+
 # ------------------------------------------------------------------ dolfmb.cli with fakes
 
 
