@@ -771,6 +771,104 @@ def _links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype, mat
     return links
 
 
+def _link_inputs(plan: _LinkPlan, nq: int) -> np.ndarray:
+    """(m, nq) boolean: the coordinates each link's joint and its parent's tip depend on (cached on the
+    plan): a link's data (:func:`_links`) depend on these coordinates and their rates alone."""
+    inputs = plan.__dict__.get("_inputs")
+    if inputs is None:
+        jp = plan.joints
+        inputs = np.zeros((plan.body.size, nq), dtype=bool)
+        partial = jp.z < nq  # the virtual rotations are not among the coordinates
+        inputs[jp.joint[partial], jp.z[partial]] = True
+        present = plan.tip_present > 0
+        for f, k in enumerate(plan.flexible):
+            inputs[k, plan.tip_index[f][present[f]]] = True
+        plan.__dict__["_inputs"] = inputs
+    return inputs
+
+
+def _input_colours(plan: _LinkPlan, nq: int) -> np.ndarray:
+    """(nq,) a colour per coordinate such that no link depends on two coordinates of one colour (greedy;
+    cached on the plan): a state perturbed in all coordinates of a colour at once perturbs each link in
+    one of them at most."""
+    colours = plan.__dict__.get("_colours")
+    if colours is None:
+        inputs = _link_inputs(plan, nq)
+        colours = np.full(nq, -1)
+        used = []  # per colour: the links it perturbs
+        for j in range(nq):
+            links = inputs[:, j]
+            colours[j] = next((c for c, u in enumerate(used) if not (u & links).any()), len(used))
+            if colours[j] == len(used):
+                used.append(np.zeros_like(links))
+            used[colours[j]] |= links
+        plan.__dict__["_colours"] = colours
+    return colours
+
+
+def _column_links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dtype) -> "_Links | None":
+    """:func:`_links` without ``W`` of a batch of complex-step columns (B, nq): states that perturb one
+    coordinate j_r each (and its rate, by the imaginary parts of q and z_rate) of one real state, as the
+    Jacobian's coordinate columns do. A link's data depend on its own joint's coordinates and its parent's
+    tip only (:func:`_link_inputs`), so they are computed for a few states that perturb all coordinates
+    of a colour at once (:func:`_input_colours`) and taken for each column from the state of its colour
+    where the link depends on j_r, else from the unperturbed one: the same numbers as the links of every
+    column (O(N) links x columns made from O(N) links x colours). Other batches: :func:`_links`."""
+    plan = _link_plan(top)
+    if plan is None or q.ndim != 2 or not np.iscomplexobj(q) or q.shape[0] < 2:
+        return _links(top, q, z_rate, dtype, matrices=False)
+    nq = q.shape[-1]
+    perturbed = q.imag != 0.0
+    rows = np.flatnonzero(perturbed.any(axis=-1))
+    j = perturbed.argmax(axis=-1)
+    rate_ok = True
+    if z_rate is not None:
+        rate_perturbed = z_rate.imag != 0.0
+        rate_ok = (not rate_perturbed[:, nq:].any() and not (rate_perturbed[:, :nq] & ~perturbed).any()
+                   and np.array_equal(z_rate.real, np.broadcast_to(z_rate.real[0], z_rate.shape)))
+    columns = j[rows]
+    if (not rate_ok or perturbed.sum(axis=-1).max() > 1 or np.unique(columns).size != columns.size
+            or not np.array_equal(q.real, np.broadcast_to(q.real[0], q.shape))):
+        return _links(top, q, z_rate, dtype, matrices=False)
+    colour = _input_colours(plan, nq)[columns]
+    # row 0: unperturbed; two rows at least, so that what depends on the states has their axis (constants
+    # keep a singleton one) even where no state is perturbed (the midpoint rule's start of the step)
+    n_colours = max(int(colour.max()) + 1 if rows.size else 0, 1)
+    states = np.broadcast_to(q.real[0], (n_colours + 1, nq)).astype(q.dtype)
+    states[1 + colour, columns] += 1j * q.imag[rows, columns]
+    rates = None
+    if z_rate is not None:
+        rates = np.broadcast_to(z_rate.real[0], (n_colours + 1, z_rate.shape[-1])).astype(z_rate.dtype)
+        rates[1 + colour, columns] += 1j * z_rate.imag[rows, columns]
+    coloured = _links(top, states, rates, np.result_type(dtype, states), matrices=False)
+    # the state of each (link, column): its colour's where the link depends on the column's coordinate
+    pick = np.zeros((plan.body.size, q.shape[0]), dtype=int)
+    pick[:, rows] = np.where(_link_inputs(plan, nq)[:, columns], 1 + colour, 0)
+
+    def gather(x, link_of):  # (k, colours + 1, ...) -> (k, B, ...); constants (k, 1, ...) as they are
+        if not isinstance(x, np.ndarray) or x.ndim < 2 or x.shape[1] == 1:
+            return x
+        return x[np.arange(x.shape[0])[:, None], pick[link_of]]
+
+    every, jp = np.arange(plan.body.size), plan.joints
+    joints = _Joints(jp, gather(coloured.joints.C, every), gather(coloured.joints.Tw, every),
+                     gather(coloured.joints.dC, jp.joint),
+                     None if coloured.joints.dTw is None else gather(coloured.joints.dTw, jp.universal[0]))
+    tip = coloured.tip
+    if tip is not None:
+        f = plan.flexible
+        tip = TipRotation(gather(tip.psi, f), gather(tip.s, f), gather(tip.K, f),
+                          tuple(gather(c, f) for c in tip.coefficients), gather(tip.E, f), gather(tip.J, f))
+    B = gather(coloured.B, every)
+    links = _Links(plan, joints, gather(coloured.E, every), gather(coloured.Cs, every),
+                   gather(coloured.offset, every), tip, B[..., :6, :6], B, None)
+    if coloured.Cs_rate is not None:
+        links.Cs_rate = gather(coloured.Cs_rate, every)
+        links.J_rate = None if coloured.J_rate is None else gather(coloured.J_rate, plan.flexible)
+        links.Tw_rate = gather(coloured.Tw_rate, every)
+    return links
+
+
 @dataclass
 class _Forward:
     """What :func:`pullback` needs of a sweep: the links, the base joint (or the free base's
@@ -850,7 +948,7 @@ def _speeds_sweep(top: "Topology", q, w, prescribed, q_rate, w_rate, prescribed_
     V[0, ..., :6] = mv(T0[0], w) + extra0[0]
     if rates:
         V[0, ..., 6:] = mv(T0[0], w_rate) + mv(T0_rate[0], w) + extra0_rate[0]
-    links = _links(top, q, z_rate, dt, matrices=False)
+    links = _column_links(top, q, z_rate, dt)
     if links is not None:
         own = _link_speeds(links, w, w_rate) if rates else _link_speeds(links, w)
         own = np.concatenate(own, axis=-1) if rates else own

@@ -199,6 +199,59 @@ def test_sweep_of_the_speeds_alone_equals_the_sweep(name, frames, rates):
     assert np.max(np.abs(got - expected)) <= 1e-13 * np.max(np.abs(expected))
 
 
+def _link_arrays(links) -> dict:
+    """Every array of a chain._Links (its joints' and tip rotation's too), by name."""
+    out = {}
+    for owner, prefix in ((links, ""), (links.joints, "joints."), (links.tip, "tip.")):
+        for key, value in ([] if owner is None else vars(owner).items()):
+            if isinstance(value, np.ndarray):
+                out[prefix + key] = value
+            elif key == "coefficients":
+                out.update({f"tip.coefficients[{k}]": c for k, c in enumerate(value)})
+    return out
+
+
+@pytest.mark.parametrize("frames", FRAMES)
+@pytest.mark.parametrize("name", list(SCENES))
+def test_links_of_coordinate_columns_are_the_links_of_every_column(name, frames):
+    """The Jacobian's coordinate columns (one coordinate and its rate perturbed per state) take their links'
+    data from states that perturb a colour of coordinates at once (chain._column_links): bit for bit the
+    arrays chain._links makes for every column, for every joint kind, tip size, rigid parent and kind of tip
+    frame of the scenes. A batch of other states (two coordinates in one state, or other real parts) is
+    left to _links."""
+    from dolfmb.chain import _column_links, _input_colours, _link_inputs, _link_plan, _links
+
+    scene = scene_with_frames(name, frames)
+    lay = build_layout(scene)
+    top = topology(scene, lay)
+    rng = np.random.default_rng(19)
+    q, _, _ = random_globals(lay, rng)
+    q_rate = rng.normal(size=lay.nq)
+    columns = np.arange(lay.nq)
+    qc = q + 1e-30j * np.eye(lay.nq)[columns]
+    zc = np.concatenate([q_rate + 250.0 * 1e-30j * np.eye(lay.nq)[columns], np.zeros((columns.size, top.npert))], axis=-1)
+    plan = _link_plan(top)
+    inputs, colours = _link_inputs(plan, lay.nq), _input_colours(plan, lay.nq)
+    for c in np.unique(colours):  # no link depends on two coordinates of one colour
+        assert inputs[:, colours == c].sum(axis=1).max() <= 1
+    for z_rate in (zc, None):
+        expected, got = _links(top, qc, z_rate, complex, matrices=False), _column_links(top, qc, z_rate, complex)
+        expected, got = _link_arrays(expected), _link_arrays(got)
+        assert expected.keys() == got.keys()
+        for key in expected:
+            assert np.array_equal(np.broadcast_to(got[key], expected[key].shape), expected[key]), key
+        assert got["X"].base is not None and np.shares_memory(got["X"], got["B"])
+    mixed, moved = qc.copy(), qc.copy()
+    mixed[0, np.flatnonzero(inputs.any(axis=0))[-1]] += 1e-30j  # two coordinates in a state: gathered, a link would lack one
+    moved[1, 0] += 0.1  # another real state
+    still = qc.real + 0j  # none perturbed (the midpoint rule's start of the step, where 1 - shift dt / 2 = 0)
+    for batch, rates in ((mixed, zc), (moved, zc), (still, zc.real + 0j)):
+        expected = _link_arrays(_links(top, batch, rates, complex, False))
+        got = _link_arrays(_column_links(top, batch, rates, complex))
+        assert all(np.array_equal(np.broadcast_to(got[key], expected[key].shape), expected[key]) for key in expected)
+        assert got["Cs"].shape == expected["Cs"].shape  # the batch axis of the states (the recursion's)
+
+
 # ============================================================================ exact tip frames
 @pytest.mark.parametrize("size", [1e-4, 0.3, 2.0, 9.0])
 def test_tip_rotation_is_the_exponential_and_its_tangent_map(size):
