@@ -646,6 +646,13 @@ class BodySystem:
         """``l = dL/dz`` at fixed w (..., nz): through the port speeds, the tip values and gravity, by the
         backward sweep (78) of :func:`dolfmb.chain.pullback`, O(N); with ``direct`` also the rigid bodies
         and the hinge springs (terms that need no resultant)."""
+        cot_s, cot_A, cot_R = self._frame_cotangents(frames, lagrangian, q, direct)
+        out = chain.pullback(self.topology, frames, w, cot_s, cot_A, cot_R)[1]
+        return self._direct_coordinate_terms(out, lagrangian, q, direct)
+
+    def _frame_cotangents(self, frames: chain.Frames, lagrangian: np.ndarray, q: np.ndarray, direct: bool):
+        """What :meth:`coordinate_gradient` carries back through the chain: cotangents on the frame speeds
+        (N, ..., 6), and with gravity on the attitudes (N, ..., 3, 3) and origins (N, ..., 3) (else None)."""
         lay, F, R = self.port, self._flex, self._rig
         g = self._gravity
         gravity = self.scene.model.has_gravity
@@ -670,7 +677,12 @@ class BodySystem:
                 dP = self._rigid_gravities
                 cot_A[R] -= bodies(dP[:, :3, None] * g, (3, 3))
                 cot_R[R] -= bodies(dP[:, 3:4] * g, (3,))
-        out = chain.pullback(self.topology, frames, w, cot_s, cot_A, cot_R)[1]
+        return cot_s, cot_A, cot_R
+
+    def _direct_coordinate_terms(self, out: np.ndarray, lagrangian: np.ndarray, q: np.ndarray,
+                                 direct: bool) -> np.ndarray:
+        """:meth:`coordinate_gradient`'s terms that do not go through the chain: the tip values'
+        components of ``lagrangian`` at their coordinates, and with ``direct`` the hinge springs."""
         tip = self._tip
         out = self._add_tips(out, lagrangian, tip["port_q"], tip["q"])
         if direct and self._springs[0].size:
@@ -1047,10 +1059,32 @@ class BodySystem:
             c["m_rate"][:, j("momentum_rate")] = speeds
         if c["f"] is not None:
             c["f"][:, j("forcing")] = speeds
-        unit = np.moveaxis(np.eye(N * P).reshape(N * P, N, P), 1, 0)  # (N, N P, P): column (b, i) = e_b e_i
-        c["ell"][:, j("lagrangian")] = self.coordinate_gradient(frames, unit, q, w, direct=False).reshape(N, P, nz)
+        c["ell"][:, j("lagrangian")] = self._lagrangian_rows(frames, q, w)
         flat = {key: None if v is None else v.reshape(N * k * P, -1) for key, v in c.items()}
         return self._speed_rows(kin, q_rate, flat).T
+
+    def _lagrangian_rows(self, frames: chain.Frames, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(N, P, nz): :meth:`coordinate_gradient` (without the direct terms) of each body's unit Lagrangian
+        resultants, the columns of ``l = dL/dz`` by the resultants. Unit resultants carry cotangents on their
+        own body's frame only, so these are their contractions with the sweep's explicit derivatives
+        ``Z_b``, ``dA_b``, ``dR_b`` (:func:`dolfmb.chain.sweep` with ``derivatives``: O(N^2) numbers once,
+        the size of the result) body by body, which is the backward sweep's value of each
+        (``tests/test_chain.py``), without a backward sweep of all N P of them at once (O(N) each: at 30
+        bodies 21 of a 90 ms Jacobian)."""
+        N, P = len(self.scene.bodies), self.port.size
+        if frames.Z is None:
+            chain._derivatives(self.topology, frames, w)
+        unit = np.moveaxis(np.eye(N * P).reshape(N * P, N, P), 1, 0)  # (N, N P, P): column (b, i) = e_b e_i
+        cot_s, cot_A, cot_R = self._frame_cotangents(frames, unit, q, direct=False)
+
+        def own(x):  # (N, N P, *tail) -> (N, P, *tail): the body's cotangents of its own unit resultants
+            x = x.reshape((N, N, P) + x.shape[2:])
+            return x[np.arange(N), np.arange(N)]
+
+        rows = np.einsum("bpi,biz->bpz", own(cot_s), frames.Z)
+        if cot_A is not None:
+            rows += np.einsum("bpcd,bcdz->bpz", own(cot_A), frames.dA) + np.einsum("bpc,bcz->bpz", own(cot_R), frames.dR)
+        return self._direct_coordinate_terms(rows.reshape(N * P, -1), unit, q, direct=False).reshape(N, P, -1)
 
     def jacobian_blocks(self, shift: float, fe_blocks: bool = True) -> list[list[object]]:
         """dF/dY + shift dF/d(dY/dt) at the loaded state by the chain rule (no boundary rows).
