@@ -285,6 +285,27 @@ def random_body_local(scene: Scene, conservative: bool, seed: int) -> BodySystem
     return system
 
 
+@pytest.mark.parametrize("name", ["hub_gravity", "mixed", "free_tree", "fork", "exact_arm"])
+def test_lagrangian_rows_are_the_backward_sweeps_of_the_unit_resultants(name):
+    """The global rows' columns by the Lagrangian resultants (BodySystem._lagrangian_rows, from the sweep's
+    explicit derivatives body by body) are the coordinate gradient by the backward sweep (78) of each unit
+    resultant, every component (the speeds, gravity and the height, the tips' values): gravity with
+    stiffening, a rigid body on a fixed joint with universal and spherical hinges, trees, exact tip frames.
+    In the Jacobian they are multiplied by the resultants' derivatives, which vanish for the height (a
+    constant of the body), so its comparison with the whole-chain system does not see that component.
+    The same algebra in another order: measured <= 3e-16 of the largest entry; tolerance 1e-13."""
+    system = exact_arm() if name == "exact_arm" else loaded_pair(name)[1]
+    N, P = len(system.scene.bodies), system.port.size
+    q, w, q_rate, w_rate = system._globals()
+    frames = system.kinematics(q, w, q_rate, w_rate)["y"][0]
+    unit = np.moveaxis(np.eye(N * P).reshape(N * P, N, P), 1, 0)  # (N, N P, P): column (b, i) = e_b e_i
+    expected = system.coordinate_gradient(frames, unit, q, w, direct=False).reshape(N, P, -1)
+    got = system._lagrangian_rows(frames, q, w)
+    assert np.max(np.abs(got - expected)) <= 1e-13 * np.max(np.abs(expected))
+    if system.scene.model.has_gravity:  # the height's rows are there
+        assert np.max(np.abs(expected[:, system.port.height])) > 1e-3 * np.max(np.abs(expected))
+
+
 @pytest.mark.parametrize("name", ["free_chain", "mixed", "fork", "exact_arm"])
 def test_jacobian_does_not_depend_on_how_its_columns_are_batched(name, monkeypatch):
     """The complex-step columns in batches of nq, so that the speed columns come in batches of their
