@@ -1038,8 +1038,8 @@ class BodySystem:
         """d(global dynamic rows)/d(resultants) at fixed kinematics, (nw, N k P) over the bodies' stacked
         resultants: the rows (57) are linear in the resultants, so their columns are the rows of unit
         resultants. Their conjugates (:meth:`_conjugates`) are rows of the speed maps ``Tp_b``
-        (:meth:`speed_map`: no sum over the bodies) and, for the Lagrangian's, one batched backward
-        sweep (78) of the unit resultants of every body."""
+        (:meth:`speed_map`: no sum over the bodies) and, for the Lagrangian's, the sweep's explicit
+        derivatives (:meth:`_lagrangian_rows`)."""
         names = self.resultant_names
         N, k, P = len(self.scene.bodies), len(names), self.port.size
         frames, q, w = kin["y"]
@@ -1069,8 +1069,9 @@ class BodySystem:
         own body's frame only, so these are their contractions with the sweep's explicit derivatives
         ``Z_b``, ``dA_b``, ``dR_b`` (:func:`dolfmb.chain.sweep` with ``derivatives``: O(N^2) numbers once,
         the size of the result) body by body, which is the backward sweep's value of each
-        (``tests/test_chain.py``), without a backward sweep of all N P of them at once (O(N) each: at 30
-        bodies 21 of a 90 ms Jacobian)."""
+        (``tests/test_bodysystem.py``), without a backward sweep of all N P of them at once (O(N) each: at
+        30 bodies 21 of a 90 ms Jacobian). ``frames``: a sweep of one state at ``q``, ``w``; the
+        derivatives are put into it (or taken from it, where it has them)."""
         N, P = len(self.scene.bodies), self.port.size
         if frames.Z is None:
             chain._derivatives(self.topology, frames, w)

@@ -838,7 +838,7 @@ def _column_links(top: "Topology", q: np.ndarray, z_rate: np.ndarray | None, dty
     states[1 + colour, columns] += 1j * q.imag[rows, columns]
     rates = None
     if z_rate is not None:
-        rates = np.broadcast_to(z_rate.real[0], (n_colours + 1, z_rate.shape[-1])).astype(z_rate.dtype)
+        rates = np.broadcast_to(z_rate.real[0], (n_colours + 1, z_rate.shape[-1])).astype(states.dtype)
         rates[1 + colour, columns] += 1j * z_rate.imag[rows, columns]
     coloured = _links(top, states, rates, np.result_type(dtype, states), matrices=False)
     # the state of each (link, column): its colour's where the link depends on the column's coordinate

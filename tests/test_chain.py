@@ -217,8 +217,9 @@ def test_links_of_coordinate_columns_are_the_links_of_every_column(name, frames)
     """The Jacobian's coordinate columns (one coordinate and its rate perturbed per state) take their links'
     data from states that perturb a colour of coordinates at once (chain._column_links): bit for bit the
     arrays chain._links makes for every column, for every joint kind, tip size, rigid parent and kind of tip
-    frame of the scenes. A batch of other states (two coordinates in one state, or other real parts) is
-    left to _links."""
+    frame of the scenes. Batches of other states (two coordinates in one state, other real parts, a rate
+    perturbed where its coordinate is not) are left to _links; unperturbed states and real rates give its
+    arrays too."""
     from dolfmb.chain import _column_links, _input_colours, _link_inputs, _link_plan, _links
 
     scene = scene_with_frames(name, frames)
@@ -241,11 +242,14 @@ def test_links_of_coordinate_columns_are_the_links_of_every_column(name, frames)
         for key in expected:
             assert np.array_equal(np.broadcast_to(got[key], expected[key].shape), expected[key]), key
         assert got["X"].base is not None and np.shares_memory(got["X"], got["B"])
+    linked = np.flatnonzero(inputs.any(axis=0))  # coordinates some link depends on
     mixed, moved = qc.copy(), qc.copy()
-    mixed[0, np.flatnonzero(inputs.any(axis=0))[-1]] += 1e-30j  # two coordinates in a state: gathered, a link would lack one
-    moved[1, 0] += 0.1  # another real state
+    mixed[0, linked[-1]] += 1e-30j  # two coordinates in a state: gathered, a link would lack one
+    moved[1, linked[0]] += 0.1  # another real state
     still = qc.real + 0j  # none perturbed (the midpoint rule's start of the step, where 1 - shift dt / 2 = 0)
-    for batch, rates in ((mixed, zc), (moved, zc), (still, zc.real + 0j)):
+    elsewhere = zc.copy()
+    elsewhere[0, linked[-1]] += 1e-30j  # a rate perturbed where its coordinate is not
+    for batch, rates in ((mixed, zc), (moved, zc), (still, zc.real + 0j), (qc, elsewhere), (qc, zc.real)):
         expected = _link_arrays(_links(top, batch, rates, complex, False))
         got = _link_arrays(_column_links(top, batch, rates, complex))
         assert all(np.array_equal(np.broadcast_to(got[key], expected[key].shape), expected[key]) for key in expected)

@@ -165,7 +165,7 @@ print(" ".join(f"{{pool['prefix']}}:{{pool['num_threads']}}" for pool in threadp
 """
 
 
-@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS takes one thread by default on one core")
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="OpenBLAS takes one thread by default on one core")
 @pytest.mark.parametrize("first", ["", "import numpy", "import numpy, scipy.linalg"])
 def test_one_blas_thread_whatever_was_imported_first(first):
     """``import dolfmb`` gives every OpenBLAS pool of the process one thread (README, "Speed", "One BLAS
@@ -176,7 +176,7 @@ def test_one_blas_thread_whatever_was_imported_first(first):
     code = BLAS_POOLS.format(first=first)
     pools = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env,
                            timeout=120, check=True).stdout.split()
-    assert len(pools) >= 2 and all(p.endswith(":1") for p in pools), pools  # numpy's and scipy's at least
+    assert pools and all(p.endswith(":1") for p in pools), pools  # numpy's and scipy's (one library or two)
     given = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
                            env=dict(env, OPENBLAS_NUM_THREADS="2"), check=True).stdout.split()
     assert all(p.endswith(":2") for p in given), given
