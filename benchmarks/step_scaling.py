@@ -3,25 +3,28 @@
 3-body one ("per-step cost linear in N: N = 30 within 12x of N = 3").
 
 The chains are those of ``benchmarks/step_cost.py`` (aluminium tubes, 20 P2 cells per body,
-generalized-alpha, dt = 1 ms; the system a run uses: body-local, the Schur complement from 10
-bodies on). All of them are built in one process, take ``--warmup`` steps, and are then stepped in
-alternating blocks, round after round: each block of every chain is about ``--block`` seconds long,
-so the blocks of one round lie within a few seconds of each other. A round's ratio compares the
-mean step of two of its blocks; the table gives the median and the range over the rounds. On a
-shared machine whose speed drifts by 2x within minutes, ratios of runs made one after the other
-(``benchmarks/build_scaling.py`` times each N in its own process, from the first step) move with
-the drift; these do not.
+generalized-alpha, dt = 1 ms, t_end = 1 s; the system a run uses: body-local, the Schur complement
+from 10 bodies on). All of them are built in one process (serial), take ``--warmup`` steps, and are
+then stepped in blocks of ``--steps`` steps, round after round, one block of every chain per round
+(in the order of ``--bodies``, reversed every other round). So every chain steps through the same
+window of simulated time, and the blocks of one round lie within seconds of each other. A round's
+ratio compares the mean step of two of its blocks; the table gives the median and the range over the
+rounds. On a shared machine whose speed drifts by 2x within minutes, ratios of runs made one after
+the other (``benchmarks/build_scaling.py`` times each N in its own process) move with the drift;
+these do not.
 
-Prints a table and writes results/step_scaling.json. Run from the repo root:
+Prints a table and writes results/step_scaling.json (also when a step fails: what was measured up
+to there, and the error). Run from the repo root:
 
     python benchmarks/step_scaling.py                       # N = 3, 10, 30
-    python benchmarks/step_scaling.py --bodies 3 30 --rounds 5
+    python benchmarks/step_scaling.py --bodies 3 30 --rounds 6
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -59,21 +62,26 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bodies", type=int, nargs="+", default=[3, 10, 30], help="body counts (the first is the base)")
     ap.add_argument("--cells", type=int, default=20, help="cells per body (default 20)")
-    ap.add_argument("--degree", type=int, default=2, help="element degree (default 2)")
+    ap.add_argument("--degree", type=int, default=2, choices=(1, 2, 3), help="element degree (default 2)")
     ap.add_argument("--warmup", type=int, default=10, help="steps of every chain before the rounds (default 10)")
-    ap.add_argument("--rounds", type=int, default=8, help="rounds of blocks (default 8)")
-    ap.add_argument("--block", type=float, default=1.0, help="seconds per block (default 1.0)")
-    ap.add_argument("--min-steps", type=int, default=10,
-                    help="steps per block at least (default 10: a block holds the Jacobian refreshes, one in "
-                         "~2-4 steps, in their proportion)")
+    ap.add_argument("--rounds", type=int, default=12, help="rounds of blocks (default 12)")
+    ap.add_argument("--steps", type=int, default=10,
+                    help="steps per block (default 10: a block holds the Jacobian refreshes, one in ~2-4 steps, "
+                         "in their proportion)")
     ap.add_argument("--out", default=str(ROOT / "results" / "step_scaling.json"))
     args = ap.parse_args(argv)
     if len(args.bodies) < 2 or any(n < 1 for n in args.bodies) or len(set(args.bodies)) != len(args.bodies):
         ap.error(f"--bodies {args.bodies}: give at least two different body counts >= 1, the base first")
-    if args.rounds < 1 or args.block <= 0 or args.warmup < 2 or args.min_steps < 1:
-        ap.error("--rounds and --min-steps must be >= 1, --warmup >= 2 and --block > 0")
+    if args.cells < 1 or args.rounds < 1 or args.steps < 1 or args.warmup < 2:
+        ap.error(f"--cells {args.cells}, --rounds {args.rounds}, --steps {args.steps} must be >= 1 and --warmup "
+                 f"{args.warmup} >= 2")
+    from step_cost import chain_scene, machine_info
 
-    from step_cost import machine_info
+    probe = chain_scene(args.bodies[0], args.cells, args.degree).solver
+    room = int(round(probe.t_end / probe.dt))
+    if args.warmup + args.rounds * args.steps > room:
+        ap.error(f"--warmup {args.warmup} + --rounds {args.rounds} x --steps {args.steps} steps go past the chains' "
+                 f"t_end = {probe.t_end:g} s ({room} steps of {probe.dt:g} s)")
 
     chains = {}
     for n in args.bodies:
@@ -85,27 +93,37 @@ def main(argv=None) -> int:
             integrator.step()
         warm = (time.perf_counter() - t0 - first) / (args.warmup - 1)
         chains[n] = {"integrator": integrator, "build_s": build_s, "first_step_s": first, "warmup_step_s": warm,
-                     "steps": max(args.min_steps, round(args.block / warm)), "blocks": [],
-                     "start": counters(integrator)}
+                     "blocks": [], "start": counters(integrator)}
         print(f"{n:3d} bodies: built in {build_s:.1f} s, first step {first * 1e3:.0f} ms, then {warm * 1e3:.1f} ms "
-              f"per step; {chains[n]['steps']} steps per block", flush=True)
+              f"per step", flush=True)
 
-    for _ in range(args.rounds):
-        for n, c in chains.items():
-            t0 = time.perf_counter()
-            for _ in range(c["steps"]):
-                c["integrator"].step()
-            c["blocks"].append((time.perf_counter() - t0) / c["steps"])
+    error = None
+    try:
+        for k in range(args.rounds):
+            for n in (args.bodies if k % 2 == 0 else args.bodies[::-1]):
+                c = chains[n]
+                t0 = time.perf_counter()
+                for _ in range(args.steps):
+                    c["integrator"].step()
+                c["blocks"].append((time.perf_counter() - t0) / args.steps)
+    except Exception as exc:  # noqa: BLE001 (a step that fails: keep what was measured)
+        error = f"{type(exc).__name__}: {exc}"
+        print(f"stopped: {error}", file=sys.stderr)
+    rounds = min(len(c["blocks"]) for c in chains.values())
+    if rounds == 0:
+        chains = {n: dict(c, blocks=[float("nan")]) for n, c in chains.items()}
+        rounds = 1
 
     base = args.bodies[0]
     rows = []
     for n, c in chains.items():
-        steps = c["steps"] * args.rounds
+        c["blocks"] = c["blocks"][:rounds]  # the rounds every chain completed
+        steps = max(args.steps * len(c["blocks"]), 1)
         newton, residuals, jacobians = (b - a for a, b in zip(c["start"], counters(c["integrator"])))
         ratios = [t / t0 for t, t0 in zip(c["blocks"], chains[base]["blocks"])]
         rows.append({"bodies": n, "unknowns": c["integrator"].x.getSize(), "build_s": c["build_s"],
                      "first_step_ms": 1e3 * c["first_step_s"],
-                     "steps_per_block": c["steps"], "block_step_ms": [1e3 * t for t in c["blocks"]],
+                     "steps_per_block": args.steps, "block_step_ms": [1e3 * t for t in c["blocks"]],
                      "step_ms_median": 1e3 * statistics.median(c["blocks"]),
                      "newton_per_step": newton / steps, "residuals_per_step": residuals / steps,
                      "jacobians_per_step": jacobians / steps,
@@ -114,7 +132,7 @@ def main(argv=None) -> int:
                      "sim_time_s": c["integrator"].ts.getTime()})
         c["integrator"].destroy()
 
-    print(f"\nper step after {args.warmup} warm-up steps, {args.rounds} rounds of ~{args.block:g} s blocks "
+    print(f"\nper step after {args.warmup} warm-up steps, {rounds} rounds of {args.steps}-step blocks "
           f"({args.cells} P{args.degree} cells per body, generalized-alpha, dt = 1 ms); ratio = the block's mean "
           f"step over the {base}-body block of the same round")
     print(f"{'N':>3} {'unknowns':>8} | {'step ms':>8} {'range':>17} | {'newton':>6} {'resid':>6} {'jac':>5} | "
@@ -133,10 +151,10 @@ def main(argv=None) -> int:
               f"({'met' if target['met'] else 'not met'})")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"machine": machine_info(), "config": vars(args), "rows": rows, "target": target},
-                              indent=1))
+    out.write_text(json.dumps({"machine": {**machine_info(), "load_average_at_end": os.getloadavg()},
+                               "config": vars(args), "rows": rows, "target": target, "error": error}, indent=1))
     print(f"wrote {out}")
-    return 0
+    return 0 if error is None else 1
 
 
 if __name__ == "__main__":
