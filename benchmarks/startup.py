@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -92,6 +91,7 @@ def main() -> None:
         raise SystemExit("--steps and --repeats: at least 1")
     sys.path.insert(0, str(ROOT))
     import dolfmb  # noqa: F401  (the wheel's PETSc before dolfinx)
+    from step_cost import machine_info  # the versions, the commit, the load: as the other benchmarks
 
     demos = sorted((ROOT / "demos").glob("*.toml"))
     rows: dict[str, list[dict]] = {d.stem: [] for d in demos}
@@ -118,8 +118,7 @@ def main() -> None:
     print(f"target (median process minus steps under {TARGET_S} s): {'met' if met else 'NOT met'}")
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps({
-        "machine": {"cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-                    "load_average": os.getloadavg()},
+        "machine": {**machine_info(), "load_average_at_end": os.getloadavg()},
         "steps": args.steps, "repeats": args.repeats, "target_s": TARGET_S, "target_met": met,
         "summary": summary, "runs": rows}, indent=1))
     print(f"wrote {args.output}")

@@ -71,7 +71,7 @@ from .bodies import BodyMesh, NodalAverage, build_body_mesh
 from .coupling import build_layout
 from .jitcache import compiled_derivative, derivation, expression
 from .scene import FlexibleBody, RigidBody, Scene
-from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions
+from .system import RESIDUAL_JIT_OPTIONS, System, Unknowns, interior_conditions, shifted_derivative
 
 #: Complex-step columns of the Jacobian's speeds evaluated in one batch (memory N x COLUMN_CHUNK x 6 x nw).
 COLUMN_CHUNK = 64
@@ -893,7 +893,7 @@ class BodySystem:
             return sum(ufl.derivative(form, function, ufl.as_vector([trial[j * P + i] for i in range(P)]))
                        for j, function in enumerate(self.port_functions().values()))
         k = ("fq", "fw").index(column)
-        return ufl.derivative(form, self.state[k], trial) + self.shift * ufl.derivative(form, self.rates[k], trial)
+        return shifted_derivative(form, self.state[k], self.rates[k], trial, self.shift)
 
     def _build_jacobian_forms(self) -> None:
         """The compiled Jacobian blocks (:meth:`jacobian_block`) that do not vanish, and the FE x FE
@@ -903,8 +903,8 @@ class BodySystem:
         self._trials = {"fq": ufl.TrialFunction(self.spaces[0]), "fw": ufl.TrialFunction(self.spaces[1]),
                         "ports": ufl.TrialFunction(_dg0(self.bm.mesh, len(ports) * self.port.size))}
         variables = {"fq": (self.state[0], self.rates[0]), "fw": (self.state[1], self.rates[1]), "ports": ports}
-        kinds = {column: derivation(type(self).jacobian_block, "ports" if column == "ports" else "field")
-                 for column in self._trials}
+        kinds = {column: derivation(type(self).jacobian_block, "ports" if column == "ports" else "field",
+                                    (shifted_derivative,)) for column in self._trials}
         self.jacobian_forms = {}
         for row, form in self.ufl_forms.items():
             for column, trial in self._trials.items():
@@ -1071,10 +1071,9 @@ class BodySystem:
         the size of the result) body by body, which is the backward sweep's value of each
         (``tests/test_bodysystem.py``), without a backward sweep of all N P of them at once (O(N) each: at
         30 bodies 21 of a 90 ms Jacobian). ``frames``: a sweep of one state at ``q``, ``w``; the
-        derivatives are put into it (or taken from it, where it has them)."""
+        derivatives are put into it."""
         N, P = len(self.scene.bodies), self.port.size
-        if frames.Z is None:
-            chain._derivatives(self.topology, frames, w)
+        chain._derivatives(self.topology, frames, w)
         unit = np.moveaxis(np.eye(N * P).reshape(N * P, N, P), 1, 0)  # (N, N P, P): column (b, i) = e_b e_i
         cot_s, cot_A, cot_R = self._frame_cotangents(frames, unit, q, direct=False)
 

@@ -212,13 +212,13 @@ _DERIVED: dict[tuple, _Derived | None] = {}
 
 
 @functools.cache
-def derivation(method: Callable, label: str = "") -> tuple[str, str | None]:
+def derivation(method: Callable, label: str = "", helpers: tuple[Callable, ...] = ()) -> tuple[str, str | None]:
     """The kind of a derivative built by ``method`` (a system's ``jacobian_block``; ``label`` tells
-    its kinds apart) for :func:`compiled_derivative`: its name and a hash of its source, so that a
-    record on disk made by other code is not taken for it (None where the source cannot be read:
-    then the derivative is kept in this process only)."""
+    its kinds apart; ``helpers``: the functions it builds it with) for :func:`compiled_derivative`: its
+    name and a hash of its source and theirs, so that a record on disk made by other code is not taken
+    for it (None where a source cannot be read: then the derivative is kept in this process only)."""
     try:
-        source = hashlib.sha1(inspect.getsource(method).encode()).hexdigest()
+        source = hashlib.sha1("".join(inspect.getsource(f) for f in (method, *helpers)).encode()).hexdigest()
     except (OSError, TypeError):
         source = None
     return f"{method.__module__}.{method.__qualname__} {label}".strip(), source

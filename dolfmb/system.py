@@ -115,6 +115,13 @@ def load_vector(vec: PETSc.Vec, pieces: list[tuple[np.ndarray, slice]]) -> None:
             target[:] = values[where]
 
 
+def shifted_derivative(form: ufl.Form, unknown, rate, trial, shift) -> ufl.Form:
+    """dF/dU + shift dF/d(dU/dt) of ``form`` by the unknown ``unknown`` and its rate ``rate`` in the
+    direction ``trial``: the Jacobian block TS asks for (``shift`` = d(dU/dt)/dU of the time scheme);
+    derivatives not expanded."""
+    return ufl.derivative(form, unknown, trial) + shift * ufl.derivative(form, rate, trial)
+
+
 class System:
     """Forms of the monolithic hybrid system of a scene."""
 
@@ -447,7 +454,7 @@ class System:
         self.F_ufl = rows
         self._trials = trials
         self.F_form = fem.form(self.F_ufl, jit_options=RESIDUAL_JIT_OPTIONS)
-        kind = derivation(type(self).jacobian_block)
+        kind = derivation(type(self).jacobian_block, helpers=(shifted_derivative,))
         self.J_form = [[compiled_derivative(F, (u.state[j], u.rates[j]), kind,
                                             lambda i=i, j=j: self.jacobian_block(i, j), (self.spaces[i], self.spaces[j]),
                                             (self.shift,), JIT_OPTIONS) for j in range(4)] for i, F in enumerate(rows)]
@@ -456,8 +463,7 @@ class System:
         """dF_i/dU_j + shift dF_i/d(dU_j/dt) of residual row ``i`` (derivatives not expanded; it may
         vanish identically). The run compiles it once per layout in a process
         (:func:`dolfmb.jitcache.compiled_derivative`) and leaves out the blocks that vanish."""
-        u, trial = self.u, self._trials[j]
-        return ufl.derivative(self.F_ufl[i], u.state[j], trial) + self.shift * ufl.derivative(self.F_ufl[i], u.rates[j], trial)
+        return shifted_derivative(self.F_ufl[i], self.u.state[j], self.u.rates[j], self._trials[j], self.shift)
 
     def _boundary_conditions(self) -> list[fem.DirichletBC]:
         bcs, self.bc_blocks = interior_conditions(self.spaces, self.bm, self.scene)

@@ -258,7 +258,8 @@ def test_a_compiled_derivative_is_found_on_disk_by_a_new_process(tmp_path, monke
 
 
 def test_a_derivation_is_named_by_its_source():
-    """Two derivations of other source have other kinds: a record made by other code is not taken."""
+    """Two derivations of other source, or of other helpers' source, have other kinds: a record made by
+    other code is not taken."""
     def first(form):
         return 2 * form
 
@@ -267,7 +268,10 @@ def test_a_derivation_is_named_by_its_source():
 
     assert jitcache.derivation(first)[1] != jitcache.derivation(second)[1]
     assert jitcache.derivation(first, "a")[0] != jitcache.derivation(first, "b")[0]
+    assert len({jitcache.derivation(first)[1], jitcache.derivation(first, helpers=(first,))[1],
+                jitcache.derivation(first, helpers=(second,))[1]}) == 3
     assert jitcache.derivation(len)[1] is None  # no source to read: in memory only
+    assert jitcache.derivation(first, helpers=(len,))[1] is None
 
 
 def _strain_force(cells: int):
