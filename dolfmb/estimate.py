@@ -1,20 +1,22 @@
 """An estimate of the cost of a run before it starts (``dolfmb info``).
 
-Step time (wall, per time step, generalized-alpha with the default solver settings, warm JIT cache)::
+The stepping time of a run (wall, generalized-alpha with the default solver settings, warm JIT cache)
+is estimated as ``steps x step + records x record``, a record every ``solver.output_every`` steps
+and one at the start, with::
 
-    step ≈ c · N^q · (n / N / 1000)^p
+    step ≈ a · N^q + b · (n / 1000)^p          (record: the same form, its own constants)
 
-with N the bodies of the system that runs (a segmented body's segments counted as bodies), n its
+N the bodies of the system that runs (a segmented body's segments counted as bodies), n its
 unknowns (:func:`dolfmb.scene.estimate_memory`'s count: field values and rates at every node plus
-the global coordinates and speeds), and per system (:func:`dolfmb.simulate.body_local`) the
-constants :data:`STEP_MODEL`, a least-squares fit in log space to the measurements in README.md,
-"Speed" (2-core Xeon): the whole-chain rows of ``benchmarks/step_cost.py`` (1 and 3 bodies × 20 P1,
-20 P2, 80 P2; within 0.8-1.2x of them) and the body-local rows of the batched-links table
-(1, 3, 5, 10 bodies × 20 P2, through ``simulate``; within 0.87-1.23x); p from the whole-chain rows,
-the only ones that vary the cells at a fixed N. It is an estimate: Newton iterations per step
-depend on the motion (2 for one body, 5-13 for chains in those runs), the machine and its load on
-the rest; the build (seconds with a warm JIT cache, minutes cold for whole-chain systems of 3
-bodies) is not included.
+the global coordinates and speeds): a part that grows with the bodies (the chain's numpy, the
+callbacks' Python) and one that grows with the unknowns (the kernels, the LU); per system (:func:`dolfmb.simulate.body_local`) the
+constants :data:`STEP_MODEL` and :data:`RECORD_MODEL`: least-squares fits of the logarithms to the
+runs of ``benchmarks/estimate_fit.py``, which measures them on the chains of
+``benchmarks/step_cost.py`` (whole-chain: 1 and 2 bodies; body-local: 2 to 30 bodies; 4 to 80 P2
+cells per body) and prints the fit (README, "Progress and cost
+estimates"). It is an estimate: Newton iterations per step depend on the motion (2 for one body, 5-8
+for those chains), the machine and its load on the rest; the build (seconds with a warm JIT cache,
+minutes cold for whole-chain systems of 3 bodies) is not included.
 """
 
 from __future__ import annotations
@@ -22,34 +24,49 @@ from __future__ import annotations
 from .scene import Scene, unknown_count
 from .segments import expand, segmented
 
-#: system -> (c in s, q): step ≈ c N^q (n / N / 1000)^STEP_CELLS_EXPONENT
-STEP_MODEL = {"whole-chain": (1.09e-3, 1.43), "body-local": (5.7e-3, 1.50)}
-#: the exponent p of the unknowns per body in the step-time model
-STEP_CELLS_EXPONENT = 0.56
+#: system -> (a in s, q, b in s, p): step ≈ a N^q + b (n / 1000)^p (benchmarks/estimate_fit.py)
+STEP_MODEL = {"whole-chain": (0.00038, 1.43, 0.00048, 0.777), "body-local": (0.00245, 0.885, 0.000146, 2.68)}
+#: system -> (a in s, q, b in s, p): record ≈ a N^q + b (n / 1000)^p (benchmarks/estimate_fit.py)
+RECORD_MODEL = {"whole-chain": (0.000389, 0.436, 0.000118, 0.892), "body-local": (0.000918, 0.234, 7.94e-05, 1.29)}
 
 
-def step_time(scene: Scene) -> tuple[float, str, int, int]:
-    """``(seconds per step, system, bodies N, unknowns n)`` of the model (module docstring)."""
+def model(constants: tuple[float, float, float, float], n_bodies: int, unknowns: int) -> float:
+    """``a N^q + b (n / 1000)^p`` (s) for ``constants = (a, q, b, p)``, N bodies, n unknowns."""
+    a, q, b, p = constants
+    return a * n_bodies**q + b * (unknowns / 1000) ** p
+
+
+def step_time(scene: Scene) -> tuple[float, float, str, int, int]:
+    """``(seconds per step, seconds per record, system, bodies N, unknowns n)`` of the model (module
+    docstring)."""
     from .simulate import body_local
 
     system = "body-local" if body_local(scene) else "whole-chain"
     runs = expand(scene)[0] if segmented(scene) else scene
     n_bodies, unknowns = len(runs.bodies), unknown_count(runs)
-    c, q = STEP_MODEL[system]
-    return c * n_bodies**q * (unknowns / n_bodies / 1000) ** STEP_CELLS_EXPONENT, system, n_bodies, unknowns
+    return (model(STEP_MODEL[system], n_bodies, unknowns), model(RECORD_MODEL[system], n_bodies, unknowns),
+            system, n_bodies, unknowns)
+
+
+def record_count(steps: int, output_every: int) -> int:
+    """The records of a run of ``steps`` steps: t = 0, every ``output_every`` steps and the last step
+    (:func:`dolfmb.simulate.simulate`)."""
+    return 1 + -(-steps // output_every)
 
 
 def summary(scene: Scene) -> str:
     """One line: the unknowns and the estimated step time and stepping time of ``scene`` (``dolfmb info``
     prints the memory estimate on the line before)."""
-    seconds, system, n_bodies, unknowns = step_time(scene)
-    head = (f"{unknowns} unknowns in the linear system; estimated {1e3 * seconds:.3g} ms "
-            f"per step ({system} system, {n_bodies} {'body' if n_bodies == 1 else 'bodies'}; the model of "
-            'dolfmb.estimate, calibrated on 2 cores, README "Speed")')
+    seconds, record, system, n_bodies, unknowns = step_time(scene)
+    head = (f"{unknowns} unknowns in the linear system; estimated {1e3 * seconds:.3g} ms per step and "
+            f"{1e3 * record:.2g} ms per record ({system} system, {n_bodies} {'body' if n_bodies == 1 else 'bodies'}; "
+            'the model of dolfmb.estimate, fitted on 2 cores: README "Progress and cost estimates")')
     if scene.solver.kind == "static":
         return head + "; a static solve has no steps"
     steps = int(round(scene.solver.t_end / scene.solver.dt))
-    return head + f" x {steps} steps = ~{_duration(steps * seconds)} of stepping, plus the build"
+    records = record_count(steps, scene.solver.output_every)
+    return (head + f" x {steps} steps and {records} records = ~{_duration(steps * seconds + records * record)} "
+            "of stepping, plus the build")
 
 
 def _duration(seconds: float) -> str:

@@ -7,11 +7,13 @@ import re
 import pytest
 
 import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
-from dolfmb import cli
+from dolfmb import cli, estimate
 from dolfmb.simulate import Progress
 
-# the README's model ("Speed", dolfmb.estimate): step = c N^q (n / N / 1000)^0.56
-MODEL = {"whole-chain": (1.09e-3, 1.43), "body-local": (5.7e-3, 1.50)}
+# the model of dolfmb.estimate (README, "Progress and cost estimates"): per system, step and record
+# = a N^q + b (n / 1000)^p with these (a, q, b, p), fitted by benchmarks/estimate_fit.py
+STEP_MODEL = {"whole-chain": (0.00038, 1.43, 0.00048, 0.777), "body-local": (0.00245, 0.885, 0.000146, 2.68)}
+RECORD_MODEL = {"whole-chain": (0.000389, 0.436, 0.000118, 0.892), "body-local": (0.000918, 0.234, 7.94e-05, 1.29)}
 
 BAR = """\
 [[bodies]]
@@ -31,7 +33,7 @@ HINGE = '[[hinges]]\nkind = "revolute"\naxes = [[0, 1, 0]]\n'
 
 
 def scene_file(tmp_path, n_bodies: int, cells: int, tip_frames: str = "exact"):
-    text = (f'[model]\ntip_frames = "{tip_frames}"\n[solver]\nt_end = 2.0\ndt = 1e-3\n'
+    text = (f'[model]\ntip_frames = "{tip_frames}"\n[solver]\nt_end = 2.0\ndt = 1e-3\noutput_every = 10\n'
             '[base]\nkind = "revolute"\naxes = [[0, 0, 1]]\n')
     text += "".join(BAR.format(name=f"l{k}", cells=cells) + (HINGE if k < n_bodies - 1 else "")
                     for k in range(n_bodies))
@@ -52,14 +54,34 @@ def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_f
     # unknowns counted independently: 5 fields, values and rates at the 2 cells + 1 nodes of each body,
     # the base and hinge angles and rates, and the 5 tip values and rates of each body
     unknowns = n_bodies * (2 * (2 * cells + 1) * 5 + 10) + 2 * n_bodies
-    c, q = MODEL[system]
-    step = c * n_bodies**q * (unknowns / n_bodies / 1000) ** 0.56
-    match = re.match(rf"cost: (\d+) unknowns in the linear system; estimated (\S+) ms per step \({system} system, "
-                     rf"{n_bodies} bod(y|ies);.* x 2000 steps = ~(\S+) s of stepping, plus the build$", line)
+    def model(constants):
+        a, q, b, p = constants
+        return a * n_bodies**q + b * (unknowns / 1000) ** p
+
+    step, record = model(STEP_MODEL[system]), model(RECORD_MODEL[system])
+    match = re.match(rf"cost: (\d+) unknowns in the linear system; estimated (\S+) ms per step and (\S+) ms per "
+                     rf"record \({system} system, {n_bodies} bod(y|ies);.* x 2000 steps and 201 records = ~(\S+) "
+                     rf"(s|min) of stepping, plus the build$", line)
     assert match, line
     assert int(match[1]) == unknowns
     assert float(match[2]) == pytest.approx(1e3 * step, rel=5e-3)  # printed to 3 digits
-    assert float(match[4]) == pytest.approx(2000 * step, rel=5e-2)  # 2 digits
+    assert float(match[3]) == pytest.approx(1e3 * record, rel=5e-2)  # 2 digits
+    stepping = (2000 * step + 201 * record) / (60 if match[6] == "min" else 1)
+    assert float(match[5]) == pytest.approx(stepping, rel=5e-2)  # 2 digits
+
+
+@pytest.mark.parametrize("steps, output_every", [(7, 3), (6, 3), (5, 1), (4, 9)])
+def test_record_count_is_what_a_run_records(steps, output_every):
+    """The estimate's count of records (t = 0, every output_every steps, the last step) against the
+    channels a run of one short bar returns."""
+    from dolfmb.scene import Base, FlexibleBody, Joint, Scene, Solver
+    from dolfmb.simulate import simulate
+
+    body = FlexibleBody(name="bar", length=1.0, cells=2, degree=1, rho=2700.0, E=7e10, G=2.7e10, A=1e-4, Iy=1e-9, Iz=1e-9)
+    scene = Scene(name="bar", solver=Solver(t_end=steps * 1e-3, dt=1e-3, output_every=output_every),
+                  base=Base(kind="revolute", joint=Joint(kind="revolute", axes=((0, 0, 1),))), bodies=[body])
+    results = simulate(scene, progress=False)
+    assert estimate.record_count(steps, output_every) == results["t"].size
 
 
 def test_progress_line_and_quiet_in_logs(capsys):

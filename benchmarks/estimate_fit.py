@@ -1,0 +1,172 @@
+#!/usr/bin/env python
+"""The constants of ``dolfmb info``'s cost estimate (:mod:`dolfmb.estimate`), measured and fitted.
+
+The estimate of a run's stepping time is ``steps x step + records x record`` with, per system (the
+whole-chain and the body-local one, whichever :func:`dolfmb.simulate.build_system` builds for the
+scene),
+
+    step = a N^q + b (n / 1000)^p              (record: the same form, its own constants)
+
+N the bodies, n the unknowns of the linear system: a part that grows with the bodies (the chain's
+numpy, the callbacks' Python: on the body-local system 2 and 3 bodies cost about the same at any
+mesh) and one that grows with the unknowns (the kernels, the LU). This script measures both on the
+chains of ``benchmarks/step_cost.py`` (aluminium tubes, generalized-alpha, dt = 1 ms, the solver's
+defaults): the whole-chain system on 1 body x 4 P2, 20 P1, 20 P2, 80 P2 and 2 bodies x 4 P2, 20 P2
+with the paper's tip frames, the body-local one on 2 bodies x 4 P2, 20 P2, 3 bodies x 4 P2, 20 P1,
+20 P2, 80 P2, 10 bodies x 4 P2, 20 P2 and 30 bodies x 20 P2 with exact tip frames. Each
+configuration runs through :func:`dolfmb.simulate.simulate` once per round, with a record at every
+step (the default): the time of its records (:meth:`dolfmb.results.Recorder.record`, timed in this
+process) over their number is the record, the rest of its ``cost_steps_s`` over its steps the step.
+The rounds alternate the order; the fastest of the rounds is fitted (this machine's speed drifts by
+2x within minutes: the fastest is the most reproducible), by least squares of the logarithms (4
+constants from 6 and 9 configurations). Prints the measurements, the fit and each configuration's
+ratio to the fitted and to the current constants of ``dolfmb.estimate``, and writes
+results/estimate_fit.json. Serial.
+
+Run from the repository root (~1.5 min on 2 cores; a cold JIT cache adds ~30 s):
+
+    python benchmarks/estimate_fit.py [--rounds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import dolfmb  # noqa: E402,F401  first: one BLAS thread, the wheel's PETSc before dolfinx
+
+#: (bodies, cells, degree, tip frames, steps per run): the system follows from the scene
+CONFIGS = [(1, 4, 2, "exact", 300), (1, 20, 1, "exact", 300), (1, 20, 2, "exact", 300), (1, 80, 2, "exact", 200),
+           (2, 4, 2, "paper", 200), (2, 20, 2, "paper", 200),
+           (2, 4, 2, "exact", 150), (2, 20, 2, "exact", 150), (3, 4, 2, "exact", 150), (3, 20, 1, "exact", 150),
+           (3, 20, 2, "exact", 150), (3, 80, 2, "exact", 80), (10, 4, 2, "exact", 60), (10, 20, 2, "exact", 60),
+           (30, 20, 2, "exact", 30)]
+
+
+def scene_of(bodies: int, cells: int, degree: int, tip_frames: str, steps: int, output_every: int):
+    from step_cost import chain_scene
+
+    scene = chain_scene(bodies, cells, degree)
+    scene.model.tip_frames = tip_frames
+    scene.solver.t_end = steps * scene.solver.dt
+    scene.solver.output_every = output_every
+    return scene
+
+
+def run(config) -> tuple[float, float]:
+    """(step, record) in s of one ``simulate`` of ``config`` with a record at every step."""
+    from dolfmb.results import Recorder
+    from dolfmb.simulate import simulate
+
+    spent = []
+    original = Recorder.record
+
+    def timed(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original(self, *args, **kwargs)
+        finally:
+            spent.append(time.perf_counter() - start)
+
+    Recorder.record = timed
+    try:
+        results = simulate(scene_of(*config, 1), progress=False)
+    finally:
+        Recorder.record = original
+    loop = spent[1:]  # the record at t = 0 is made before the stepping loop
+    return (float(results["cost_steps_s"]) - sum(loop)) / int(results["cost_steps"]), sum(loop) / len(loop)
+
+
+def model(constants, row) -> float:
+    """``a N^q + b (n / 1000)^p`` (:func:`dolfmb.estimate.model`)."""
+    from dolfmb.estimate import model as estimate
+
+    return estimate(tuple(constants), row["bodies"], row["unknowns"])
+
+
+def fit(rows: list[dict], key: str) -> tuple[float, float, float, float]:
+    """(a, q, b, p) of :func:`model` by least squares of the logarithms (a, b > 0)."""
+    import numpy as np
+    import scipy.optimize
+
+    N = np.array([r["bodies"] for r in rows], dtype=float)
+    n = np.array([r["unknowns"] for r in rows], dtype=float) / 1000
+    measured = np.log([r[key] for r in rows])
+
+    def misfit(x):
+        return np.log(np.exp(x[0]) * N ** x[1] + np.exp(x[2]) * n ** x[3]) - measured
+
+    start = np.array([measured.min() - 1.0, 1.0, measured.min() - 1.0, 1.0])
+    x = scipy.optimize.least_squares(misfit, start, bounds=([-30, 0, -30, 0], [5, 3, 5, 3])).x
+    return float(np.exp(x[0])), float(x[1]), float(np.exp(x[2])), float(x[3])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error(f"--rounds must be at least 1, got {args.rounds}")
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.size > 1:
+        raise SystemExit("estimate_fit.py runs serially (the estimate is of serial runs)")
+    from dolfmb import estimate
+    from dolfmb.scene import unknown_count
+    from dolfmb.simulate import body_local
+    from step_cost import machine_info
+
+    info = machine_info()
+    measured = {config: {"step": [], "record": []} for config in CONFIGS}
+    started = time.perf_counter()
+    for config in CONFIGS:  # builds (and a cold JIT cache) outside the timed rounds
+        run(config[:4] + (2,))
+    for k in range(args.rounds):
+        for config in (CONFIGS if k % 2 == 0 else CONFIGS[::-1]):
+            step, record = run(config)
+            measured[config]["step"].append(step)
+            measured[config]["record"].append(record)
+            print(f"round {k + 1}: {config[:4]} step {1e3 * step:.3f} ms, record {1e3 * record:.3f} ms", flush=True)
+    rows = []
+    for config in CONFIGS:
+        scene = scene_of(*config, 1)
+        rows.append({"bodies": config[0], "cells": config[1], "degree": config[2], "tip_frames": config[3],
+                     "system": "body-local" if body_local(scene) else "whole-chain",
+                     "unknowns": unknown_count(scene), "steps_per_run": config[4],
+                     "step_s": min(measured[config]["step"]), "record_s": min(measured[config]["record"]),
+                     "step_s_rounds": measured[config]["step"], "record_s_rounds": measured[config]["record"]})
+    out = ROOT / "results" / "estimate_fit.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps({"machine": info, "rounds": args.rounds, "rows": rows}, indent=1))  # kept if the fit fails
+    fitted = {}
+    for system in ("whole-chain", "body-local"):
+        mine = [r for r in rows if r["system"] == system]
+        fitted[system] = {"step": fit(mine, "step_s"), "record": fit(mine, "record_s")}
+    current = {system: {"step": estimate.STEP_MODEL[system], "record": estimate.RECORD_MODEL[system]}
+               for system in fitted}
+    print(f"\n{'bodies x cells':16s} {'system':12s} {'unknowns':>8s} {'step':>10s} {'/ fit':>6s} {'/ now':>6s} "
+          f"{'record':>10s} {'/ fit':>6s} {'/ now':>6s}")
+    for r in rows:
+        f, c = fitted[r["system"]], current[r["system"]]
+        print(f"{r['bodies']} x {r['cells']} P{r['degree']:<8d} {r['system']:12s} {r['unknowns']:8d} "
+              f"{1e3 * r['step_s']:7.3f} ms {r['step_s'] / model(f['step'], r):6.2f} "
+              f"{r['step_s'] / model(c['step'], r):6.2f} {1e3 * r['record_s']:7.3f} ms "
+              f"{r['record_s'] / model(f['record'], r):6.2f} {r['record_s'] / model(c['record'], r):6.2f}")
+    print("\nfitted constants (a in s, q, b in s, p), for dolfmb/estimate.py:")
+    for system, f in fitted.items():
+        for name, key in (("STEP_MODEL", "step"), ("RECORD_MODEL", "record")):
+            print(f'  {name}["{system}"] = ({", ".join(f"{x:.3g}" for x in f[key])})')
+    out.write_text(json.dumps({"machine": info, "rounds": args.rounds, "rows": rows, "fitted": fitted,
+                               "current": current, "seconds": time.perf_counter() - started}, indent=1))
+    print(f"wrote {out.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
