@@ -8,8 +8,8 @@ elastic motion of each Timoshenko body as a PDE discretised with FEniCSx.
 import os
 import sys
 
-# One BLAS thread per process unless the environment says otherwise. A process holds three OpenBLAS
-# copies (numpy's, scipy's and PETSc's), each with a pool of one thread per core; a pool that has just
+# One BLAS thread per process unless the environment says otherwise. A process holds four OpenBLAS
+# copies (numpy's, scipy's, PETSc's and basix's), each with a pool of one thread per core; a pool that has just
 # worked spins on the cores the next one needs (README, "Speed", "One BLAS thread"). The variable is
 # read when a library loads: it acts on those loaded after dolfmb. The OpenBLAS pools loaded before
 # (numpy or scipy imported first) get the one thread through threadpoolctl.

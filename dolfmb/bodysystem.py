@@ -80,7 +80,7 @@ COLUMN_CHUNK = 64
 COORDINATE_CHUNK = 256
 #: The body-local Jacobian forms are few and the same for any number of bodies: compiled with the
 #: residual forms' flags (``DOLFMB_RESIDUAL_CFLAGS``, default ``-O2``), not the whole-chain system's
-#: ``-O0`` (README, "Body-local system (issue 8)": their assembly ~1.6x faster, the cold build ~1 s longer).
+#: ``-O0`` (benchmarks/NOTES.md, "Body-local system (issue 8)": their assembly ~1.6x faster, the cold build ~1 s longer).
 JACOBIAN_JIT_OPTIONS = RESIDUAL_JIT_OPTIONS
 
 SECTION = ("mass_per_length", "Jxx", "Jyy", "Jzz", "torsion_rigidity", "EIy", "EIz", "kGAy", "kGAz",

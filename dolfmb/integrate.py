@@ -49,7 +49,7 @@ JACOBIAN_LAG = 20
 #: rotations psi(l) and their rates with the lagged Jacobian's block of those rows and columns
 #: (nonlinear block Gauss-Seidel). The tips' torsion is light (the outboard chain's polar inertia)
 #: and coupled to the bending rates of the tips and hinges, so the lagged Jacobian goes stale there
-#: first (README, "Why the lagged Jacobian goes stale"). Measured on the chain of
+#: first (benchmarks/NOTES.md, "Why the lagged Jacobian goes stale"). Measured on the chain of
 #: benchmarks/step_cost.py (generalized-alpha, dt = 1 ms): 20 bodies x 20 P2 cells 19.5 -> 10.1
 #: Newton iterations and 1.9 -> 0.5 Jacobians per step (436 -> 132 ms), 10 bodies x 20 cells
 #: 10.0 -> 7.9 iterations (27 -> 19 ms), 3 bodies unchanged (5.1 iterations, +0.1 residual
@@ -70,7 +70,7 @@ TIP_CORRECTION_BACKOFF = 64
 #: complex step, the FE factors kept), factors the Schur complement again and makes the tip
 #: correction's block again from the refreshed Jacobian; not in the iteration right after a refresh
 #: (judged by the update after it). The columns stay until the next Jacobian. Dense emulations at
-#: 10 and 20 bodies x 4 P2 cells (README, "Why the lagged Jacobian goes stale"): the radius of
+#: 10 and 20 bodies x 4 P2 cells (benchmarks/NOTES.md, "Why the lagged Jacobian goes stale"): the radius of
 #: J_a^-1 J_b - I one step apart 0.25 -> 1.8e-3 and 1.40 -> 5.3e-3. A refresh costs ~13 ms at 30
 #: bodies x 20 P2 cells, a Newton iteration ~3 ms, hence only where the iteration is slow. Measured
 #: on benchmarks/step_cost.py's chain (alpha, dt = 1 ms, README "Time integration"), per step,
