@@ -8,22 +8,26 @@ scene),
     step = a N^q + b (n / 1000)^p              (record: the same form, its own constants)
 
 N the bodies, n the unknowns of the linear system: a part that grows with the bodies (the chain's
-numpy, the callbacks' Python: on the body-local system 2 and 3 bodies cost about the same at any
-mesh) and one that grows with the unknowns (the kernels, the LU). This script measures both on the
+numpy, the callbacks' Python: on the body-local system 2 and 3 bodies cost within ~30 % of each
+other at any mesh) and one that grows with the unknowns (the kernels, the LU). This script measures both on the
 chains of ``benchmarks/step_cost.py`` (aluminium tubes, generalized-alpha, dt = 1 ms, the solver's
-defaults): the whole-chain system on 1 body x 4 P2, 20 P1, 20 P2, 80 P2 and 2 bodies x 4 P2, 20 P2
-with the paper's tip frames, the body-local one on 2 bodies x 4 P2, 20 P2, 3 bodies x 4 P2, 20 P1,
-20 P2, 80 P2, 10 bodies x 4 P2, 20 P2 and 30 bodies x 20 P2 with exact tip frames. Each
-configuration runs through :func:`dolfmb.simulate.simulate` once per round, with a record at every
-step (the default): the time of its records (:meth:`dolfmb.results.Recorder.record`, timed in this
-process) over their number is the record, the rest of its ``cost_steps_s`` over its steps the step.
+defaults): the whole-chain system on 1 body x 4 P2, 20 P1, 20 P2, 80 P2, 320 P2 and 2 bodies x 4 P2,
+20 P2 with the paper's tip frames, the body-local one on 2 bodies x 4 P2, 20 P2, 3 bodies x 4 P2,
+20 P1, 20 P2, 80 P2, 320 P2, 10 bodies x 4 P2, 20 P2 and 30 bodies x 20 P2 with exact tip frames.
+Each configuration runs through :func:`dolfmb.simulate.simulate` once per round, with a record at
+every step (the default); its steps (:meth:`dolfmb.integrate.Integrator.step`) and records
+(:meth:`dolfmb.results.Recorder.record`) are timed in this process: the step is the mean of the
+steps after the first :data:`START_STEPS` (generalized-alpha's start-up and the first Jacobians),
+the record the mean of the records after t = 0.
 The rounds alternate the order; the fastest of the rounds is fitted (this machine's speed drifts by
 2x within minutes: the fastest is the most reproducible), by least squares of the logarithms (4
-constants from 6 and 9 configurations). Prints the measurements, the fit and each configuration's
+constants from 7 and 10 configurations; the exponent of the unknowns kept within
+:data:`EXPONENT_BOUNDS`, and a constant that ends on a bound is reported). The fitted range (the
+largest N and n of each system) goes into ``dolfmb.estimate.FITTED_RANGE``. Prints the measurements, the fit and each configuration's
 ratio to the fitted and to the current constants of ``dolfmb.estimate``, and writes
 results/estimate_fit.json. Serial.
 
-Run from the repository root (~1.5 min on 2 cores; a cold JIT cache adds ~30 s):
+Run from the repository root (~2 min on 2 cores; a cold JIT cache adds ~30 s):
 
     python benchmarks/estimate_fit.py [--rounds 3]
 """
@@ -44,10 +48,14 @@ import dolfmb  # noqa: E402,F401  first: one BLAS thread, the wheel's PETSc befo
 
 #: (bodies, cells, degree, tip frames, steps per run): the system follows from the scene
 CONFIGS = [(1, 4, 2, "exact", 300), (1, 20, 1, "exact", 300), (1, 20, 2, "exact", 300), (1, 80, 2, "exact", 200),
-           (2, 4, 2, "paper", 200), (2, 20, 2, "paper", 200),
+           (1, 320, 2, "exact", 60), (2, 4, 2, "paper", 200), (2, 20, 2, "paper", 200),
            (2, 4, 2, "exact", 150), (2, 20, 2, "exact", 150), (3, 4, 2, "exact", 150), (3, 20, 1, "exact", 150),
-           (3, 20, 2, "exact", 150), (3, 80, 2, "exact", 80), (10, 4, 2, "exact", 60), (10, 20, 2, "exact", 60),
-           (30, 20, 2, "exact", 30)]
+           (3, 20, 2, "exact", 150), (3, 80, 2, "exact", 80), (3, 320, 2, "exact", 30), (10, 4, 2, "exact", 60),
+           (10, 20, 2, "exact", 60), (30, 20, 2, "exact", 40)]
+#: steps of a run not timed: generalized-alpha's start-up and the first Jacobians
+START_STEPS = 3
+#: bounds of the exponents (q of the bodies, p of the unknowns) in the fit
+EXPONENT_BOUNDS = {"q": (0.0, 3.0), "p": (0.5, 1.5)}
 
 
 def scene_of(bodies: int, cells: int, degree: int, tip_frames: str, steps: int, output_every: int):
@@ -61,27 +69,31 @@ def scene_of(bodies: int, cells: int, degree: int, tip_frames: str, steps: int, 
 
 
 def run(config) -> tuple[float, float]:
-    """(step, record) in s of one ``simulate`` of ``config`` with a record at every step."""
+    """(step, record) in s of one ``simulate`` of ``config`` with a record at every step: the means of
+    the steps after the first :data:`START_STEPS` and of the records after t = 0."""
+    from dolfmb.integrate import Integrator
     from dolfmb.results import Recorder
     from dolfmb.simulate import simulate
 
-    spent = []
-    original = Recorder.record
+    spent = {"step": [], "record": []}
+    originals = {"step": Integrator.step, "record": Recorder.record}
 
-    def timed(self, *args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return original(self, *args, **kwargs)
-        finally:
-            spent.append(time.perf_counter() - start)
+    def timed(key):
+        def method(self, *args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return originals[key](self, *args, **kwargs)
+            finally:
+                spent[key].append(time.perf_counter() - start)
+        return method
 
-    Recorder.record = timed
+    Integrator.step, Recorder.record = timed("step"), timed("record")
     try:
-        results = simulate(scene_of(*config, 1), progress=False)
+        simulate(scene_of(*config, 1), progress=False)
     finally:
-        Recorder.record = original
-    loop = spent[1:]  # the record at t = 0 is made before the stepping loop
-    return (float(results["cost_steps_s"]) - sum(loop)) / int(results["cost_steps"]), sum(loop) / len(loop)
+        Integrator.step, Recorder.record = originals["step"], originals["record"]
+    steps, records = spent["step"][START_STEPS:], spent["record"][1:]
+    return sum(steps) / len(steps), sum(records) / len(records)
 
 
 def model(constants, row) -> float:
@@ -91,8 +103,9 @@ def model(constants, row) -> float:
     return estimate(tuple(constants), row["bodies"], row["unknowns"])
 
 
-def fit(rows: list[dict], key: str) -> tuple[float, float, float, float]:
-    """(a, q, b, p) of :func:`model` by least squares of the logarithms (a, b > 0)."""
+def fit(rows: list[dict], key: str) -> tuple[tuple[float, float, float, float], list[str]]:
+    """(a, q, b, p) of :func:`model` by least squares of the logarithms (a, b > 0, the exponents within
+    :data:`EXPONENT_BOUNDS`), and what went wrong (the solver's failure, constants on a bound)."""
     import numpy as np
     import scipy.optimize
 
@@ -103,9 +116,16 @@ def fit(rows: list[dict], key: str) -> tuple[float, float, float, float]:
     def misfit(x):
         return np.log(np.exp(x[0]) * N ** x[1] + np.exp(x[2]) * n ** x[3]) - measured
 
+    (q_low, q_high), (p_low, p_high) = EXPONENT_BOUNDS["q"], EXPONENT_BOUNDS["p"]
+    low, high = np.array([-30.0, q_low, -30.0, p_low]), np.array([5.0, q_high, 5.0, p_high])
     start = np.array([measured.min() - 1.0, 1.0, measured.min() - 1.0, 1.0])
-    x = scipy.optimize.least_squares(misfit, start, bounds=([-30, 0, -30, 0], [5, 3, 5, 3])).x
-    return float(np.exp(x[0])), float(x[1]), float(np.exp(x[2])), float(x[3])
+    solution = scipy.optimize.least_squares(misfit, start, bounds=(low, high))
+    x = solution.x
+    problems = [] if solution.success else [f"least_squares did not converge: {solution.message}"]
+    names = ("log a", "q", "log b", "p")
+    problems += [f"{name} = {value:.3g} is on its bound" for name, value, lo, hi in zip(names, x, low, high)
+                 if min(value - lo, hi - value) < 1e-6 * (hi - lo)]
+    return (float(np.exp(x[0])), float(x[1]), float(np.exp(x[2])), float(x[3])), problems
 
 
 def main() -> None:
@@ -127,7 +147,7 @@ def main() -> None:
     measured = {config: {"step": [], "record": []} for config in CONFIGS}
     started = time.perf_counter()
     for config in CONFIGS:  # builds (and a cold JIT cache) outside the timed rounds
-        run(config[:4] + (2,))
+        run(config[:4] + (START_STEPS + 2,))
     for k in range(args.rounds):
         for config in (CONFIGS if k % 2 == 0 else CONFIGS[::-1]):
             step, record = run(config)
@@ -145,10 +165,13 @@ def main() -> None:
     out = ROOT / "results" / "estimate_fit.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"machine": info, "rounds": args.rounds, "rows": rows}, indent=1))  # kept if the fit fails
-    fitted = {}
+    fitted, problems, ranges = {}, {}, {}
     for system in ("whole-chain", "body-local"):
         mine = [r for r in rows if r["system"] == system]
-        fitted[system] = {"step": fit(mine, "step_s"), "record": fit(mine, "record_s")}
+        (step, step_problems), (record, record_problems) = fit(mine, "step_s"), fit(mine, "record_s")
+        fitted[system] = {"step": step, "record": record}
+        problems[system] = [f"step: {x}" for x in step_problems] + [f"record: {x}" for x in record_problems]
+        ranges[system] = (max(r["bodies"] for r in mine), max(r["unknowns"] for r in mine))
     current = {system: {"step": estimate.STEP_MODEL[system], "record": estimate.RECORD_MODEL[system]}
                for system in fitted}
     print(f"\n{'bodies x cells':16s} {'system':12s} {'unknowns':>8s} {'step':>10s} {'/ fit':>6s} {'/ now':>6s} "
@@ -163,8 +186,12 @@ def main() -> None:
     for system, f in fitted.items():
         for name, key in (("STEP_MODEL", "step"), ("RECORD_MODEL", "record")):
             print(f'  {name}["{system}"] = ({", ".join(f"{x:.3g}" for x in f[key])})')
+        print(f'  FITTED_RANGE["{system}"] = {ranges[system]}')
+        for problem in problems[system]:
+            print(f"  warning ({system}): {problem}")
     out.write_text(json.dumps({"machine": info, "rounds": args.rounds, "rows": rows, "fitted": fitted,
-                               "current": current, "seconds": time.perf_counter() - started}, indent=1))
+                               "fitted_range": ranges, "problems": problems, "current": current,
+                               "seconds": time.perf_counter() - started}, indent=1))
     print(f"wrote {out.relative_to(ROOT)}")
 
 

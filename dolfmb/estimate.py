@@ -9,14 +9,16 @@ and one at the start, with::
 N the bodies of the system that runs (a segmented body's segments counted as bodies), n its
 unknowns (:func:`dolfmb.scene.estimate_memory`'s count: field values and rates at every node plus
 the global coordinates and speeds): a part that grows with the bodies (the chain's numpy, the
-callbacks' Python) and one that grows with the unknowns (the kernels, the LU); per system (:func:`dolfmb.simulate.body_local`) the
-constants :data:`STEP_MODEL` and :data:`RECORD_MODEL`: least-squares fits of the logarithms to the
-runs of ``benchmarks/estimate_fit.py``, which measures them on the chains of
-``benchmarks/step_cost.py`` (whole-chain: 1 and 2 bodies; body-local: 2 to 30 bodies; 4 to 80 P2
-cells per body) and prints the fit (README, "Progress and cost
-estimates"). It is an estimate: Newton iterations per step depend on the motion (2 for one body, 5-8
-for those chains), the machine and its load on the rest; the build (seconds with a warm JIT cache,
-minutes cold for whole-chain systems of 3 bodies) is not included.
+callbacks' Python) and one that grows with the unknowns (the kernels, the LU). Per system
+(:func:`dolfmb.simulate.body_local`) the constants :data:`STEP_MODEL` and :data:`RECORD_MODEL` are
+least-squares fits of the logarithms to the runs of ``benchmarks/estimate_fit.py``, which measures
+them on the chains of ``benchmarks/step_cost.py`` (whole-chain: 1 and 2 bodies; body-local: 2 to 30
+bodies; 4 to 320 P2 cells per body) and prints the fit (README, "Progress and cost estimates").
+Beyond the most bodies and unknowns of those runs (:data:`FITTED_RANGE`) the estimate says that it
+extrapolates. It is an estimate: Newton iterations per step depend on the motion (2 for one body,
+5-8 for those chains) and the model, the midpoint rule costs ~1.2x per step, and the machine and its
+load do the rest; the build (seconds with a warm JIT cache, minutes cold for whole-chain systems of
+3 bodies) is not included.
 """
 
 from __future__ import annotations
@@ -25,9 +27,13 @@ from .scene import Scene, unknown_count
 from .segments import expand, segmented
 
 #: system -> (a in s, q, b in s, p): step ≈ a N^q + b (n / 1000)^p (benchmarks/estimate_fit.py)
-STEP_MODEL = {"whole-chain": (0.00038, 1.43, 0.00048, 0.777), "body-local": (0.00245, 0.885, 0.000146, 2.68)}
+STEP_MODEL = {"whole-chain": (0.000439, 1.36, 0.000544, 0.73), "body-local": (0.00134, 1.3, 0.00259, 0.941)}
 #: system -> (a in s, q, b in s, p): record ≈ a N^q + b (n / 1000)^p (benchmarks/estimate_fit.py)
-RECORD_MODEL = {"whole-chain": (0.000389, 0.436, 0.000118, 0.892), "body-local": (0.000918, 0.234, 7.94e-05, 1.29)}
+RECORD_MODEL = {"whole-chain": (0.000471, 0.49, 9.18e-05, 1.11), "body-local": (0.00101, 0.306, 0.000137, 0.98)}
+
+#: system -> (N, n): the most bodies and unknowns among the runs the constants were fitted to; beyond
+#: them the estimate is an extrapolation, and says so
+FITTED_RANGE = {"whole-chain": (2, 6422), "body-local": (30, 19266)}
 
 
 def model(constants: tuple[float, float, float, float], n_bodies: int, unknowns: int) -> float:
@@ -58,9 +64,13 @@ def summary(scene: Scene) -> str:
     """One line: the unknowns and the estimated step time and stepping time of ``scene`` (``dolfmb info``
     prints the memory estimate on the line before)."""
     seconds, record, system, n_bodies, unknowns = step_time(scene)
+    most_bodies, most_unknowns = FITTED_RANGE[system]
+    beyond = [f"{n_bodies} bodies > {most_bodies}"] if n_bodies > most_bodies else []
+    beyond += [f"{unknowns} unknowns > {most_unknowns}"] if unknowns > most_unknowns else []
+    where = f"; extrapolated beyond the fitted runs: {', '.join(beyond)}" if beyond else ""
     head = (f"{unknowns} unknowns in the linear system; estimated {1e3 * seconds:.3g} ms per step and "
             f"{1e3 * record:.2g} ms per record ({system} system, {n_bodies} {'body' if n_bodies == 1 else 'bodies'}; "
-            'the model of dolfmb.estimate, fitted on 2 cores: README "Progress and cost estimates")')
+            f'the model of dolfmb.estimate, fitted on 2 cores: README "Progress and cost estimates"{where})')
     if scene.solver.kind == "static":
         return head + "; a static solve has no steps"
     steps = int(round(scene.solver.t_end / scene.solver.dt))

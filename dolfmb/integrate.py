@@ -1256,7 +1256,7 @@ class Integrator:
 
 #: ``solver.linear_solver = "auto"`` takes the Schur complement of the globals (:mod:`dolfmb.schur`) from this
 #: many bodies on (body-local system; serial and under MPI). Measured on the chain of benchmarks/step_cost.py, 20 P2
-#: cells per body (README, "Speed", "The Schur complement of the globals"), LU -> Schur (with its
+#: cells per body (benchmarks/NOTES.md, "The Schur complement of the globals"), LU -> Schur (with its
 #: refinement) per step: 8 bodies 15.8-16.3 -> 17.1-17.9 ms, 10 bodies 19.7-20.4 -> 19.4 ms, 12 bodies
 #: 29.2-29.5 -> 25.4-26.9 ms, 16 bodies 57.8-60.0 -> 45.7-46.2 ms, 30 bodies 2x faster.
 SCHUR_FROM = 10

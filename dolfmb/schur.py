@@ -20,7 +20,7 @@ takes ``A^-1`` on W columns only (every body's at once: their columns have disjo
 two sparse solves with ``A`` and a dense one with ``S``, followed by one step of iterative refinement
 (:data:`REFINEMENT_STEPS`). The monolithic LU of ``J`` instead fills the
 dense borders, each body's FE rows by all its inboard globals: at 30 bodies 2.5 M of its 2.9 M
-entries (README, "Speed", "The Schur complement of the globals").
+entries (benchmarks/NOTES.md, "The Schur complement of the globals").
 
 Under MPI each rank holds its owned FE rows of ``A``, ``Fp`` and of the vectors, and its cells' share
 of ``Fr`` (columns in each FE block's global numbering) and of ``G``; ``St`` and ``Rr`` (the chain) are

@@ -281,7 +281,7 @@ def _write_checkpoint(path: Path, scene: Scene, scene_file, digest: str | None, 
 #: From this many bodies on, a run uses the body-local system (issue 8): its build takes seconds at any
 #: size, where the whole-chain system's grows with the square of the chain (minutes cold from three
 #: bodies on, more than 15 minutes from five); below it the whole-chain system, once compiled, steps
-#: 3-6 times faster (README, "Speed").
+#: ~3-4.5 times faster (1 and 2 bodies: README, "Speed" and "Progress and cost estimates").
 BODY_LOCAL_FROM = 4
 
 

@@ -12,8 +12,8 @@ from dolfmb.simulate import Progress
 
 # the model of dolfmb.estimate (README, "Progress and cost estimates"): per system, step and record
 # = a N^q + b (n / 1000)^p with these (a, q, b, p), fitted by benchmarks/estimate_fit.py
-STEP_MODEL = {"whole-chain": (0.00038, 1.43, 0.00048, 0.777), "body-local": (0.00245, 0.885, 0.000146, 2.68)}
-RECORD_MODEL = {"whole-chain": (0.000389, 0.436, 0.000118, 0.892), "body-local": (0.000918, 0.234, 7.94e-05, 1.29)}
+STEP_MODEL = {"whole-chain": (0.000439, 1.36, 0.000544, 0.73), "body-local": (0.00134, 1.3, 0.00259, 0.941)}
+RECORD_MODEL = {"whole-chain": (0.000471, 0.49, 9.18e-05, 1.11), "body-local": (0.00101, 0.306, 0.000137, 0.98)}
 
 BAR = """\
 [[bodies]]
@@ -42,13 +42,17 @@ def scene_file(tmp_path, n_bodies: int, cells: int, tip_frames: str = "exact"):
     return path
 
 
-@pytest.mark.parametrize("n_bodies, cells, tip_frames, system", [
-    (1, 20, "exact", "whole-chain"),   # nothing rides on a flexible tip: the whole-chain system
-    (2, 10, "paper", "whole-chain"),
-    (2, 10, "exact", "body-local"),    # exact tip frames of a carrying body: body-local
-    (5, 4, "paper", "body-local"),     # 4 bodies or more
+@pytest.mark.parametrize("n_bodies, cells, tip_frames, system, beyond", [
+    (1, 20, "exact", "whole-chain", None),   # nothing rides on a flexible tip: the whole-chain system
+    (2, 10, "paper", "whole-chain", None),
+    (3, 4, "paper", "whole-chain", "3 bodies > 2"),  # below 4 bodies, but beyond the fitted whole-chain runs
+    (2, 10, "exact", "body-local", None),    # exact tip frames of a carrying body: body-local
+    (5, 4, "paper", "body-local", None),     # 4 bodies or more
+    (4, 40, "exact", "body-local", None),    # the unknowns' part: ~1/3 of the step here
+    (40, 2, "exact", "body-local", "40 bodies > 30"),
+    (1, 700, "exact", "whole-chain", "{unknowns} unknowns > 6422"),
 ])
-def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_frames, system):
+def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_frames, system, beyond):
     assert cli.main(["info", str(scene_file(tmp_path, n_bodies, cells, tip_frames))]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("cost: "))
     # unknowns counted independently: 5 fields, values and rates at the 2 cells + 1 nodes of each body,
@@ -63,6 +67,10 @@ def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_f
                      rf"record \({system} system, {n_bodies} bod(y|ies);.* x 2000 steps and 201 records = ~(\S+) "
                      rf"(s|min) of stepping, plus the build$", line)
     assert match, line
+    if beyond:
+        assert "extrapolated beyond the fitted runs: " + beyond.format(unknowns=unknowns) in line, line
+    else:
+        assert "extrapolated" not in line, line
     assert int(match[1]) == unknowns
     assert float(match[2]) == pytest.approx(1e3 * step, rel=5e-3)  # printed to 3 digits
     assert float(match[3]) == pytest.approx(1e3 * record, rel=5e-2)  # 2 digits
