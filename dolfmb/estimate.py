@@ -1,24 +1,24 @@
 """An estimate of the cost of a run before it starts (``dolfmb info``).
 
-The stepping time of a run (wall, generalized-alpha with the default solver settings, warm JIT cache)
-is estimated as ``steps x step + records x record``, a record every ``solver.output_every`` steps
-and one at the start, with::
+The stepping time of a run (wall, the default solver settings, warm JIT cache) is estimated as
+``steps x step + records x record``, a record every ``solver.output_every`` steps and one at the
+start, with::
 
-    step ≈ a · N^q + b · (n / 1000)^p          (record: the same form, its own constants)
+    step ≈ a · N^q + b · n / 1000              (record: the same form, its own constants)
 
-N the bodies of the system that runs (a segmented body's segments counted as bodies), n its
-unknowns (:func:`dolfmb.scene.estimate_memory`'s count: field values and rates at every node plus
-the global coordinates and speeds): a part that grows with the bodies (the chain's numpy, the
-callbacks' Python) and one that grows with the unknowns (the kernels, the LU). Per system
+N the bodies of the system that runs (a segmented body's segments counted as bodies), n its unknowns
+(:func:`dolfmb.scene.estimate_memory`'s count: field values and rates at every node plus the global
+coordinates and speeds): a part that grows with the bodies (the chain's numpy, the callbacks'
+Python) and one that grows linearly with the unknowns (the kernels, the LU). Per system
 (:func:`dolfmb.simulate.body_local`) the constants :data:`STEP_MODEL` and :data:`RECORD_MODEL` are
 least-squares fits of the logarithms to the runs of ``benchmarks/estimate_fit.py``, which measures
 them on the chains of ``benchmarks/step_cost.py`` (whole-chain: 1 and 2 bodies; body-local: 2 to 30
 bodies; 4 to 320 P2 cells per body) and prints the fit (README, "Progress and cost estimates").
 Beyond the most bodies and unknowns of those runs (:data:`FITTED_RANGE`) the estimate says that it
 extrapolates. It is an estimate: Newton iterations per step depend on the motion (2 for one body,
-5-8 for those chains) and the model, the midpoint rule costs ~1.2x per step, and the machine and its
-load do the rest; the build (seconds with a warm JIT cache, minutes cold for whole-chain systems of
-3 bodies) is not included.
+5-8 for those chains) and the model (the midpoint rule's step is generalized-alpha's times
+:data:`METHOD_FACTOR`), and the machine and its load do the rest; the build (seconds with a warm JIT
+cache, minutes cold for whole-chain systems of 3 bodies) is not included.
 """
 
 from __future__ import annotations
@@ -26,20 +26,22 @@ from __future__ import annotations
 from .scene import Scene, unknown_count
 from .segments import expand, segmented
 
-#: system -> (a in s, q, b in s, p): step ≈ a N^q + b (n / 1000)^p (benchmarks/estimate_fit.py)
-STEP_MODEL = {"whole-chain": (0.000439, 1.36, 0.000544, 0.73), "body-local": (0.00134, 1.3, 0.00259, 0.941)}
-#: system -> (a in s, q, b in s, p): record ≈ a N^q + b (n / 1000)^p (benchmarks/estimate_fit.py)
-RECORD_MODEL = {"whole-chain": (0.000471, 0.49, 9.18e-05, 1.11), "body-local": (0.00101, 0.306, 0.000137, 0.98)}
+#: system -> (a in s, q, b in s): step ≈ a N^q + b n / 1000 (benchmarks/estimate_fit.py)
+STEP_MODEL = {"whole-chain": (0.000437, 1.41, 0.000385), "body-local": (0.0013, 1.3, 0.00173)}
+#: system -> (a in s, q, b in s): record ≈ a N^q + b n / 1000 (benchmarks/estimate_fit.py)
+RECORD_MODEL = {"whole-chain": (0.000434, 0.439, 0.000132), "body-local": (0.000878, 0.319, 0.000109)}
 
+#: system -> method -> the factor of its step against generalized-alpha's (benchmarks/estimate_fit.py)
+METHOD_FACTOR = {"whole-chain": {"midpoint": 0.83}, "body-local": {"midpoint": 1.47}}
 #: system -> (N, n): the most bodies and unknowns among the runs the constants were fitted to; beyond
 #: them the estimate is an extrapolation, and says so
 FITTED_RANGE = {"whole-chain": (2, 6422), "body-local": (30, 19266)}
 
 
-def model(constants: tuple[float, float, float, float], n_bodies: int, unknowns: int) -> float:
-    """``a N^q + b (n / 1000)^p`` (s) for ``constants = (a, q, b, p)``, N bodies, n unknowns."""
-    a, q, b, p = constants
-    return a * n_bodies**q + b * (unknowns / 1000) ** p
+def model(constants: tuple[float, float, float], n_bodies: int, unknowns: int) -> float:
+    """``a N^q + b n / 1000`` (s) for ``constants = (a, q, b)``, N bodies, n unknowns."""
+    a, q, b = constants
+    return a * n_bodies**q + b * unknowns / 1000
 
 
 def step_time(scene: Scene) -> tuple[float, float, str, int, int]:
@@ -50,7 +52,8 @@ def step_time(scene: Scene) -> tuple[float, float, str, int, int]:
     system = "body-local" if body_local(scene) else "whole-chain"
     runs = expand(scene)[0] if segmented(scene) else scene
     n_bodies, unknowns = len(runs.bodies), unknown_count(runs)
-    return (model(STEP_MODEL[system], n_bodies, unknowns), model(RECORD_MODEL[system], n_bodies, unknowns),
+    factor = METHOD_FACTOR[system].get(scene.solver.method, 1.0)
+    return (factor * model(STEP_MODEL[system], n_bodies, unknowns), model(RECORD_MODEL[system], n_bodies, unknowns),
             system, n_bodies, unknowns)
 
 

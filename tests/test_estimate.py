@@ -11,9 +11,11 @@ from dolfmb import cli, estimate
 from dolfmb.simulate import Progress
 
 # the model of dolfmb.estimate (README, "Progress and cost estimates"): per system, step and record
-# = a N^q + b (n / 1000)^p with these (a, q, b, p), fitted by benchmarks/estimate_fit.py
-STEP_MODEL = {"whole-chain": (0.000439, 1.36, 0.000544, 0.73), "body-local": (0.00134, 1.3, 0.00259, 0.941)}
-RECORD_MODEL = {"whole-chain": (0.000471, 0.49, 9.18e-05, 1.11), "body-local": (0.00101, 0.306, 0.000137, 0.98)}
+# = a N^q + b n / 1000 with these (a, q, b), the midpoint rule's step that times its factor, fitted by
+# benchmarks/estimate_fit.py
+STEP_MODEL = {"whole-chain": (0.000437, 1.41, 0.000385), "body-local": (0.0013, 1.3, 0.00173)}
+MIDPOINT_FACTOR = {"whole-chain": 0.83, "body-local": 1.47}
+RECORD_MODEL = {"whole-chain": (0.000434, 0.439, 0.000132), "body-local": (0.000878, 0.319, 0.000109)}
 
 BAR = """\
 [[bodies]]
@@ -32,8 +34,9 @@ Iz = 1e-9
 HINGE = '[[hinges]]\nkind = "revolute"\naxes = [[0, 1, 0]]\n'
 
 
-def scene_file(tmp_path, n_bodies: int, cells: int, tip_frames: str = "exact"):
+def scene_file(tmp_path, n_bodies: int, cells: int, tip_frames: str = "exact", method: str = "alpha"):
     text = (f'[model]\ntip_frames = "{tip_frames}"\n[solver]\nt_end = 2.0\ndt = 1e-3\noutput_every = 10\n'
+            f'method = "{method}"\n'
             '[base]\nkind = "revolute"\naxes = [[0, 0, 1]]\n')
     text += "".join(BAR.format(name=f"l{k}", cells=cells) + (HINGE if k < n_bodies - 1 else "")
                     for k in range(n_bodies))
@@ -42,27 +45,30 @@ def scene_file(tmp_path, n_bodies: int, cells: int, tip_frames: str = "exact"):
     return path
 
 
-@pytest.mark.parametrize("n_bodies, cells, tip_frames, system, beyond", [
-    (1, 20, "exact", "whole-chain", None),   # nothing rides on a flexible tip: the whole-chain system
-    (2, 10, "paper", "whole-chain", None),
-    (3, 4, "paper", "whole-chain", "3 bodies > 2"),  # below 4 bodies, but beyond the fitted whole-chain runs
-    (2, 10, "exact", "body-local", None),    # exact tip frames of a carrying body: body-local
-    (5, 4, "paper", "body-local", None),     # 4 bodies or more
-    (4, 40, "exact", "body-local", None),    # the unknowns' part: ~1/3 of the step here
-    (40, 2, "exact", "body-local", "40 bodies > 30"),
-    (1, 700, "exact", "whole-chain", "{unknowns} unknowns > 6422"),
+@pytest.mark.parametrize("n_bodies, cells, tip_frames, method, system, beyond", [
+    (1, 20, "exact", "alpha", "whole-chain", None),   # nothing rides on a flexible tip: the whole-chain system
+    (2, 10, "paper", "alpha", "whole-chain", None),
+    (2, 10, "paper", "midpoint", "whole-chain", None),
+    (3, 4, "paper", "alpha", "whole-chain", "3 bodies > 2"),  # below 4 bodies, beyond the fitted whole-chain runs
+    (2, 10, "exact", "alpha", "body-local", None),    # exact tip frames of a carrying body: body-local
+    (2, 10, "exact", "midpoint", "body-local", None),
+    (5, 4, "paper", "alpha", "body-local", None),     # 4 bodies or more
+    (4, 40, "exact", "alpha", "body-local", None),    # the unknowns' part: about half the step here
+    (40, 2, "exact", "alpha", "body-local", "40 bodies > 30"),
+    (1, 700, "exact", "alpha", "whole-chain", "{unknowns} unknowns > 6422"),
 ])
-def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_frames, system, beyond):
-    assert cli.main(["info", str(scene_file(tmp_path, n_bodies, cells, tip_frames))]) == 0
+def test_info_prints_the_model_estimate(tmp_path, capsys, n_bodies, cells, tip_frames, method, system, beyond):
+    assert cli.main(["info", str(scene_file(tmp_path, n_bodies, cells, tip_frames, method))]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("cost: "))
     # unknowns counted independently: 5 fields, values and rates at the 2 cells + 1 nodes of each body,
     # the base and hinge angles and rates, and the 5 tip values and rates of each body
     unknowns = n_bodies * (2 * (2 * cells + 1) * 5 + 10) + 2 * n_bodies
     def model(constants):
-        a, q, b, p = constants
-        return a * n_bodies**q + b * (unknowns / 1000) ** p
+        a, q, b = constants
+        return a * n_bodies**q + b * unknowns / 1000
 
-    step, record = model(STEP_MODEL[system]), model(RECORD_MODEL[system])
+    step = model(STEP_MODEL[system]) * (MIDPOINT_FACTOR[system] if method == "midpoint" else 1.0)
+    record = model(RECORD_MODEL[system])
     match = re.match(rf"cost: (\d+) unknowns in the linear system; estimated (\S+) ms per step and (\S+) ms per "
                      rf"record \({system} system, {n_bodies} bod(y|ies);.* x 2000 steps and 201 records = ~(\S+) "
                      rf"(s|min) of stepping, plus the build$", line)
