@@ -1556,6 +1556,11 @@ class BodyOutputs:
         potential += 0.5 * float(stiffness @ (q[index] - neutral) ** 2)
         return kinetic, self._scalar("strain"), potential
 
+    def integrals(self) -> tuple[float, float, float, np.ndarray]:
+        """Kinetic, strain and potential energy (J) and the momenta (P, H: 6) of the state
+        (:meth:`energies`, :meth:`momenta`)."""
+        return (*self.energies(), self.momenta())
+
     def _speeds(self, needs_frames: bool) -> tuple[chain.Frames | None, np.ndarray]:
         """(frames, w) of the state: the sweep and its port data (:meth:`_refresh`) only if
         ``needs_frames`` (a body form or a base load), else (None, the speeds): without distributed loads,

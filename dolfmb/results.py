@@ -361,8 +361,7 @@ class Recorder:
         u, lay = system.u, system.layout
         out = self.outputs
         rigid_gvals = self._rigid_chain()  # first: what follows evaluates the restored state
-        kinetic, strain, potential = out.energies()
-        momenta = out.momenta()
+        kinetic, strain, potential, momenta = out.integrals()
         gvals = out.points()
         segment_frames = out.frames() if self.segments is not None else None  # every rank: the sweep
         loads_parts = self.comm.gather(out.section_loads().x.array.reshape(-1, 6)[: self._n_owned], root=0)

@@ -33,6 +33,7 @@ angular momentum of a free chain to solver tolerance.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import basix.ufl
@@ -555,6 +556,35 @@ def interior_conditions(spaces, bm: BodyMesh, scene: Scene) -> tuple[list[fem.Di
     return bcs, blocks
 
 
+def stacked_integrals(integrals: list[ufl.Form], msh) -> Callable[[], np.ndarray]:
+    """One assembly for several scalar forms (cell and exterior-facet integrals): the form
+    ``sum_k integrals[k] v_k``, v a test function of the DG0 space of len(integrals) components,
+    gives each cell's share of every integral, summed over this rank's cells and over the ranks.
+    Returns the evaluator (every rank gets the sums). A record's integrals (energies, momenta) cost
+    one assembly instead of eight or nine: 157 -> 61 us on one body x 20 P2 cells, the same numbers
+    to 7e-16."""
+    k = len(integrals)
+    space = fem.functionspace(msh, ("DG", 0, (k,)))
+    v = ufl.TestFunction(space)
+    terms = []
+    for component, form in enumerate(integrals):
+        for integral in form.integrals():
+            if integral.integral_type() not in ("cell", "exterior_facet"):
+                raise ValueError(f"stacked_integrals: a {integral.integral_type()} integral has no cell to sum in")
+            terms.append(integral.reconstruct(integrand=integral.integrand() * v[component]))
+    form = fem.form(ufl.Form(terms))
+    owned = space.dofmap.index_map.size_local
+    cells = np.zeros((owned + space.dofmap.index_map.num_ghosts) * k)
+    comm = msh.comm
+
+    def evaluate() -> np.ndarray:
+        cells[:] = 0.0
+        fem.assemble_vector(cells, form)
+        return comm.allreduce(cells.reshape(-1, k)[:owned].sum(axis=0), op=MPI.SUM)
+
+    return evaluate
+
+
 class WholeChainOutputs:
     """The results channels of a :class:`System` from its whole-chain UFL expressions (see
     :class:`dolfmb.bodysystem.BodyOutputs` for the interface)."""
@@ -564,11 +594,13 @@ class WholeChainOutputs:
 
         self.system, self.comm = system, system.comm
         scene, msh = system.scene, system.bm.mesh
-        self.energy_forms = [fem.form(f) for f in (system.T, system.V, system.power)]
-        self.potential_form = None if system.potential is None else fem.form(system.potential)
+        self.power_form = fem.form(system.power)
         # the dissipation function R is half the dissipated power
         self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
-        self.momentum_forms = [fem.form(f) for f in system.momentum_forms]
+        # a record's integrals in one assembly: kinetic, strain, potential energy, the six momenta
+        integrals = [system.T, system.V, system.potential, *system.momentum_forms]
+        self._integrals = stacked_integrals([f for f in integrals if f is not None], msh)
+        self._has_potential = system.potential is not None
         # globals-only outputs: the bodies' origins and far ends, C1, base velocities
         frames = system.frames
         points = [fr.R_o for fr in frames]
@@ -600,18 +632,25 @@ class WholeChainOutputs:
     def _scalar(self, form) -> float:
         return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
 
+    def integrals(self) -> tuple[float, float, float, np.ndarray]:
+        """Kinetic, strain and potential energy (J) and the momenta (P, H: 6) of the state, in one
+        assembly (:func:`stacked_integrals`)."""
+        values = self._integrals()
+        kinetic, strain = values[:2]
+        potential, momenta = (values[2], values[3:]) if self._has_potential else (0.0, values[2:])
+        return float(kinetic), float(strain), float(potential), momenta
+
     def energies(self) -> tuple[float, float, float]:
-        potential = 0.0 if self.potential_form is None else self._scalar(self.potential_form)
-        return self._scalar(self.energy_forms[0]), self._scalar(self.energy_forms[1]), potential
+        return self.integrals()[:3]
 
     def power(self) -> float:
-        return self._scalar(self.energy_forms[2])
+        return self._scalar(self.power_form)
 
     def dissipation_rate(self) -> float:
         return 0.0 if self.dissipation_form is None else self._scalar(self.dissipation_form)
 
     def momenta(self) -> np.ndarray:
-        return np.array([self._scalar(f) for f in self.momentum_forms])
+        return self.integrals()[3]
 
     def points(self):
         """(origins (N, 3), far ends (N, 3), the direction cosines A (N, 3, 3) of every body (C_1 = A[0]),

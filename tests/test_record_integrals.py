@@ -1,0 +1,83 @@
+"""A record's integrals (energies, momenta) of the whole-chain system in one assembly
+(:func:`dolfmb.system.stacked_integrals`): the same numbers as each form assembled alone, serial and
+under mpirun."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hub_scene():
+    """A free rigid hub with a flexible appendage under gravity, moving (whole-chain system)."""
+    from dolfmb.scene import Model
+
+    from tests.scenes import hub_with_appendage
+
+    scene = hub_with_appendage(2e-3, 0.02)
+    scene.model = Model(gravity=(0.0, -9.81, 0.0))
+    return scene
+
+
+def test_stacked_integrals_equal_each_form_assembled_alone():
+    from dolfinx import fem
+    from mpi4py import MPI
+
+    from dolfmb.integrate import Integrator
+    from dolfmb.simulate import build_system
+    from dolfmb.system import System
+
+    system = build_system(hub_scene(), MPI.COMM_WORLD, True)
+    assert isinstance(system, System) and system.potential is not None
+    integrator = Integrator(system)
+    for _ in range(5):  # a state with rates, deflections and a turned hub
+        integrator.step()
+    kinetic, strain, potential, momenta = system.outputs().integrals()
+    alone = [fem.assemble_scalar(fem.form(f)) for f in (system.T, system.V, system.potential, *system.momentum_forms)]
+    stacked = np.array([kinetic, strain, potential, *momenta])
+    assert np.all(np.abs(stacked) > 0)  # every integral is there
+    assert np.abs(stacked - alone).max() <= 1e-13 * np.abs(alone).max()
+
+
+def test_stacked_integrals_refuse_integrals_without_a_cell():
+    import ufl
+    from dolfinx import fem, mesh
+    from mpi4py import MPI
+
+    from dolfmb.system import stacked_integrals
+
+    msh = mesh.create_unit_interval(MPI.COMM_WORLD, 4)
+    u = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
+    with pytest.raises(ValueError, match="interior_facet integral has no cell to sum in"):
+        stacked_integrals([u * ufl.dx, ufl.avg(u) * ufl.dS], msh)
+
+
+@pytest.mark.mpi
+def test_record_integrals_under_mpirun_equal_serial(tmp_path):
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "from dolfmb.simulate import simulate\n"
+        "from tests.test_record_integrals import hub_scene\n"
+        "simulate(hub_scene(), sys.argv[1], progress=False)\n"
+    )
+    mpirun = Path(sys.executable).with_name("mpirun")
+    if not mpirun.exists():
+        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
+    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
+        cmd = [str(mpirun), "-n", str(n), sys.executable, str(script), str(tmp_path / name)]
+        subprocess.run(cmd, check=True, timeout=600, cwd=ROOT)
+    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    for key in ("kinetic", "strain", "potential", "linear_momentum", "angular_momentum"):
+        scale = max(np.abs(serial[key]).max(), 1e-30)
+        assert np.abs(serial[key]).max() > 0, key
+        assert np.abs(serial[key] - parallel[key]).max() <= 1e-10 * scale, key
