@@ -3,6 +3,7 @@
 ``cantilever`` builds the :class:`dolfmb.system.System` of one clamped-free
 flexible body; ``modes`` classifies the eigenmodes of its rest matrices by the
 fields that carry their kinetic energy; ``tip_response`` applies a tip load.
+``serial_and_parallel`` runs a script that writes a results file on 1 and on 2 MPI ranks.
 
 Elastic dofs (see :mod:`dolfmb.linear`): the interior field dofs, interleaved
 per node in the order (u_y, u_z, psi_x, psi_y, psi_z), then the tip values of
@@ -11,7 +12,12 @@ the active fields in the same order (psi_x is dropped when torsion is off).
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
+import pytest
 import scipy.linalg
 
 import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
@@ -79,3 +85,16 @@ def tip_response(system: System, component: int, P: float) -> np.ndarray:
     load[tips[comp[tips] == component]] = P
     x = static_response(system, load)
     return {int(c): float(x[i]) for i, c in zip(tips, comp[tips])}
+
+
+def serial_and_parallel(script: Path, tmp_path: Path) -> tuple[dict, dict]:
+    """The results NPZ that ``script`` (its argument: the file to write) writes under ``mpirun -n 1`` and
+    ``-n 2`` (skips without the mpirun of the MPICH wheel next to the interpreter)."""
+    mpirun = Path(sys.executable).with_name("mpirun")
+    if not mpirun.exists():
+        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
+    root = Path(__file__).resolve().parents[1]
+    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
+        cmd = [str(mpirun), "-n", str(n), sys.executable, str(script), str(tmp_path / name)]
+        subprocess.run(cmd, check=True, timeout=600, cwd=root)
+    return np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")

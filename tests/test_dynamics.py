@@ -20,8 +20,6 @@ scene: see test_free_chain_alpha_invariants_converge_and_leak_only_through_the_n
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +27,7 @@ import pytest
 
 from dolfmb.simulate import simulate
 
+from tests.helpers import serial_and_parallel
 from tests.reference.rigid_chain import simulate_chain
 from tests.scenes import (RIGID_AXES, RIGID_LENGTHS, RIGID_RATE0, RIGID_THETA0, RIGID_TORQUES, free_chain,
                      hub_with_appendage, loaded_arm, stiff_chain)
@@ -213,13 +212,7 @@ def test_mpi_two_ranks_match_serial(tmp_path, scene):
         f"from tests.scenes import {scene}\n"
         f"simulate({scene}(2e-3, 0.1), sys.argv[1], progress=False)\n"
     )
-    mpirun = Path(sys.executable).with_name("mpirun")
-    if not mpirun.exists():
-        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
-    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
-        cmd = [str(mpirun), "-n", str(n), sys.executable, str(script), str(tmp_path / name)]
-        subprocess.run(cmd, check=True, timeout=600, cwd=ROOT)
-    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    serial, parallel = serial_and_parallel(script, tmp_path)
     for key in ("joint_angles", "joint_rates", "tip_u", "tip_psi", "tip_position", "kinetic", "strain", "work",
                 "potential", "dissipated", "linear_momentum", "angular_momentum", "centreline"):
         scale = max(np.abs(serial[key]).max(), 1e-30)

@@ -4,14 +4,13 @@ under mpirun."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import dolfmb  # noqa: F401  (loads the wheel's PETSc before dolfinx)
+from tests.helpers import serial_and_parallel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,13 +69,7 @@ def test_record_integrals_under_mpirun_equal_serial(tmp_path):
         "from tests.test_record_integrals import hub_scene\n"
         "simulate(hub_scene(), sys.argv[1], progress=False)\n"
     )
-    mpirun = Path(sys.executable).with_name("mpirun")
-    if not mpirun.exists():
-        pytest.skip("no mpirun next to the Python interpreter (the MPICH wheel provides one)")
-    for n, name in ((1, "serial.npz"), (2, "parallel.npz")):
-        cmd = [str(mpirun), "-n", str(n), sys.executable, str(script), str(tmp_path / name)]
-        subprocess.run(cmd, check=True, timeout=600, cwd=ROOT)
-    serial, parallel = np.load(tmp_path / "serial.npz"), np.load(tmp_path / "parallel.npz")
+    serial, parallel = serial_and_parallel(script, tmp_path)
     for key in ("kinetic", "strain", "potential", "linear_momentum", "angular_momentum"):
         scale = max(np.abs(serial[key]).max(), 1e-30)
         assert np.abs(serial[key]).max() > 0, key
