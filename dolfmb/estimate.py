@@ -27,12 +27,12 @@ from .scene import Scene, unknown_count
 from .segments import expand, segmented
 
 #: system -> (a in s, q, b in s): step ≈ a N^q + b n / 1000 (benchmarks/estimate_fit.py)
-STEP_MODEL = {"whole-chain": (0.000437, 1.41, 0.000385), "body-local": (0.0013, 1.3, 0.00173)}
+STEP_MODEL = {"whole-chain": (0.000366, 1.26, 0.000298), "body-local": (0.00104, 1.32, 0.00162)}
 #: system -> (a in s, q, b in s): record ≈ a N^q + b n / 1000 (benchmarks/estimate_fit.py)
-RECORD_MODEL = {"whole-chain": (0.000434, 0.439, 0.000132), "body-local": (0.000878, 0.319, 0.000109)}
+RECORD_MODEL = {"whole-chain": (0.000334, 0.205, 6.29e-05), "body-local": (0.000669, 0.375, 9.98e-05)}
 
 #: system -> method -> the factor of its step against generalized-alpha's (benchmarks/estimate_fit.py)
-METHOD_FACTOR = {"whole-chain": {"midpoint": 0.83}, "body-local": {"midpoint": 1.47}}
+METHOD_FACTOR = {"whole-chain": {"midpoint": 0.95}, "body-local": {"midpoint": 1.27}}
 #: system -> (N, n): the most bodies and unknowns among the runs the constants were fitted to; beyond
 #: them the estimate is an extrapolation, and says so
 FITTED_RANGE = {"whole-chain": (2, 6422), "body-local": (30, 19266)}

@@ -13,9 +13,9 @@ from dolfmb.simulate import Progress
 # the model of dolfmb.estimate (README, "Progress and cost estimates"): per system, step and record
 # = a N^q + b n / 1000 with these (a, q, b), the midpoint rule's step that times its factor, fitted by
 # benchmarks/estimate_fit.py
-STEP_MODEL = {"whole-chain": (0.000437, 1.41, 0.000385), "body-local": (0.0013, 1.3, 0.00173)}
-MIDPOINT_FACTOR = {"whole-chain": 0.83, "body-local": 1.47}
-RECORD_MODEL = {"whole-chain": (0.000434, 0.439, 0.000132), "body-local": (0.000878, 0.319, 0.000109)}
+STEP_MODEL = {"whole-chain": (0.000366, 1.26, 0.000298), "body-local": (0.00104, 1.32, 0.00162)}
+MIDPOINT_FACTOR = {"whole-chain": 0.95, "body-local": 1.27}
+RECORD_MODEL = {"whole-chain": (0.000334, 0.205, 6.29e-05), "body-local": (0.000669, 0.375, 9.98e-05)}
 
 BAR = """\
 [[bodies]]
