@@ -562,15 +562,22 @@ def stacked_integrals(integrals: list[ufl.Form], msh) -> Callable[[], np.ndarray
     gives each cell's share of every integral, summed over this rank's cells and over the ranks.
     Returns the evaluator (every rank gets the sums). A record's integrals (energies, momenta) cost
     one assembly instead of eight or nine: 157 -> 61 us on one body x 20 P2 cells, the same numbers
-    to 7e-16."""
+    to 7e-16 (serial). The forms' integrals of one type must share their subdomain data (DOLFINx takes
+    one per integral type), as dolfmb's cell and facet tags do."""
     k = len(integrals)
     space = fem.functionspace(msh, ("DG", 0, (k,)))
     v = ufl.TestFunction(space)
-    terms = []
+    terms, data = [], {}
     for component, form in enumerate(integrals):
+        if form.arguments():
+            raise ValueError(f"stacked_integrals: scalar forms only; form {component} has arguments")
         for integral in form.integrals():
-            if integral.integral_type() not in ("cell", "exterior_facet"):
-                raise ValueError(f"stacked_integrals: a {integral.integral_type()} integral has no cell to sum in")
+            kind = integral.integral_type()
+            if kind not in ("cell", "exterior_facet"):
+                raise ValueError(f"stacked_integrals: an {kind} integral has no cell to sum in")
+            if integral.subdomain_data() is not None:  # DOLFINx takes one per integral type of a form
+                if data.setdefault(kind, integral.subdomain_data()) is not integral.subdomain_data():
+                    raise ValueError(f"stacked_integrals: {kind} integrals on different subdomain data")
             terms.append(integral.reconstruct(integrand=integral.integrand() * v[component]))
     form = fem.form(ufl.Form(terms))
     owned = space.dofmap.index_map.size_local

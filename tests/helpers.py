@@ -87,7 +87,7 @@ def tip_response(system: System, component: int, P: float) -> np.ndarray:
     return {int(c): float(x[i]) for i, c in zip(tips, comp[tips])}
 
 
-def serial_and_parallel(script: Path, tmp_path: Path) -> tuple[dict, dict]:
+def serial_and_parallel(script: Path, tmp_path: Path) -> tuple:
     """The results NPZ that ``script`` (its argument: the file to write) writes under ``mpirun -n 1`` and
     ``-n 2`` (skips without the mpirun of the MPICH wheel next to the interpreter)."""
     mpirun = Path(sys.executable).with_name("mpirun")

@@ -40,10 +40,12 @@ def test_stacked_integrals_equal_each_form_assembled_alone():
     for _ in range(5):  # a state with rates, deflections and a turned hub
         integrator.step()
     kinetic, strain, potential, momenta = system.outputs().integrals()
-    alone = [fem.assemble_scalar(fem.form(f)) for f in (system.T, system.V, system.potential, *system.momentum_forms)]
+    forms = (system.T, system.V, system.potential, *system.momentum_forms)
+    alone = np.array([MPI.COMM_WORLD.allreduce(fem.assemble_scalar(fem.form(f)), op=MPI.SUM) for f in forms])
     stacked = np.array([kinetic, strain, potential, *momenta])
-    assert np.all(np.abs(stacked) > 0)  # every integral is there
-    assert np.abs(stacked - alone).max() <= 1e-13 * np.abs(alone).max()
+    # each integral to round-off of its own size (measured <= 4.4e-16; the strain energy is ~1e-7 of the
+    # potential here, so one tolerance for all would not see it)
+    np.testing.assert_allclose(stacked, alone, rtol=1e-12, atol=0)
 
 
 def test_stacked_integrals_refuse_integrals_without_a_cell():
@@ -55,8 +57,13 @@ def test_stacked_integrals_refuse_integrals_without_a_cell():
 
     msh = mesh.create_unit_interval(MPI.COMM_WORLD, 4)
     u = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
-    with pytest.raises(ValueError, match="interior_facet integral has no cell to sum in"):
+    with pytest.raises(ValueError, match="an interior_facet integral has no cell to sum in"):
         stacked_integrals([u * ufl.dx, ufl.avg(u) * ufl.dS], msh)
+    with pytest.raises(ValueError, match="scalar forms only"):
+        stacked_integrals([u * ufl.TestFunction(u.function_space) * ufl.dx], msh)
+    tags = [mesh.meshtags(msh, 1, np.arange(4, dtype=np.int32), np.full(4, k, dtype=np.int32)) for k in (1, 2)]
+    with pytest.raises(ValueError, match="cell integrals on different subdomain data"):
+        stacked_integrals([u * ufl.dx(1, subdomain_data=tags[0]), u * ufl.dx(2, subdomain_data=tags[1])], msh)
 
 
 @pytest.mark.mpi
@@ -66,7 +73,11 @@ def test_record_integrals_under_mpirun_equal_serial(tmp_path):
         "import sys\n"
         f"sys.path.insert(0, {str(ROOT)!r})\n"
         "from dolfmb.simulate import simulate\n"
+        "from mpi4py import MPI\n"
+        "from dolfmb.simulate import build_system\n"
         "from tests.test_record_integrals import hub_scene\n"
+        "cells = build_system(hub_scene(), MPI.COMM_WORLD, True).bm.mesh.topology.index_map(1).size_local\n"
+        "assert min(MPI.COMM_WORLD.allgather(cells)) > 0, 'a rank without cells'\n"
         "simulate(hub_scene(), sys.argv[1], progress=False)\n"
     )
     serial, parallel = serial_and_parallel(script, tmp_path)
