@@ -556,10 +556,11 @@ def interior_conditions(spaces, bm: BodyMesh, scene: Scene) -> tuple[list[fem.Di
     return bcs, blocks
 
 
-def stacked_integrals(integrals: list[ufl.Form], msh) -> Callable[[], np.ndarray]:
-    """One assembly for several scalar forms (cell and exterior-facet integrals): the form
-    ``sum_k integrals[k] v_k``, v a test function of the DG0 space of len(integrals) components,
-    gives each cell's share of every integral, summed over this rank's cells and over the ranks.
+def stacked_integrals(integrals: list[ufl.Form | None], msh) -> Callable[[], np.ndarray]:
+    """One assembly for several scalar forms (cell and exterior-facet integrals; None: a component
+    that is zero): the form ``sum_k integrals[k] v_k``, v a test function of the DG0 space of
+    len(integrals) components, gives each cell's share of every integral, summed over this rank's
+    cells and over the ranks.
     Returns the evaluator (every rank gets the sums). A record's integrals (energies, momenta) cost
     one assembly instead of eight or nine: 157 -> 61 us on one body x 20 P2 cells, the same numbers
     to 7e-16 (serial). The forms' integrals of one type must share their subdomain data (DOLFINx takes
@@ -569,6 +570,8 @@ def stacked_integrals(integrals: list[ufl.Form], msh) -> Callable[[], np.ndarray
     v = ufl.TestFunction(space)
     terms, data = [], {}
     for component, form in enumerate(integrals):
+        if form is None:
+            continue
         if form.arguments():
             raise ValueError(f"stacked_integrals: scalar forms only; form {component} has arguments")
         for integral in form.integrals():
@@ -605,9 +608,7 @@ class WholeChainOutputs:
         # the dissipation function R is half the dissipated power
         self.dissipation_form = None if system.dissipation is None else fem.form(2.0 * system.dissipation)
         # a record's integrals in one assembly: kinetic, strain, potential energy, the six momenta
-        integrals = [system.T, system.V, system.potential, *system.momentum_forms]
-        self._integrals = stacked_integrals([f for f in integrals if f is not None], msh)
-        self._has_potential = system.potential is not None
+        self._integrals = stacked_integrals([system.T, system.V, system.potential, *system.momentum_forms], msh)
         # globals-only outputs: the bodies' origins and far ends, C1, base velocities
         frames = system.frames
         points = [fr.R_o for fr in frames]
@@ -643,9 +644,7 @@ class WholeChainOutputs:
         """Kinetic, strain and potential energy (J) and the momenta (P, H: 6) of the state, in one
         assembly (:func:`stacked_integrals`)."""
         values = self._integrals()
-        kinetic, strain = values[:2]
-        potential, momenta = (values[2], values[3:]) if self._has_potential else (0.0, values[2:])
-        return float(kinetic), float(strain), float(potential), momenta
+        return float(values[0]), float(values[1]), float(values[2]), values[3:]
 
     def energies(self) -> tuple[float, float, float]:
         return self.integrals()[:3]

@@ -48,7 +48,7 @@ def test_stacked_integrals_equal_each_form_assembled_alone():
     np.testing.assert_allclose(stacked, alone, rtol=1e-12, atol=0)
 
 
-def test_stacked_integrals_refuse_integrals_without_a_cell():
+def test_stacked_integrals_with_zero_components_and_what_they_refuse():
     import ufl
     from dolfinx import fem, mesh
     from mpi4py import MPI
@@ -57,6 +57,9 @@ def test_stacked_integrals_refuse_integrals_without_a_cell():
 
     msh = mesh.create_unit_interval(MPI.COMM_WORLD, 4)
     u = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
+    assert np.array_equal(stacked_integrals([None, u * ufl.dx, None], msh)(), [0.0, 0.0, 0.0])  # u = 0
+    u.x.array[:] = 2.0
+    assert np.allclose(stacked_integrals([None, u * ufl.dx, None], msh)(), [0.0, 2.0, 0.0], rtol=1e-14, atol=0)
     with pytest.raises(ValueError, match="an interior_facet integral has no cell to sum in"):
         stacked_integrals([u * ufl.dx, ufl.avg(u) * ufl.dS], msh)
     with pytest.raises(ValueError, match="scalar forms only"):
